@@ -293,15 +293,12 @@ def run_info(env_id: str | None = None, *, out: Any = None) -> list[str]:
         spec = gym.spec(env_id)
         env = gym.make(env_id)
         try:
-            print(
-                f"{env_id}  (entry point {spec.entry_point}, max_episode_steps "
-                f"{spec.max_episode_steps})",
-                file=out,
-            )
+            config = getattr(env.unwrapped, "config", None)
+            steps = getattr(config, "max_steps", spec.max_episode_steps)
+            print(f"{env_id}  (entry point {spec.entry_point}, steps {steps})", file=out)
             print(f"  kwargs: {spec.kwargs}", file=out)
             print(f"  observation space: {_describe_space(env.observation_space)}", file=out)
             print(f"  action space: {_describe_space(env.action_space)}", file=out)
-            config = getattr(env.unwrapped, "config", None)
             if dataclasses.is_dataclass(config):
                 print("  configuration:", file=out)
                 for f in dataclasses.fields(config):
@@ -313,15 +310,15 @@ def run_info(env_id: str | None = None, *, out: Any = None) -> list[str]:
         print("no rfs_swarm_env environments are registered", file=out)
         return ids
     for i in ids:
-        spec = gym.spec(i)
-        line = f"{i}  steps={spec.max_episode_steps}"
         try:
             env = gym.make(i)
         except Exception as exc:  # keep listing the others
-            print(f"{line}  (cannot be built: {exc})", file=out)
+            print(f"{i}  (cannot be built: {exc})", file=out)
             continue
         try:
             config = getattr(env.unwrapped, "config", None)
+            steps = getattr(config, "max_steps", gym.spec(i).max_episode_steps)
+            line = f"{i}  steps={steps}"
             params = []
             for path, label in _KEY_PARAMETERS:
                 try:

@@ -90,8 +90,11 @@ class RFSSwarmEnv(SceneRendering, gym.Env):
 
     ## Episode End
 
-    Termination: the swarm is extinct (no agent alive). Truncation: only by the time limit
-    (``max_episode_steps = config.max_steps`` in the registration, via ``TimeLimit``).
+    Termination: the swarm is extinct (no agent alive). Truncation: after ``config.max_steps``
+    steps (the episode length: ``gym.make("RFSSwarm-v0", max_steps=50)`` runs 50 steps and also
+    sizes the observed time and the agent capacity). The env truncates itself, so the
+    registered ids have no ``TimeLimit`` (``spec.max_episode_steps`` is ``None``); passing
+    ``max_episode_steps`` to ``gym.make`` adds one, which can only end episodes earlier.
 
     ## Arguments
 
@@ -197,7 +200,8 @@ class RFSSwarmEnv(SceneRendering, gym.Env):
         obs = self._observation()
         if self.render_mode == "human":
             self.render()
-        return obs, result.reward, result.terminated, False, _public_info(result.info)
+        truncated = not result.terminated and self.simulator.step_count >= self.config.max_steps
+        return obs, result.reward, result.terminated, truncated, _public_info(result.info)
 
     def _observation(self) -> np.ndarray:
         groups, targets, time = self.simulator.commander_view()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import difflib
 import warnings
 from collections.abc import Mapping
 from typing import Any, ClassVar
@@ -20,6 +21,24 @@ from rfs_swarm_env.simulator import SwarmSimulator, reward_divergence_batch
 __all__ = ["RFSSwarmParallelEnv", "agent_name"]
 
 _RESET_OPTIONS = ("targets", "initial_states", "initial_swarm", "n_agents")
+
+
+def _check_reset_options(options: Mapping[str, Any]) -> None:
+    """Raise for a key that looks like a misspelt reset option; ignore other unknown keys.
+
+    PettingZoo's API leaves ``options`` to the environment and its own API tests pass arbitrary
+    keys (``{"options": 1}``), so unknown keys are ignored, silently; a key within a typo of one
+    of :data:`_RESET_OPTIONS` (``"target"``, ``"n_agent"``) is a mistake and raises.
+    """
+    for key in options:
+        if key in _RESET_OPTIONS or not isinstance(key, str):
+            continue
+        close = difflib.get_close_matches(key, _RESET_OPTIONS, n=1, cutoff=0.8)
+        if close:
+            raise ValueError(
+                f"unknown reset option {key!r}; did you mean {close[0]!r}? "
+                f"(reset options: {list(_RESET_OPTIONS)})"
+            )
 
 
 def agent_name(agent_id: int) -> str:
@@ -133,8 +152,10 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
     ``n_agents`` agents split evenly over the ``K`` initial Gaussian blobs of
     ``config.initial``; each joins the group of smallest Mahalanobis distance; each agent's
     filter is initialised from its first scan. ``reset(options=...)`` accepts the simulator's
-    options (``"targets"``, ``"initial_states"``, ``"initial_swarm"``, ``"n_agents"``); other
-    keys are ignored with a warning.
+    options (``"targets"``, ``"initial_states"``, ``"initial_swarm"``, ``"n_agents"``). Other
+    keys are ignored without a warning, as PettingZoo's API expects (its ``api_test`` passes
+    ``{"options": 1}``), except a near-miss of a known key (``"target"``), which raises
+    ``ValueError``. (The Gymnasium env raises for every unknown key.)
 
     ## Episode End
 
@@ -150,7 +171,8 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
     :class:`~rfs_swarm_env.config.SwarmConfig` or nested dict, ``preset`` a name of
     :data:`rfs_swarm_env.config.PRESETS`, ``overrides`` any key of :meth:`SwarmConfig.replace`
     (``n_agents=50``, ``sensing={"sensing_range": 3.0}``, ...); ``max_cycles`` the episode
-    length in steps (default ``config.max_steps``; it also sizes the name pool);
+    length in steps (default ``config.max_steps``; ``max_steps=`` is the same setting, and
+    both with different values raise; it also sizes the name pool);
     ``render_agent`` the name of the agent whose own PHD estimate is drawn (default: none, or
     the central filter's estimate with observer ``"both"``).
 
@@ -199,6 +221,11 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
                 raise TypeError(f"max_cycles must be an int, got {type(max_cycles).__name__}")
             if max_cycles < 1:
                 raise ValueError(f"max_cycles must be >= 1, got {max_cycles}")
+            if "max_steps" in overrides and overrides["max_steps"] != max_cycles:
+                raise ValueError(
+                    f"max_cycles = {max_cycles} and max_steps = {overrides['max_steps']} are the "
+                    "same setting (the episode length); give one of them"
+                )
             cfg = cfg.replace(max_steps=int(max_cycles))
         mode = {"none": "per_agent", "central": "both"}.get(cfg.observer.mode, cfg.observer.mode)
         if mode != cfg.observer.mode:
@@ -338,9 +365,7 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
             self._seed_spaces(seed)
         sim_options = None
         if options:
-            unknown = sorted(set(options) - set(_RESET_OPTIONS))
-            if unknown:
-                warnings.warn(f"ignoring unknown reset option(s) {unknown}", stacklevel=2)
+            _check_reset_options(options)
             sim_options = {k: v for k, v in options.items() if k in _RESET_OPTIONS}
             if sim_options.get("targets") is not None:
                 from rfs_swarm_env.formation import as_formation

@@ -1,8 +1,13 @@
 """Gymnasium registration of ``RFSSwarm-v0`` and its variants.
 
-:func:`register_envs` is called by ``import rfs_swarm_env`` (so ``gymnasium.make("RFSSwarm-v0")``
-works after the import, and ``gymnasium.make("rfs_swarm_env:RFSSwarm-v0")`` works without it:
-gymnasium imports the module named before the colon). It is idempotent.
+:func:`register_envs` is called by ``import rfs_swarm_env``, so ``gymnasium.make("RFSSwarm-v0")``
+works after the import, and ``gymnasium.make("rfs_swarm_env:RFSSwarm-v0")`` works without it
+(gymnasium imports the module named before the colon). It is idempotent. Gymnasium 1.x loads no
+plugins, so a bare ``gymnasium.make("RFSSwarm-v0")`` without either fails.
+
+The "steps" column is each preset's ``max_steps``: the env truncates itself after
+``config.max_steps`` steps (no ``TimeLimit`` is registered), so ``gymnasium.make("RFSSwarm-v0",
+max_steps=50)`` runs 50-step episodes.
 
 ================================  ===================================================  =========
 id                                configuration (kwargs of ``RFSSwarmEnv``)             steps
@@ -33,8 +38,6 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from rfs_swarm_env.config import make_config
-
 __all__ = ["ENV_IDS", "register_envs"]
 
 ENTRY_POINT = "rfs_swarm_env.env:RFSSwarmEnv"
@@ -64,6 +67,8 @@ def register_envs() -> None:
         gym.register(
             id=env_id,
             entry_point=ENTRY_POINT,
-            max_episode_steps=make_config(preset).max_steps,
+            # no TimeLimit: the env truncates itself after config.max_steps, so that a
+            # ``max_steps`` override is the episode length (a registered limit would not follow)
+            max_episode_steps=None,
             kwargs={"preset": preset},
         )

@@ -5,14 +5,17 @@
 * :func:`env`: the AEC form with the usual wrappers for a continuous (``Box``) action space:
   ``ClipOutOfBoundsWrapper`` (clips with a warning) and ``OrderEnforcingWrapper``.
 
-All three take ``max_cycles`` (episode length in steps; default ``config.max_steps`` = 200),
+All three take ``max_cycles`` (episode length in steps; default ``config.max_steps``, 200 for the
+default preset; ``max_steps=...`` is the same setting, and giving both with different values
+raises),
 ``render_mode`` (``None``, ``"human"``, ``"rgb_array"``) and every keyword of
 :class:`~rfs_swarm_env.parallel_env.RFSSwarmParallelEnv`.
 
 PettingZoo 1.27 has a registry (``pettingzoo.register`` / ``pettingzoo.make``): importing this
-module (``import rfs_swarm_env`` does) registers :data:`ENV_ID` in both the ``"parallel"`` and the
-``"aec"`` registries, after which ``pettingzoo.make("parallel", "rfs_swarm_env/rfs_swarm-v0",
-n_agents=50)`` and ``pettingzoo.make("aec", ...)`` work.
+module (``import rfs_swarm_env`` does) registers :data:`ENV_ID` in both the ``"parallel"`` and
+the ``"aec"`` registries, after which ``pettingzoo.make("parallel",
+"rfs_swarm_env/rfs_swarm-v0", n_agents=50)`` and ``pettingzoo.make("aec", ...)`` work.
+PettingZoo has no import-free form: without the import the id is unknown.
 """
 
 from __future__ import annotations
@@ -28,8 +31,6 @@ __all__ = ["ENV_ID", "env", "parallel_env", "raw_env", "register"]
 
 ENV_ID = "rfs_swarm_env/rfs_swarm-v0"
 """Id in PettingZoo's registries."""
-
-DEFAULT_MAX_CYCLES = 200
 
 
 def parallel_env(
@@ -59,11 +60,10 @@ def register() -> None:
     import pettingzoo
 
     if ENV_ID not in pettingzoo.parallel_registry:
-        pettingzoo.register(
-            "parallel", ENV_ID, f"{__name__}:parallel_env", max_cycles=DEFAULT_MAX_CYCLES
-        )
+        # no registered max_cycles: it would override a preset's or a ``max_steps`` episode length
+        pettingzoo.register("parallel", ENV_ID, f"{__name__}:parallel_env")
     if ENV_ID not in pettingzoo.aec_registry:
-        pettingzoo.register("aec", ENV_ID, f"{__name__}:env", max_cycles=DEFAULT_MAX_CYCLES)
+        pettingzoo.register("aec", ENV_ID, f"{__name__}:env")
 
 
 register()

@@ -44,7 +44,7 @@ def test_make_without_importing_the_package_first() -> None:
         "assert 'rfs_swarm_env' not in sys.modules\n"
         "env = gym.make('rfs_swarm_env:RFSSwarm-v0', observer='none')\n"
         "obs, _ = env.reset(seed=0)\n"
-        "print(env.spec.max_episode_steps, obs.shape)\n"
+        "print(env.unwrapped.config.max_steps, obs.shape)\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
@@ -61,7 +61,8 @@ def test_registration_is_idempotent_and_all_ids_work() -> None:
         obs, _ = env.reset(seed=0)
         obs, r, _term, _trunc, _info = env.step(env.action_space.sample())
         assert env.observation_space.contains(obs) and np.isfinite(r)
-    assert gym.spec("RFSSwarmPaperCase1-v0").max_episode_steps == 50
+    assert gym.make("RFSSwarmPaperCase1-v0").unwrapped.config.max_steps == 50
+    assert gym.spec("RFSSwarmPaperCase1-v0").max_episode_steps is None  # the env truncates
     assert rfs_swarm_env.RFSSwarmEnv is RFSSwarmEnv
 
 
@@ -138,6 +139,28 @@ def test_termination_on_extinction_and_truncation_by_time_limit() -> None:
     env.reset(seed=0)
     flags = [env.step(env.action_space.sample())[2:4] for _ in range(5)]
     assert flags[-1] == (False, True) and all(f == (False, False) for f in flags[:-1])
+
+
+def _episode_length(env: gym.Env) -> int:
+    env.reset(seed=0)
+    zero = np.zeros(env.action_space.shape, dtype=env.action_space.dtype)
+    for n in range(1, 10_000):
+        _, _, term, trunc, _ = env.step(zero)
+        if term or trunc:
+            assert trunc and not term
+            return n
+    raise AssertionError("the episode did not end")
+
+
+@pytest.mark.parametrize("max_steps", [7, 230])
+def test_max_steps_override_is_the_episode_length(max_steps: int) -> None:
+    kwargs = {"observer": "none", "n_agents": 8, "birth": {"enabled": False}}
+    env = gym.make("RFSSwarm-v0", max_steps=max_steps, **kwargs)
+    assert _episode_length(env) == max_steps
+    assert env.unwrapped.observation_layout.t_max == pytest.approx(max_steps * 0.1)
+    # the preset's own length without an override, and an explicit TimeLimit only shortens it
+    assert _episode_length(gym.make("RFSSwarmPaperCase2-v0", n_agents=8)) == 50
+    assert _episode_length(gym.make("RFSSwarm-v0", max_episode_steps=4, **kwargs)) == 4
 
 
 def test_reset_options_change_targets_and_swarm() -> None:

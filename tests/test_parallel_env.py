@@ -50,11 +50,9 @@ def zero_actions(env):
 
 # --------------------------------------------------------------------------- PettingZoo tests
 @pytest.mark.filterwarnings(POOL_WARNING)
+@pytest.mark.filterwarnings("error::UserWarning")
 def test_parallel_api_test():
-    env = small_env(max_cycles=40)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)  # reset(options={"options": 1}) warns
-        parallel_api_test(env, num_cycles=40)
+    parallel_api_test(small_env(max_cycles=40), num_cycles=40)
 
 
 def test_parallel_seed_test():
@@ -62,7 +60,7 @@ def test_parallel_seed_test():
 
 
 @pytest.mark.filterwarnings(POOL_WARNING)
-@pytest.mark.filterwarnings("ignore:ignoring unknown reset option")  # api_test passes junk options
+@pytest.mark.filterwarnings("error::UserWarning")  # api_test's reset(options={"options": 1})
 def test_api_test_aec():
     api_test(rfs_swarm_v0.env(max_cycles=15, **SMALL), num_cycles=15)
 
@@ -76,6 +74,36 @@ def test_render_test():
 
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
     render_test(lambda render_mode=None: rfs_swarm_v0.env(render_mode=render_mode, **SMALL))
+
+
+def test_reset_options_unknown_ignored_near_miss_raises():
+    env = small_env(max_cycles=5)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env.reset(seed=0, options={"options": 1})  # PettingZoo's API tests pass this
+    with pytest.raises(ValueError, match=r"'target'.*did you mean 'targets'"):
+        env.reset(seed=0, options={"target": np.zeros((2, 2))})
+
+
+def _n_cycles(env) -> int:
+    env.reset(seed=0)
+    n = 0
+    while env.agents:
+        env.step(zero_actions(env))
+        n += 1
+    return n
+
+
+def test_max_steps_and_max_cycles_are_the_episode_length():
+    kw = {"n_agents": 6, "birth": {"enabled": False}, "survival": {"enabled": False}}
+    assert _n_cycles(rfs_swarm_v0.parallel_env(max_steps=7, **kw)) == 7
+    assert _n_cycles(rfs_swarm_v0.parallel_env(max_cycles=9, **kw)) == 9
+    assert _n_cycles(pettingzoo.make("parallel", rfs_swarm_v0.ENV_ID, max_steps=6, **kw)) == 6
+    # a preset's episode length is kept by pettingzoo.make (no registered max_cycles)
+    env = pettingzoo.make("parallel", rfs_swarm_v0.ENV_ID, preset="paper_case2", n_agents=8)
+    assert env.max_cycles == 50
+    with pytest.raises(ValueError, match="max_cycles = 5 and max_steps = 6"):
+        rfs_swarm_v0.parallel_env(max_cycles=5, max_steps=6, **kw)
 
 
 def test_registry_make():
