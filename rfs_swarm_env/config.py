@@ -49,6 +49,8 @@ ObserverMode = Literal["none", "central", "per_agent", "both"]
 OBSERVER_MODES = ("none", "central", "per_agent", "both")
 DIVERGENCE_NAMES = ("l2", "cauchy_schwarz", "l2_quadratic", "l2_softmin")
 FORMATION_PRESETS = ("square", "triangle", "square_center", "ring", "line", "random", "custom")
+FIXED_TARGET_COUNTS = {"square": 4, "triangle": 3, "square_center": 5}
+"""Number of targets of the formation presets whose count is fixed by their shape."""
 
 
 # --------------------------------------------------------------------------- validation helpers
@@ -470,9 +472,14 @@ class FormationConfig:
     Attributes
     ----------
     preset : {"square", "triangle", "square_center", "ring", "line", "random", "custom"}
-        Shape; ``"custom"`` uses ``means``.
-    n_targets : int
-        Number of targets for ``"ring"``, ``"line"`` and ``"random"``.
+        Shape; ``"custom"`` uses ``means`` (and only ``"custom"`` accepts them).
+    n_targets : int or None
+        Number of targets. Chosen for ``"ring"``, ``"line"`` and ``"random"`` (``None``: 4);
+        derived for the other presets (``square`` 4, ``triangle`` 3, ``square_center`` 5,
+        ``custom`` ``len(means)``): after construction it always holds the formation's target
+        count, and a given value that disagrees with the preset raises ``ValueError``.
+        :meth:`replace` (used by ``SwarmConfig.replace``) re-derives it when ``preset`` or
+        ``means`` change and ``n_targets`` is not given.
     scale : float
         Half side of the square / circumradius / ring radius / half line length /
         half width of the random region, m.
@@ -491,7 +498,7 @@ class FormationConfig:
     """
 
     preset: str = "square"
-    n_targets: int = 4
+    n_targets: int | None = None
     scale: float = 2.0  # m
     center: tuple[float, float] = (0.0, 0.0)  # m
     means: tuple[tuple[float, ...], ...] | None = None
@@ -502,21 +509,44 @@ class FormationConfig:
 
     def __post_init__(self) -> None:
         _choice("formation.preset", self.preset, FORMATION_PRESETS)
-        _set(self, "n_targets", _int("formation.n_targets", self.n_targets, lo=1))
         _set(self, "scale", _real("formation.scale", self.scale, lo=0.0))
         center = _points("formation.center", (self.center,), (2,))[0]
         _set(self, "center", center)
+        derived = FIXED_TARGET_COUNTS.get(self.preset)
         if self.means is not None:
+            if self.preset != "custom":
+                raise ValueError(
+                    f"formation.means is only used by formation.preset 'custom', got preset "
+                    f"{self.preset!r} (set preset='custom' or drop the means)"
+                )
             means = _points("formation.means", self.means, (2, 4))
             if not means:
                 raise ValueError("formation.means must contain at least one target")
             _set(self, "means", tuple(m if len(m) == 4 else (*m, 0.0, 0.0) for m in means))
+            derived = len(means)
         elif self.preset == "custom":
             raise ValueError("formation.means is required when formation.preset is 'custom'")
+        if self.n_targets is None:
+            _set(self, "n_targets", 4 if derived is None else derived)
+        else:
+            n = _int("formation.n_targets", self.n_targets, lo=1)
+            if derived is not None and n != derived:
+                source = "formation.means" if self.preset == "custom" else "the shape"
+                raise ValueError(
+                    f"formation.n_targets = {n}, but preset {self.preset!r} has {derived} "
+                    f"targets (fixed by {source}); n_targets is a choice only for 'ring', "
+                    "'line' and 'random': omit it or change the preset"
+                )
+            _set(self, "n_targets", n)
         if self.weights is not None:
             w = tuple(_real("formation.weights", v, lo=0.0) for v in self.weights)
             if not any(v > 0 for v in w):
                 raise ValueError("formation.weights must contain a positive weight")
+            if len(w) != self.n_targets:
+                raise ValueError(
+                    f"formation.weights has {len(w)} entries but the formation has "
+                    f"{self.n_targets} targets"
+                )
             _set(self, "weights", w)
         _set(
             self,
@@ -529,6 +559,29 @@ class FormationConfig:
             _real("formation.velocity_var", self.velocity_var, lo=0.0, lo_open=True),
         )
         _set(self, "rotation_rate", _real("formation.rotation_rate", self.rotation_rate))
+
+    def replace(self, **changes: Any) -> FormationConfig:
+        """A copy with ``changes``.
+
+        A new ``preset`` or ``means`` without ``n_targets`` re-derives the count (a count chosen
+        for ``"ring"``, ``"line"`` or ``"random"`` is kept when moving among them); a new preset
+        other than ``"custom"`` replaces old custom means; ``means`` without a ``preset`` select
+        ``"custom"``.
+        """
+        changes = dict(changes)
+        if changes.get("means") is not None:
+            changes.setdefault("preset", "custom")
+        chosen = ("ring", "line", "random")  # presets whose count is a choice: kept among them
+        preset = changes.get("preset", self.preset)
+        if (
+            ("preset" in changes or "means" in changes)
+            and "n_targets" not in changes
+            and not (preset in chosen and self.preset in chosen)
+        ):
+            changes["n_targets"] = None
+        if changes.get("preset", "custom") != "custom":
+            changes.setdefault("means", None)
+        return dataclasses.replace(self, **changes)
 
 
 @dataclass(frozen=True)
@@ -686,13 +739,6 @@ class SwarmConfig:
             if cap < n:
                 raise ValueError(f"capacity = {cap} is smaller than initial.n_agents = {n}")
             _set(self, "capacity", cap)
-        if self.formation.weights is not None:
-            n_t = len(self.formation.means) if self.formation.means is not None else None
-            if n_t is not None and len(self.formation.weights) != n_t:
-                raise ValueError(
-                    f"formation.weights has {len(self.formation.weights)} entries but "
-                    f"formation.means has {n_t}"
-                )
 
     # ------------------------------------------------------------------ shortcuts
     @property
@@ -836,7 +882,10 @@ def _apply(base: SwarmConfig, overrides: Mapping[str, Any]) -> SwarmConfig:
                         f"unknown configuration key {key}.{sub}; valid keys of "
                         f"{key}: {sorted(names)}"
                     )
-            changes[key] = dataclasses.replace(current, **value)
+            if isinstance(current, FormationConfig):
+                changes[key] = current.replace(**value)  # re-derives the target count
+            else:
+                changes[key] = dataclasses.replace(current, **value)
         else:
             changes[key] = value
     return dataclasses.replace(base, **changes)

@@ -25,7 +25,6 @@ Presets (:data:`FORMATION_SHAPES`, scale ``s``, centre ``c``):
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -207,10 +206,6 @@ def make_formation(config: FormationConfig, rng: np.random.Generator | None = No
             rng=rng,
         )
     weights = None if config.weights is None else np.asarray(config.weights)
-    if weights is not None and weights.shape[0] != pts.shape[0]:
-        raise ValueError(
-            f"formation.weights has {weights.shape[0]} entries for {pts.shape[0]} targets"
-        )
     return Formation.from_positions(
         pts,
         weights=weights,
@@ -239,9 +234,9 @@ def as_formation(
     if isinstance(obj, FormationConfig):
         return make_formation(obj, rng)
     if isinstance(obj, dict):
-        return make_formation(dataclasses.replace(cfg, **obj), rng)
+        return make_formation(cfg.replace(**obj), rng)
     if isinstance(obj, str):
-        return make_formation(dataclasses.replace(cfg, preset=obj, means=None, weights=None), rng)
+        return make_formation(cfg.replace(preset=obj, weights=None), rng)
     if isinstance(obj, GaussianMixture):
         if obj.batch_shape:
             raise ValueError("targets must be an unbatched mixture")

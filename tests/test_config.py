@@ -160,3 +160,31 @@ def test_switches() -> None:
     assert cfg.max_agents == cfg.n_agents
     assert SwarmConfig().replace(observer="both").observer.central
     assert SwarmConfig().replace(observer="both").observer.per_agent
+
+
+def test_formation_target_count_is_derived_or_raises() -> None:
+    from rfs_swarm_env.config import FIXED_TARGET_COUNTS
+    from rfs_swarm_env.formation import formation_means
+
+    for preset, n in FIXED_TARGET_COUNTS.items():  # the table agrees with the shapes
+        assert len(formation_means(preset)) == n
+        assert SwarmConfig().replace(formation_preset=preset).formation.n_targets == n
+    assert SwarmConfig().formation.n_targets == 4
+    assert make_config("paper_case3").formation.n_targets == 3
+    assert make_config("ring").formation.n_targets == 6
+    assert make_config("ring").replace(formation_preset="line").formation.n_targets == 6
+    assert make_config("paper_case3").replace(formation_preset="ring").formation.n_targets == 4
+    custom = SwarmConfig().replace(formation={"means": [(0, 0), (1, 1)]}).formation
+    assert (custom.preset, custom.n_targets) == ("custom", 2)
+    assert custom.replace(preset="triangle").means is None
+    with pytest.raises(ValueError, match=r"formation\.n_targets = 6, but preset 'square' has 4"):
+        SwarmConfig().replace(**{"formation.n_targets": 6})
+    with pytest.raises(ValueError, match=r"formation\.n_targets = 4, but preset 'triangle' has 3"):
+        SwarmConfig().replace(formation={"preset": "triangle", "n_targets": 4})
+    with pytest.raises(ValueError, match=r"formation\.means is only used by .* 'custom'"):
+        SwarmConfig().replace(formation={"preset": "square", "means": [(0, 0)]})
+    with pytest.raises(ValueError, match=r"formation\.weights has 2 entries .* 3 targets"):
+        SwarmConfig().replace(formation={"preset": "triangle", "weights": (1, 2)})
+    for name in ("default", "paper_case3", "ring"):  # round trip keeps the derived count
+        c = make_config(name)
+        assert SwarmConfig.from_dict(c.to_dict()) == c
