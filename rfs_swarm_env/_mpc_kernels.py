@@ -501,3 +501,449 @@ def horizon_objective_parallel(
                         acc += B[r, c] * lam[i, r]
                     grad_u[k - 1, i, c] = acc
     return total
+
+
+# --------------------------------------------------------------------------- covariance steering
+# Each agent of group i applies a = u_{k,i} + K_{k,i} (xhat - x), K = [kp I, kv I]: the group
+# mean still moves as m_{k+1} = A m_k + B u_k, but the group covariance now depends on the gains,
+# P_{k+1} = M_k P_k M_k^T + Qn with M_k = A - B K_k. Every pair covariance is then a function of
+# the controls and is inverted in closed form (2 x 2, position marginal) at every evaluation.
+
+
+@njit(**_NJIT)
+def _gain_matrix(A, B, kp, kv, M):
+    """``M = A - B [kp I_p, kv I_p]`` (``A (n, n)``, ``B (n, p)``, ``n = 2p``) into ``M``."""
+    n, p = B.shape
+    for a in range(n):
+        for c in range(p):
+            M[a, c] = A[a, c] - kp * B[a, c]
+            M[a, c + p] = A[a, c + p] - kv * B[a, c]
+
+
+@njit(**_NJIT)
+def _steered_forward(u, gains, m0, P0, A, B, Qn, means, covs, MP):
+    """Fill ``means (H+1, K, n)``, ``covs (H+1, K, n, n)`` and ``MP[k, i] = M_{k,i} P_{k,i}``.
+
+    ``P_{k+1}`` is evaluated on its upper triangle and mirrored, so it is exactly symmetric.
+    """
+    n_h, n_k, n_u = u.shape
+    n = m0.shape[1]
+    M = np.empty((n, n))
+    for i in range(n_k):
+        for a in range(n):
+            means[0, i, a] = m0[i, a]
+            for b in range(n):
+                covs[0, i, a, b] = P0[i, a, b]
+    for k in range(n_h):
+        for i in range(n_k):
+            for a in range(n):
+                acc = 0.0
+                for c in range(n):
+                    acc += A[a, c] * means[k, i, c]
+                for c in range(n_u):
+                    acc += B[a, c] * u[k, i, c]
+                means[k + 1, i, a] = acc
+            _gain_matrix(A, B, gains[k, i, 0], gains[k, i, 1], M)
+            for a in range(n):
+                for b in range(n):
+                    acc = 0.0
+                    for c in range(n):
+                        acc += M[a, c] * covs[k, i, c, b]
+                    MP[k, i, a, b] = acc
+            for a in range(n):
+                for b in range(a, n):
+                    acc = Qn[a, b]
+                    for c in range(n):
+                        acc += MP[k, i, a, c] * M[b, c]
+                    covs[k + 1, i, a, b] = acc
+                    covs[k + 1, i, b, a] = acc
+
+
+@njit(**_NJIT)
+def steered_rollout(u, gains, m0, P0, A, B, Qn):
+    """Means and covariances of the groups over the horizon under controls and feedback gains.
+
+    .. math::  m_{k+1} = A m_k + B u_k, \\quad P_{k+1} = M_k P_k M_k^T + Q_n, \\quad
+               M_k = A - B [k_p I_2, \\; k_v I_2].
+
+    ``u (H, K, 2)``, ``gains (H, K, 2)`` = ``[kp, kv]``, ``m0 (K, 4)``, ``P0 (K, 4, 4)``,
+    ``A (4, 4)``, ``B (4, 2)``, ``Qn (4, 4)`` -> ``means (H + 1, K, 4)``,
+    ``covs (H + 1, K, 4, 4)`` (index 0: the current ``m0``, ``P0``).
+    """
+    n_h, n_k, _ = u.shape
+    n = m0.shape[1]
+    means = np.empty((n_h + 1, n_k, n))
+    covs = np.empty((n_h + 1, n_k, n, n))
+    MP = np.empty((n_h, n_k, n, n))
+    _steered_forward(u, gains, m0, P0, A, B, Qn, means, covs, MP)
+    return means, covs
+
+
+@njit(**_NJIT)
+def _pair2(d0, d1, c00, c01, c11):
+    """One 2-D Gaussian pair term ``ln N(d; 0, C)`` and its derivatives, in closed form.
+
+    Returns ``(ok, lphi, s0, s1, g00, g01, g11)`` with ``s = C^{-1} d`` (so
+    ``d lphi / d d = -s``) and ``g = (s s^T - C^{-1}) / 2 = d lphi / dC`` (symmetric);
+    ``ok`` is ``False`` when ``C`` is not positive definite.
+    """
+    det = c00 * c11 - c01 * c01
+    if not (det > 0.0 and c00 > 0.0):
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    inv = 1.0 / det
+    i00 = c11 * inv
+    i01 = -c01 * inv
+    i11 = c00 * inv
+    s0 = i00 * d0 + i01 * d1
+    s1 = i01 * d0 + i11 * d1
+    lphi = -_LOG_2PI - 0.5 * math.log(det) - 0.5 * (s0 * d0 + s1 * d1)
+    return True, lphi, s0, s1, 0.5 * (s0 * s0 - i00), 0.5 * (s0 * s1 - i01), 0.5 * (s1 * s1 - i11)
+
+
+@njit(**_NJIT)
+def _steered_step(
+    means, covs, k, w, logw, tx, v, logv, S, kind, scale, attr, log_gg, need_grad, gm, gP,
+    rows, gff, gr, hq,
+):  # fmt: skip
+    """Divergence of predicted step ``k`` on the position marginals and its derivatives.
+
+    Writes ``gm[k-1] (K, 2)`` = ``dD/dm_k[:, :2]`` and ``gP[k-1] (K, 3)`` = the entries
+    ``(00, 01, 11)`` of the symmetric ``dD/dP_k[:, :2, :2]`` (if ``need_grad``). Scratch:
+    ``rows (K,)`` = ``ln sum_j v_j phi_ij``; ``gff, gr, hq (K, 5)`` hold per component
+    ``[d/dx_0, d/dx_1, d/dP_00, d/dP_01, d/dP_11]`` of ``<f, f> / exp(shift)``, of
+    ``sum_j r_ij ln phi_ij`` (responsibilities ``r_ij`` held fixed) and of
+    ``sum_j v_j ln phi_ij``. Returns ``np.inf`` if a pair covariance is not positive definite.
+    """
+    n_k = w.shape[0]
+    n_j = v.shape[0]
+    quad = kind == KIND_L2_QUADRATIC
+    if need_grad:
+        for i in range(n_k):
+            for c in range(5):
+                gff[i, c] = 0.0
+                gr[i, c] = 0.0
+                hq[i, c] = 0.0
+    # ---- <f, f>: shift by the largest diagonal log-term (Cauchy-Schwarz bound on every pair)
+    shift = -np.inf
+    for i in range(n_k):
+        if logw[i] == -np.inf:
+            continue
+        ok, lphi, s0, s1, g00, g01, g11 = _pair2(
+            0.0, 0.0, 2.0 * covs[k, i, 0, 0], 2.0 * covs[k, i, 0, 1], 2.0 * covs[k, i, 1, 1]
+        )
+        if not ok:
+            return np.inf
+        t = 2.0 * logw[i] + lphi
+        if t > shift:
+            shift = t
+    sum_ff = 0.0
+    for i in range(n_k):
+        if logw[i] == -np.inf:
+            continue
+        p00, p01, p11 = covs[k, i, 0, 0], covs[k, i, 0, 1], covs[k, i, 1, 1]
+        x0, x1 = means[k, i, 0], means[k, i, 1]
+        ok, lphi, s0, s1, g00, g01, g11 = _pair2(0.0, 0.0, 2.0 * p00, 2.0 * p01, 2.0 * p11)
+        e = math.exp(2.0 * logw[i] + lphi - shift)
+        sum_ff += e
+        if need_grad:  # C = 2 P_i: dC/dP_i = 2
+            gff[i, 2] += 2.0 * e * g00
+            gff[i, 3] += 2.0 * e * g01
+            gff[i, 4] += 2.0 * e * g11
+        for m in range(i + 1, n_k):
+            if logw[m] == -np.inf:
+                continue
+            ok, lphi, s0, s1, g00, g01, g11 = _pair2(
+                x0 - means[k, m, 0], x1 - means[k, m, 1], p00 + covs[k, m, 0, 0],
+                p01 + covs[k, m, 0, 1], p11 + covs[k, m, 1, 1],
+            )  # fmt: skip
+            if not ok:
+                return np.inf
+            t = logw[i] + logw[m] + lphi - shift
+            if t < _NEGLIGIBLE:  # < 1e-18 of sum_ff (>= 1)
+                continue
+            e = 2.0 * math.exp(t)  # the pair (i, m) and (m, i)
+            sum_ff += e
+            if need_grad:
+                gff[i, 0] -= e * s0
+                gff[i, 1] -= e * s1
+                gff[m, 0] += e * s0
+                gff[m, 1] += e * s1
+                gff[i, 2] += e * g00
+                gff[i, 3] += e * g01
+                gff[i, 4] += e * g11
+                gff[m, 2] += e * g00
+                gff[m, 3] += e * g01
+                gff[m, 4] += e * g11
+    # ---- swarm-target rows: rows_i = ln sum_j v_j phi_ij by an online log-sum-exp
+    cost = 0.0
+    for i in range(n_k):
+        rows[i] = -np.inf
+        if logw[i] == -np.inf:
+            continue
+        p00, p01, p11 = covs[k, i, 0, 0], covs[k, i, 0, 1], covs[k, i, 1, 1]
+        x0, x1 = means[k, i, 0], means[k, i, 1]
+        run_max = -np.inf
+        run_sum = 0.0
+        qsum = 0.0
+        for j in range(n_j):
+            if logv[j] == -np.inf:
+                continue
+            ok, lphi, s0, s1, g00, g01, g11 = _pair2(
+                x0 - tx[j, 0], x1 - tx[j, 1], p00 + S[j, 0, 0],
+                p01 + 0.5 * (S[j, 0, 1] + S[j, 1, 0]), p11 + S[j, 1, 1],
+            )  # fmt: skip
+            if not ok:
+                return np.inf
+            e = logv[j] + lphi
+            if e > run_max:
+                sc = math.exp(run_max - e)
+                run_sum = run_sum * sc + 1.0
+                if need_grad:
+                    gr[i, 0] = gr[i, 0] * sc + s0
+                    gr[i, 1] = gr[i, 1] * sc + s1
+                    gr[i, 2] = gr[i, 2] * sc + g00
+                    gr[i, 3] = gr[i, 3] * sc + g01
+                    gr[i, 4] = gr[i, 4] * sc + g11
+                run_max = e
+            elif e - run_max > _NEGLIGIBLE:  # else < 1e-18 of run_sum (>= 1), forever
+                wt = math.exp(e - run_max)
+                run_sum += wt
+                if need_grad:
+                    gr[i, 0] += wt * s0
+                    gr[i, 1] += wt * s1
+                    gr[i, 2] += wt * g00
+                    gr[i, 3] += wt * g01
+                    gr[i, 4] += wt * g11
+            if quad:
+                qsum += v[j] * lphi
+                if need_grad:
+                    hq[i, 0] += v[j] * s0
+                    hq[i, 1] += v[j] * s1
+                    hq[i, 2] += v[j] * g00
+                    hq[i, 3] += v[j] * g01
+                    hq[i, 4] += v[j] * g11
+        if run_sum > 0.0:
+            rows[i] = run_max + math.log(run_sum)
+            if need_grad:
+                for c in range(5):
+                    gr[i, c] /= run_sum
+        if quad:
+            cost -= attr * w[i] * qsum
+    # ---- assemble: dD/d ln phi_ij = a_i r_ij + b_i v_j, dD/d<f,f> terms scaled by c_ff
+    if kind == KIND_CS:
+        log_ff = shift + math.log(sum_ff)
+        mx = -np.inf
+        for i in range(n_k):
+            if logw[i] + rows[i] > mx:
+                mx = logw[i] + rows[i]
+        acc = 0.0
+        for i in range(n_k):
+            if logw[i] + rows[i] > -np.inf:
+                acc += math.exp(logw[i] + rows[i] - mx)
+        log_fg = mx + math.log(acc)
+        cost = scale * (0.5 * (log_ff + log_gg) - log_fg)
+        c_ff = 0.5 * scale / sum_ff
+    else:
+        e_shift = math.exp(shift) if shift > -np.inf else 0.0
+        s_fg = 0.0
+        for i in range(n_k):
+            if rows[i] > -np.inf:
+                s_fg += w[i] * math.exp(rows[i])
+        g_gg = math.exp(log_gg) if log_gg > -np.inf else 0.0
+        cost += scale * (e_shift * sum_ff - 2.0 * s_fg + g_gg)
+        if kind == KIND_L2_SOFTMIN:
+            for i in range(n_k):
+                if w[i] > 0.0:
+                    cost -= attr * w[i] * rows[i]
+        c_ff = scale * e_shift
+        log_fg = 0.0
+    if need_grad:
+        for i in range(n_k):
+            a = 0.0
+            b = 0.0
+            if logw[i] > -np.inf and rows[i] > -np.inf:
+                if kind == KIND_CS:
+                    a = -scale * math.exp(logw[i] + rows[i] - log_fg)
+                else:
+                    a = -2.0 * scale * w[i] * math.exp(rows[i])
+            if kind == KIND_L2_SOFTMIN:
+                a -= attr * w[i]
+            elif quad:
+                b = -attr * w[i]
+            for c in range(2):
+                gm[k - 1, i, c] = c_ff * gff[i, c] - a * gr[i, c] - b * hq[i, c]
+            for c in range(3):
+                gP[k - 1, i, c] = c_ff * gff[i, 2 + c] + a * gr[i, 2 + c] + b * hq[i, 2 + c]
+    return cost
+
+
+@njit(**_NJIT)
+def steered_objective(
+    u, gains, m0, P0, A, B, Qn, r, w, logw, tx, v, logv, S, kind, scale, attr, log_gg,
+    need_grad, grad_u, grad_g,
+):  # fmt: skip
+    """RFS-MPC objective with covariance steering, and its exact gradient (one adjoint pass).
+
+    Each agent of group ``i`` applies ``a = u_{k,i} + K_{k,i} (xhat - x)`` with
+    ``K = [kp I_2, kv I_2]``, so (see :func:`steered_rollout`)
+
+    .. math::  m_{k+1} = A m_k + B u_k, \\quad P_{k+1} = M_k P_k M_k^T + Q_n,
+               \\quad M_k = A - B K_k,
+
+    .. math::  J = \\sum_{k=0}^{H-1} \\sum_i r |u_{k,i}|^2 + \\sum_{k=1}^{H} D(f_k, g), \\quad
+               f_k = \\sum_i w_i N(m_{k,i}[:2], P_{k,i}[:2, :2]),
+
+    with ``D`` chosen by ``kind`` as in :func:`step_divergence` (L2, Cauchy–Schwarz,
+    L2 + quadratic, L2 + soft-min; ``cost = scale * base + attr * extra``) on the position
+    marginals. Step ``k`` pairs ``m_k`` with ``P_k`` (``P_1 = M_0 P_0 M_0^T + Q_n``); with zero
+    gains this is :func:`horizon_objective` with ``propagate_covariance`` (``Q_n = Q``).
+
+    Every pair covariance ``C = P_i + P_l`` or ``P_i + S_j`` (2 x 2) is inverted in closed form
+    per evaluation. With ``d ln N(d; 0, C)/dd = -C^{-1} d`` and
+    ``d ln N(d; 0, C)/dC = (C^{-1} d d^T C^{-1} - C^{-1}) / 2``, the backward pass is
+
+    .. math::  \\lambda_k = \\partial D_k/\\partial m_k + A^T \\lambda_{k+1}, \\quad
+               \\partial J/\\partial u_k = 2 r u_k + B^T \\lambda_{k+1},
+
+    .. math::  \\Lambda_k = \\partial D_k/\\partial P_k + M_k^T \\Lambda_{k+1} M_k, \\quad
+               \\partial J/\\partial M_k = 2 \\Lambda_{k+1} M_k P_k,
+
+    and ``dJ/dkp = <dJ/dM, -B [I 0]>``, ``dJ/dkv = <dJ/dM, -B [0 I]>`` (``lambda_{H+1} = 0``,
+    ``Lambda_{H+1} = 0``). Cost ``O(H K (K + J))`` pair terms, one ``log`` and at most one
+    ``exp`` each.
+
+    Parameters
+    ----------
+    u : array (H, K, 2)
+        Mean accelerations ``u_{k,i}``.
+    gains : array (H, K, 2)
+        Feedback gains ``[kp, kv]`` per step and group.
+    m0 : array (K, 4)
+        Current group means ``[p_x, p_y, v_x, v_y]``.
+    P0 : array (K, 4, 4)
+        Current group covariances (symmetric).
+    A, B, Qn : arrays (4, 4), (4, 2), (4, 4)
+        Dynamics and process noise (``mpc.double_integrator(dt, sigma)``).
+    r : float
+        Control weight (``R = r I``).
+    w, logw : arrays (K,)
+        Group weights and their logarithms (``-inf`` for empty groups: they add nothing).
+    tx : array (J, 2)
+        Target position means ``n_j``.
+    v, logv : arrays (J,)
+        Target weights and their logarithms.
+    S : array (J, 2, 2)
+        Target position covariances.
+    kind : int
+        ``KIND_L2``, ``KIND_CS``, ``KIND_L2_QUADRATIC`` or ``KIND_L2_SOFTMIN``.
+    scale, attr : float
+        Weight of the base divergence and of the attraction term.
+    log_gg : float
+        ``ln <g, g>`` of the target positions (a constant; ``-inf`` if empty).
+    need_grad : bool
+        Fill ``grad_u`` and ``grad_g``.
+    grad_u, grad_g : arrays (H, K, 2)
+        Outputs (overwritten if ``need_grad``; otherwise untouched and may be any array):
+        ``dJ/du`` and ``dJ/d[kp, kv]``.
+
+    Returns
+    -------
+    float
+        ``J``; ``np.inf`` if some evaluated pair covariance is not positive definite (then
+        the gradients, if asked for, are NaN).
+    """
+    n_h, n_k, n_u = u.shape
+    n = m0.shape[1]
+    means = np.empty((n_h + 1, n_k, n))
+    covs = np.empty((n_h + 1, n_k, n, n))
+    MP = np.empty((n_h, n_k, n, n))
+    _steered_forward(u, gains, m0, P0, A, B, Qn, means, covs, MP)
+    total = 0.0
+    for k in range(n_h):
+        for i in range(n_k):
+            for c in range(n_u):
+                total += r * u[k, i, c] * u[k, i, c]
+    gm = np.empty((n_h, n_k, 2))
+    gP = np.empty((n_h, n_k, 3))
+    rows = np.empty(n_k)
+    gff = np.empty((n_k, 5))
+    gr = np.empty((n_k, 5))
+    hq = np.empty((n_k, 5))
+    for k in range(1, n_h + 1):
+        cost = _steered_step(
+            means, covs, k, w, logw, tx, v, logv, S, kind, scale, attr, log_gg, need_grad, gm,
+            gP, rows, gff, gr, hq,
+        )  # fmt: skip
+        if cost == np.inf:
+            if need_grad:
+                grad_u[:] = np.nan
+                grad_g[:] = np.nan
+            return np.inf
+        total += cost
+    if not need_grad:
+        return total
+    M = np.empty((n, n))
+    lam = np.empty(n)
+    tmp = np.empty(n)
+    Lam = np.empty((n, n))
+    T = np.empty((n, n))
+    for i in range(n_k):
+        if logw[i] == -np.inf:  # no cost through this group: only the control penalty
+            for k in range(n_h):
+                for c in range(n_u):
+                    grad_u[k, i, c] = 2.0 * r * u[k, i, c]
+                    grad_g[k, i, c] = 0.0
+            continue
+        for a in range(n):
+            lam[a] = 0.0
+            for b in range(n):
+                Lam[a, b] = 0.0
+        for k in range(n_h, 0, -1):
+            # means: lam_k = dD_k/dm_k + A^T lam_{k+1};  dJ/du_{k-1} = 2 r u_{k-1} + B^T lam_k
+            for c in range(n):
+                acc = gm[k - 1, i, c] if c < 2 else 0.0
+                for a in range(n):
+                    acc += A[a, c] * lam[a]
+                tmp[c] = acc
+            for c in range(n):
+                lam[c] = tmp[c]
+            for c in range(n_u):
+                acc = 2.0 * r * u[k - 1, i, c]
+                for a in range(n):
+                    acc += B[a, c] * lam[a]
+                grad_u[k - 1, i, c] = acc
+            # covariances: Lam_k = dD_k/dP_k + M_k^T Lam_{k+1} M_k
+            if k < n_h:
+                _gain_matrix(A, B, gains[k, i, 0], gains[k, i, 1], M)
+                for a in range(n):
+                    for b in range(n):
+                        acc = 0.0
+                        for c in range(n):
+                            acc += Lam[a, c] * M[c, b]
+                        T[a, b] = acc
+                for a in range(n):
+                    for b in range(a, n):
+                        acc = 0.0
+                        for c in range(n):
+                            acc += M[c, a] * T[c, b]
+                        Lam[a, b] = acc
+                        Lam[b, a] = acc
+            Lam[0, 0] += gP[k - 1, i, 0]
+            Lam[0, 1] += gP[k - 1, i, 1]
+            Lam[1, 0] += gP[k - 1, i, 1]
+            Lam[1, 1] += gP[k - 1, i, 2]
+            # gains of step k-1: dJ/dM_{k-1} = 2 Lam_k (M_{k-1} P_{k-1}), dM/dkp = -B [I 0]
+            dkp = 0.0
+            dkv = 0.0
+            for a in range(n):
+                for c in range(n_u):
+                    y_p = 0.0
+                    y_v = 0.0
+                    for b in range(n):
+                        y_p += Lam[a, b] * MP[k - 1, i, b, c]
+                        y_v += Lam[a, b] * MP[k - 1, i, b, c + n_u]
+                    dkp -= y_p * B[a, c]
+                    dkv -= y_v * B[a, c]
+            grad_g[k - 1, i, 0] = 2.0 * dkp
+            grad_g[k - 1, i, 1] = 2.0 * dkv
+    return total
