@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -34,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["build_parser", "main", "make_policy", "run_demo"]
+__all__ = ["build_parser", "main", "make_policy", "run_demo", "zero_action"]
 
 DEFAULT_ENV_ID = "RFSSwarm-v0"
 POLICIES = ("auto", "mpc", "zero", "random")
@@ -115,12 +116,33 @@ def _describe_space(space: Any) -> str:
     )
 
 
+def zero_action(env: Any, agent: str | None = None) -> np.ndarray:
+    """The "do nothing" action of ``env`` (or of ``agent`` of a PettingZoo env).
+
+    ``env.unwrapped.zero_action()`` (``zero_action(agent)`` for an agent) when the env defines
+    it: with gains in the action, zero control need not be the all-zero array. Otherwise the
+    all-zero action (zero acceleration).
+    """
+    space = env.action_space if agent is None else env.action_space(agent)
+    fn = getattr(getattr(env, "unwrapped", env), "zero_action", None)
+    if callable(fn):
+        if agent is None:
+            value = fn()
+        else:
+            try:
+                value = fn(agent)
+            except TypeError:  # one zero action for every agent
+                value = fn()
+        return np.asarray(value, dtype=space.dtype).reshape(space.shape)
+    return np.zeros(space.shape, dtype=space.dtype)
+
+
 def make_policy(name: str, env: Any, seed: int | None = None) -> tuple[str, PolicyFn]:
     """The policy ``name`` for ``env`` as ``(resolved name, observation -> action)``.
 
     ``"auto"`` resolves to ``"mpc"`` when :class:`rfs_swarm_env.mpc.RFSMPCPolicy` can be
-    imported and built for this environment, else to ``"zero"``. ``"random"`` samples the
-    action space (seeded with ``seed``).
+    imported and built for this environment, else to ``"zero"`` (:func:`zero_action`).
+    ``"random"`` samples the action space (seeded with ``seed``).
     """
     if name not in POLICIES:
         raise ValueError(f"policy must be one of {POLICIES}, got {name!r}")
@@ -151,11 +173,30 @@ def make_policy(name: str, env: Any, seed: int | None = None) -> tuple[str, Poli
     if name == "random":
         space.seed(seed)
         return "random", lambda obs: space.sample()
-    zero = np.zeros(space.shape, dtype=space.dtype)
+    zero = zero_action(env)
     return "zero", lambda obs: zero
 
 
 # ----------------------------------------------------------------------------- demo
+def _zero_control_divergence(
+    env_id: str, kwargs: dict[str, Any], seed: int | None, steps: int
+) -> float | None:
+    """Final divergence of ``steps`` steps of zero control (:func:`zero_action`) on ``seed``."""
+    env = _gymnasium().make(env_id, **kwargs)
+    try:
+        zero = zero_action(env)
+        env.reset(seed=seed)
+        info: dict[str, Any] = {}
+        for _ in range(steps):
+            _, _, terminated, truncated, info = env.step(zero)
+            if terminated or truncated:
+                break
+        value = info.get("divergence")
+        return None if value is None else float(value)
+    finally:
+        env.close()
+
+
 def run_demo(
     env_id: str = DEFAULT_ENV_ID,
     *,
@@ -166,6 +207,7 @@ def run_demo(
     video: str | Path | None = "swarm.mp4",
     fps: float | None = None,
     env_kwargs: dict[str, Any] | None = None,
+    compare_zero: bool = True,
     out: Any = None,
 ) -> list[dict[str, Any]]:
     """Run ``episodes`` episodes and optionally write one mp4 of all of them.
@@ -182,28 +224,39 @@ def run_demo(
         Seed of the first episode (and of the random policy).
     policy : {"auto", "mpc", "zero", "random"}
     video : path or None
-        Where to write the mp4 (None: no video, no rendering).
+        Where to write the mp4 (None: no video, no rendering). Needs the ``video`` extra,
+        checked before anything runs (:class:`rfs_swarm_env.extras.MissingExtraError`).
     fps : float or None
         Video frame rate (None: the env's ``metadata["render_fps"]``, else 1 / dt, else 30).
     env_kwargs : dict or None
         Extra keyword arguments for ``gymnasium.make`` (configuration overrides).
+    compare_zero : bool
+        Also run each episode's seed with zero control (:func:`zero_action`, no rendering) for
+        as many steps and report its final divergence next to the policy's, as a yardstick.
     out : file-like or None
         Where summaries go (default ``sys.stdout``).
 
     Returns
     -------
     list of dict
-        One summary per episode: ``episode, steps, return, divergence, n_alive, terminated,
-        truncated, wall_s, first_step_s`` (reset + first step, s: includes numba's compilation
-        on a fresh install), ``steps_per_s``, and ``video`` (path or None), ``policy``.
+        One summary per episode: ``episode, policy, steps, return, divergence,
+        zero_divergence`` (zero control on the same seed; None when not compared), ``n_alive,
+        terminated, truncated, wall_s, first_step_s`` (reset + first step, s: includes numba's
+        compilation on a fresh install), ``steps_per_s`` (the steps after the first, so
+        without the compilation), ``video`` (path or None).
     """
     out = sys.stdout if out is None else out
     if steps is not None and steps < 1:
         raise ValueError(f"steps must be >= 1, got {steps}")
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if video is not None:
+        from rfs_swarm_env.extras import require_extra
+
+        require_extra("video", f"rfs-swarm demo (writing {video}; --no-video skips it)")
     gym = _gymnasium()
     kwargs = dict(env_kwargs or {})
+    plain_kwargs = {k: v for k, v in kwargs.items() if k != "show_heatmap"}
     render = video is not None
     if render:
         kwargs["render_mode"] = "rgb_array"
@@ -222,8 +275,9 @@ def run_demo(
                 fps = 1.0 / dt if dt else 30.0
             writer = VideoWriter(video, fps=float(fps))  # type: ignore[arg-type]
         for episode in range(episodes):
+            episode_seed = None if seed is None else seed + episode
             start = time.perf_counter()
-            obs, info = env.reset(seed=None if seed is None else seed + episode)
+            obs, info = env.reset(seed=episode_seed)
             if writer is not None:
                 writer.append(env.render())
             total, n, terminated, truncated = 0.0, 0, False, False
@@ -243,18 +297,23 @@ def run_demo(
                     "the package's kernels on first use (cached on disk afterwards)",
                     file=out,
                 )
+            rest = wall - first_step
+            zero_div = None
+            if compare_zero and name != "zero" and n > 0:
+                zero_div = _zero_control_divergence(env_id, plain_kwargs, episode_seed, n)
             summary = {
                 "episode": episode,
                 "policy": name,
                 "steps": n,
                 "return": total,
                 "divergence": info.get("divergence"),
+                "zero_divergence": zero_div,
                 "n_alive": info.get("n_alive"),
                 "terminated": bool(terminated),
                 "truncated": bool(truncated),
                 "wall_s": wall,
                 "first_step_s": first_step,
-                "steps_per_s": n / wall if wall > 0 else float("inf"),
+                "steps_per_s": (n - 1) / rest if n > 1 and rest > 0 else float("nan"),
                 "video": None,
             }
             summaries.append(summary)
@@ -269,12 +328,20 @@ def run_demo(
         env.close()
     for s in summaries:
         div = "n/a" if s["divergence"] is None else f"{float(s['divergence']):.4g}"
+        zero_div = s["zero_divergence"]
+        zero = "" if zero_div is None else f" (zero control, same seed: {zero_div:.4g})"
         end = "terminated" if s["terminated"] else "truncated" if s["truncated"] else "stopped"
+        speed = (
+            f"then {s['steps_per_s']:.0f} steps/s"
+            if math.isfinite(s["steps_per_s"])
+            else "no further steps"
+        )
         print(
             f"episode {s['episode']}: policy={s['policy']} steps={s['steps']} ({end}) "
-            f"return={s['return']:.4g} final divergence={div} agents alive={s['n_alive']} "
-            f"wall={s['wall_s']:.2f} s ({s['steps_per_s']:.0f} steps/s)"
-            + (f" video={s['video']}" if s["video"] else ""),
+            f"return={s['return']:.4g} final divergence={div}{zero} agents alive={s['n_alive']}\n"
+            f"  wall {s['wall_s']:.2f} s: reset + first step {s['first_step_s']:.2f} s "
+            f"(numba compiles its kernels here on a first run), {speed}"
+            + (f"; video={s['video']}" if s["video"] else ""),
             file=out,
         )
     return summaries
@@ -355,6 +422,11 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--no-video", action="store_true", help="do not render or write a video")
     demo.add_argument("--fps", type=float, default=None, help="video frame rate")
     demo.add_argument(
+        "--no-zero-baseline",
+        action="store_true",
+        help="do not rerun each seed with zero control to print its final divergence",
+    )
+    demo.add_argument(
         "--heatmap", action="store_true", help="draw the intensity as a heat map (show_heatmap)"
     )
     demo.add_argument(
@@ -389,12 +461,16 @@ def main(argv: Sequence[str] | None = None) -> int:
                     **_parse_overrides(args.set),
                     **({"show_heatmap": True} if args.heatmap else {}),
                 },
+                compare_zero=not args.no_zero_baseline,
             )
         else:
             run_info(args.env_id)
     except (ValueError, TypeError, GymnasiumError) as exc:  # bad ids, keys or values
         print(f"rfs-swarm: error: {exc}", file=sys.stderr)
         return 2
+    except ImportError as exc:  # a missing extra (MissingExtraError: one line naming it)
+        print(f"rfs-swarm: error: {exc}", file=sys.stderr)
+        return 1
     except RuntimeError as exc:  # e.g. --policy mpc without a usable MPC
         print(f"rfs-swarm: error: {exc}", file=sys.stderr)
         return 1

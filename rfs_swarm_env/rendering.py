@@ -11,8 +11,10 @@ What a frame shows (drawn in this order):
 
 * the arena ``Scene.bounds`` on a white background below a two-line legend band, with a light
   1-2-5 grid and a grey letterbox outside the arena (aspect ratio kept, y pointing up);
-* optionally the intensity as a heat map (white to dark grey, normalised to its peak; the
-  intensity smoothed at the heat-map resolution, evaluated by :func:`grid_intensity`);
+* optionally the intensity as a heat map (a sequential colour map, :data:`HEATMAP_COLOURS`:
+  white at zero through yellow, orange, red and purple to dark violet at the frame's peak; the
+  intensity smoothed at the heat-map resolution, evaluated by :func:`grid_intensity`), with a
+  colour scale from 0 to the peak in agents/m^2 on a third legend line;
 * the target formation's covariance ellipses (black, ``ellipse_sigma``-sigma);
 * the group statistics the commander sees as ellipses in the group's colour (component ``k`` of
   ``Scene.groups`` is group ``k``; weight-zero groups are skipped);
@@ -21,7 +23,8 @@ What a frame shows (drawn in this order):
 * the agents as dots coloured by group (Okabe-Ito palette, colour-blind safe; grey for
   unassigned agents), with a dark rim so that they stay visible on the heat map;
 * the targets' means as black crosses;
-* the legend: time, number of agents, groups, divergence, caption; and a key to the symbols.
+* the legend: time, number of agents, groups, divergence, caption; and a key to the symbols
+  (black: targets, thick rings: groups, thin purple rings: PHD components).
 
 Points outside the frame (agents that left the arena, far or huge ellipses, even ``1e308``) are
 clipped, never an error. :func:`write_video` and the streaming :class:`VideoWriter` encode frames
@@ -80,7 +83,16 @@ BACKGROUND_COLOUR: tuple[int, int, int] = (255, 255, 255)
 OUTSIDE_COLOUR: tuple[int, int, int] = (228, 228, 228)
 GRID_COLOUR: tuple[int, int, int] = (225, 225, 225)
 RIM_COLOUR: tuple[int, int, int] = (40, 40, 40)
-HEATMAP_DARKEST: tuple[int, int, int] = (110, 110, 120)
+HEATMAP_COLOURS: tuple[tuple[int, int, int], ...] = (
+    (255, 255, 255),  # zero intensity: the background
+    (252, 236, 160),  # pale yellow
+    (253, 174, 97),  # orange
+    (240, 98, 82),  # red
+    (187, 55, 112),  # magenta
+    (113, 31, 129),  # purple
+    (40, 12, 80),  # the peak: dark violet
+)
+"""Anchors of the heat map's sequential colour map (white, then magma-like), low to high."""
 
 _MAX_ELLIPSE_SAMPLES = 4096  # outline samples per ellipse (cap, for ellipses >> the frame)
 _HEATMAP_CELL = 10  # px per heat-map grid cell before bilinear upscaling
@@ -557,11 +569,12 @@ def _nice_step(span: float, target_lines: int = 8) -> float:
 
 
 def _heatmap_lut() -> np.ndarray:
-    """(256, 3) uint8: white to ``HEATMAP_DARKEST`` (sequential, perceptually monotone)."""
-    v = np.linspace(0.0, 1.0, 256)[:, None] ** 0.8
-    lo = np.array(BACKGROUND_COLOUR, dtype=np.float64)
-    hi = np.array(HEATMAP_DARKEST, dtype=np.float64)
-    return np.rint(lo + v * (hi - lo)).astype(np.uint8)
+    """(256, 3) uint8: :data:`HEATMAP_COLOURS` interpolated linearly, level 0 to 255."""
+    anchors = np.array(HEATMAP_COLOURS, dtype=np.float64)
+    at = np.linspace(0.0, 255.0, anchors.shape[0])
+    levels = np.arange(256.0)
+    lut = np.stack([np.interp(levels, at, anchors[:, c]) for c in range(3)], axis=-1)
+    return np.rint(lut).astype(np.uint8)
 
 
 def _import_pygame(headless_display: bool) -> ModuleType:
@@ -679,7 +692,8 @@ class SwarmRenderer:
         self._heat_peak = 0.0
         self._font_size = max(16, self.height // 30)
         self._line_pitch = int(0.8 * self._font_size) + 1  # px (pygame's default font)
-        self.legend_height = 2 * self._line_pitch + 6  # px band above the arena, 2 text lines
+        # px band above the arena: 2 text lines, a third for the heat map's colour scale
+        self.legend_height = (3 if self.show_heatmap else 2) * self._line_pitch + 6
         self._pygame: ModuleType | None = None
         self._font: Any = None
         self._surface: Any = None
@@ -860,7 +874,15 @@ class SwarmRenderer:
         img[...] = pg.surfarray.pixels2d(big)
 
     def _draw_legend(self, surf: Any, scene: Scene) -> None:
-        font = self._font
+        line1, line2 = self.legend_text(scene)
+        font, lh = self._font, self._line_pitch
+        surf.blit(font.render(line1, True, (0, 0, 0)), (6, 3))
+        surf.blit(font.render(line2, True, (70, 70, 70)), (6, 3 + lh))
+        if self.show_heatmap:
+            self._draw_colour_scale(surf, scene, 3 + 2 * lh)
+
+    def legend_text(self, scene: Scene) -> tuple[str, str]:
+        """The legend's two text lines: the scene's state, and the key to the symbols."""
         parts = [f"t = {scene.time:.3f} s", f"agents: {scene.n_agents}"]
         if scene.n_groups:
             parts.append(f"groups: {scene.n_groups}")
@@ -869,18 +891,38 @@ class SwarmRenderer:
         if scene.caption:
             parts.append(scene.caption)
         line1 = "   ".join(parts)
-        key = [f"\u00d7 targets ({self.ellipse_sigma:g}\u03c3)", "solid: groups"]
+        # the key names what is drawn: colour and line weight (every ellipse is a solid ring,
+        # only PHD components larger than 48 px are dashed)
+        key = [f"\u00d7 black: targets ({self.ellipse_sigma:g}\u03c3)", "thick: groups"]
         if self.show_estimate and scene.estimate is not None:
-            key.append(f"dashed: PHD (mass {float(scene.estimate.mass):.1f})")
-        if self._heat_peak > 0:
-            key.append(f"heat max {self._heat_peak:.3g}/m\u00b2")
+            key.append(f"thin purple: PHD (mass {float(scene.estimate.mass):.1f})")
         if self.show_grid:
             x0, x1, y0, y1 = scene.bounds
             key.append(f"grid {_nice_step(max(x1 - x0, y1 - y0)):g} m")
-        line2 = "   ".join(key)
-        lh = self._line_pitch
-        surf.blit(font.render(line1, True, (0, 0, 0)), (6, 3))
-        surf.blit(font.render(line2, True, (70, 70, 70)), (6, 3 + lh))
+        return line1, "   ".join(key)
+
+    def _draw_colour_scale(self, surf: Any, scene: Scene, y: int) -> None:
+        """Third legend line: the heat map's source, its colour bar from 0 to the peak."""
+        pg, font = self._ensure_pygame(), self._font
+        mix = self._heatmap_mixture(scene)
+        source = self.heatmap_source
+        if source == "auto":
+            source = "estimate" if scene.estimate is not None else "groups"
+        label = font.render(f"heat map ({source}, agents/m\u00b2): 0", True, (70, 70, 70))
+        surf.blit(label, (6, y))
+        x = 6 + label.get_width() + 4
+        bar_w = max(16, min(160, self.width // 4))
+        bar_h = max(4, self._line_pitch - 4)
+        if x + bar_w >= self.width:
+            return
+        columns = np.rint(np.linspace(0, 255, bar_w)).astype(np.intp)
+        bar = np.repeat(self._packed_lut[columns][:, None], bar_h, axis=1)
+        small = pg.Surface((bar_w, bar_h), 0, 32, masks=_MASKS)
+        pg.surfarray.blit_array(small, bar)
+        surf.blit(small, (x, y + 2))
+        pg.draw.rect(surf, (120, 120, 120), (x, y + 2, bar_w, bar_h), 1)
+        peak = f"{self._heat_peak:.3g}" if mix is not None and self._heat_peak > 0 else "(none)"
+        surf.blit(font.render(peak, True, (70, 70, 70)), (x + bar_w + 4, y))
 
     def close(self) -> None:
         """Close the window (``"human"``); safe to call more than once."""
@@ -929,13 +971,11 @@ class SceneRendering:
 
 # ---------------------------------------------------------------------- video
 def _import_imageio_ffmpeg() -> ModuleType:
-    try:
-        import imageio_ffmpeg
-    except ImportError as exc:
-        raise ImportError(
-            "writing videos needs imageio-ffmpeg: install the `video` extra, "
-            "`pip install 'rfs-swarm-env[video]'`"
-        ) from exc
+    from rfs_swarm_env.extras import require_extra
+
+    require_extra("video", "writing videos")  # MissingExtraError, one line naming the extra
+    import imageio_ffmpeg
+
     return imageio_ffmpeg
 
 

@@ -56,7 +56,12 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from stable_baselines3.common.vec_env.base_vec_env import (
+
+from rfs_swarm_env.extras import require_extra
+
+require_extra("train", "rfs_swarm_env.sb3_vec_env")  # one line naming the extra, not a traceback
+
+from stable_baselines3.common.vec_env.base_vec_env import (  # noqa: E402
     VecEnv,
     VecEnvIndices,
     VecEnvObs,

@@ -13,7 +13,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rfs_swarm_env.cli import _parse_overrides, build_parser, main, make_policy, run_demo, run_info
+from rfs_swarm_env.cli import (
+    _parse_overrides,
+    build_parser,
+    main,
+    make_policy,
+    run_demo,
+    run_info,
+    zero_action,
+)
 
 ENV_ID = "RFSSwarm-v0"
 
@@ -150,11 +158,34 @@ def test_auto_policy_falls_back_to_zero(monkeypatch: pytest.MonkeyPatch) -> None
     monkeypatch.setattr(mpc, "RFSMPCPolicy", Broken)
     name, act = make_policy("auto", env)
     assert name == "zero"
-    assert not np.any(act(None)) and act(None).shape == env.action_space.shape
+    assert act(None).shape == env.action_space.shape
+    np.testing.assert_array_equal(act(None), zero_action(env))
     with pytest.raises(ValueError, match="cannot drive"):
         make_policy("mpc", env)
     monkeypatch.setitem(sys.modules, "rfs_swarm_env.mpc", None)  # not importable
     assert make_policy("auto", env)[0] == "zero"
     with pytest.raises(RuntimeError, match="not available"):
         make_policy("mpc", env)
+    env.close()
+
+
+def test_zero_action_uses_the_env_method_when_there_is_one() -> None:
+    import gymnasium as gym
+    from gymnasium import spaces
+
+    class Plain:
+        action_space = spaces.Box(-1.0, 1.0, (3, 2), np.float32)
+
+    class WithGains(Plain):
+        action_space = spaces.Box(-1.0, 1.0, (3, 4), np.float32)
+
+        def zero_action(self) -> np.ndarray:
+            return np.tile(np.array([0.0, 0.0, -1.0, -1.0], np.float32), (3, 1))
+
+    np.testing.assert_array_equal(zero_action(Plain()), np.zeros((3, 2), np.float32))
+    np.testing.assert_array_equal(zero_action(WithGains())[:, 2:], -np.ones((3, 2)))
+    env = gym.make(ENV_ID)  # through the wrappers: env.unwrapped's method, if it has one
+    expected = getattr(env.unwrapped, "zero_action", None)
+    want = expected() if callable(expected) else np.zeros(env.action_space.shape)
+    np.testing.assert_array_equal(zero_action(env), want)
     env.close()

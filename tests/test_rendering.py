@@ -452,5 +452,31 @@ def test_missing_imageio_ffmpeg_names_the_video_extra(
     tmp_path: object, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)
-    with pytest.raises(ImportError, match=r"rfs-swarm-env\[video\]"):
+    with pytest.raises(ImportError, match=r"the 'video' extra .*pip install -e \"\.\[video\]\""):
         write_video([np.zeros((8, 8, 3), np.uint8)], tmp_path / "x.mp4")  # type: ignore[operator]
+
+
+def test_legend_describes_what_is_drawn() -> None:
+    est = GaussianMixture(
+        np.ones(2), np.array([[3.0, 3.0], [6.0, 6.0]]), np.eye(2)[None].repeat(2, 0)
+    )
+    _, key = plain_renderer().legend_text(scene(estimate=est))
+    assert "dashed" not in key and "solid" not in key  # small PHD rings are solid, large dashed
+    assert "thin purple: PHD (mass 2.0)" in key and "thick: groups" in key
+
+
+def test_heatmap_colour_map_and_scale() -> None:
+    from rfs_swarm_env.rendering import HEATMAP_COLOURS, _heatmap_lut
+
+    lut = _heatmap_lut()
+    assert tuple(lut[0]) == BACKGROUND_COLOUR and tuple(lut[-1]) == HEATMAP_COLOURS[-1]
+    assert len({tuple(c) for c in lut}) > 200  # a colour map, not a grey ramp
+    assert np.ptp(lut[128].astype(int)) > 60  # mid-scale is coloured (not grey)
+    est = GaussianMixture(np.array([20.0]), np.array([[7.0, 3.0]]), np.eye(2)[None] * 0.5)
+    on = SwarmRenderer("rgb_array", 640, 640, show_heatmap=True)
+    off = SwarmRenderer("rgb_array", 640, 640)
+    assert on.legend_height > off.legend_height  # a third legend line for the colour scale
+    frame = on.render(scene(estimate=est))
+    band = frame[: on.legend_height].reshape(-1, 3).astype(int)
+    for level in (64, 128, 230):  # the colour bar shows the scale's colours
+        assert (np.abs(band - lut[level].astype(int)).sum(axis=1) <= 12).sum() >= 3
