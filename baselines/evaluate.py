@@ -16,7 +16,9 @@ Policies (``--policy [LABEL=]KIND[:ARG]``, repeatable):
                 too) or a ``.zip``; single- or multi-agent as trained
 ``mpc[:JSON]``  ``rfs_swarm_env.mpc.RFSMPCPolicy(env, **JSON)`` (single agent)
 ``dmpc[:JSON]`` ``DecentralizedRFSMPCPolicy(env, **JSON)`` (multi-agent, when it exists)
-``zero``        zero acceleration (both settings)
+``zero``        zero control (both settings): ``env.unwrapped.zero_action()`` when the env
+                defines it (zero acceleration and zero gains in every action space), else
+                the all-zero action
 ``random``      uniform random actions from the action space, seeded per episode
 ==============  ===========================================================================
 
@@ -29,10 +31,17 @@ of the final divergence and of the time-integrated divergence ``sum_t D_t dt``; 
 reaching the divergence threshold (``D_t <= threshold`` at some step; the threshold is
 ``--threshold`` or ``--threshold-rel`` times the median initial divergence of the task);
 the control effort ``mean_t mean_k |u_k|^2`` in (m/s^2)^2 (``u`` the physical acceleration of
-each group, or each agent); the observer's OSPA (``info``, mean over steps); wall time per step
-of the policy and of the env, ms. ``--paired LABEL`` adds a table of the same-seed differences
-of LABEL against every other policy (mean difference and its CI, share of seeds where LABEL is
+each group, or each agent); the physical state, independent of how D weighs it, over the last 20
+steps: the share of alive agents within 1 m of their nearest target
+(:func:`rfs_swarm_env.metrics.fraction_within`) and the mean group spread, ``sqrt(trace)`` of
+each true group's position covariance (:func:`rfs_swarm_env.metrics.group_spread`); the
+observer's OSPA (``info``, mean over steps); wall time per step of the policy and of the env,
+ms. ``--paired LABEL`` adds a table of the same-seed differences of LABEL against every other
+policy (mean difference and its CI, share of seeds where LABEL is
 better, paired t-test).
+
+Extras: plots need ``plot`` (``--no-plots`` skips them), videos ``video`` (``--no-video``),
+``ppo:`` policies ``train``; they are checked before any episode runs.
 """
 
 from __future__ import annotations
@@ -58,6 +67,14 @@ from train_ppo import (
     parse_json_object,
     versions,
 )
+
+from rfs_swarm_env.cli import zero_action
+from rfs_swarm_env.extras import missing_extra
+from rfs_swarm_env.metrics import fraction_within, group_spread
+
+POLICY_KINDS = ("ppo", "mpc", "dmpc", "zero", "random")
+NEAR_RADIUS = 1.0  # m: "within 1 m of a target"
+LAST_STEPS = 20  # the physical measures average over the last 20 steps
 
 
 # ------------------------------------------------------------------------------------ specs
@@ -102,7 +119,7 @@ def parse_policy(text: str) -> PolicySpec:
     if not eq:
         rest, label = text, ""
     kind, _, arg = rest.partition(":")
-    if kind not in ("ppo", "mpc", "dmpc", "zero", "random"):
+    if kind not in POLICY_KINDS:
         raise SystemExit(f"--policy: unknown kind {kind!r} in {text!r}")
     if kind == "ppo" and not arg:
         raise SystemExit("--policy ppo needs a run folder or model: ppo:PATH")
@@ -127,10 +144,12 @@ class Policy:
 
 
 class ZeroPolicy(Policy):
+    """Zero control: :func:`rfs_swarm_env.cli.zero_action` (the env's own when it has one)."""
+
     def act(self, obs: Any, env: Any) -> Any:
         if isinstance(obs, dict):
-            return {a: np.zeros(env.action_space(a).shape, np.float32) for a in obs}
-        return np.zeros(env.action_space.shape, env.action_space.dtype)
+            return {a: zero_action(env, a) for a in obs}
+        return zero_action(env)
 
 
 class RandomPolicy(Policy):
@@ -297,6 +316,24 @@ def _team_info(infos: dict[str, Any]) -> dict[str, Any]:
     return next(iter(infos.values()), {}) if infos else {}
 
 
+def physical_state(env: Any) -> tuple[float, float]:
+    """(share of alive agents within ``NEAR_RADIUS`` of a target, mean group spread in m) of
+    the env's simulator now; NaN for an env without a simulator."""
+    sim = getattr(getattr(env, "unwrapped", env), "simulator", None)
+    if sim is None:
+        return math.nan, math.nan
+    near = fraction_within(sim.states[sim.alive_ids(), :2], sim.targets.means, NEAR_RADIUS)
+    return near, group_spread(sim.group_truth)
+
+
+def _acceleration(action: Any, scale: float) -> np.ndarray:
+    """Physical accelerations ``(n, 2)`` of an action: its first two entries per group/agent
+    (an action space with gains appends them after the acceleration)."""
+    a = np.asarray(action, dtype=float)
+    width = a.shape[-1] if a.ndim else 1
+    return a.reshape(-1, width)[:, :2] * scale
+
+
 def run_episode(
     policy: Policy,
     env: Any,
@@ -315,6 +352,7 @@ def run_episode(
     okey = ospa_key(env, setting)
     divs = [divergence_of(team)]
     ospas, efforts, t_pol, t_env = [], [], 0.0, 0.0
+    near, spread = [], []
     ret, steps = 0.0, 0
     if frame_sink is not None:
         frame_sink(env.render())
@@ -330,13 +368,13 @@ def run_episode(
         if setting == "single":
             obs, reward, term, trunc, info = env.step(action)
             team, ret = info, ret + float(reward)
-            u = np.asarray(action, dtype=float).reshape(-1, 2) * scale
+            u = _acceleration(action, scale)
             done = term or trunc
         else:
             obs, rewards, _terms, _truncs, infos = env.step(action)
             team = _team_info(infos)
             ret += float(np.mean(list(rewards.values()))) if rewards else 0.0
-            u = np.asarray(list(action.values()), dtype=float).reshape(-1, 2) * scale
+            u = _acceleration(np.stack(list(action.values())), scale) if action else np.zeros(0)
             done = not env.agents
         t2 = time.perf_counter()
         t_pol += t1 - t0
@@ -345,6 +383,9 @@ def run_episode(
         efforts.append(float(np.mean(np.sum(u**2, axis=1))) if u.size else 0.0)
         divs.append(divergence_of(team))
         ospas.append(ospa_of(team, okey))
+        n_m, s_m = physical_state(env)
+        near.append(n_m)
+        spread.append(s_m)
         if frame_sink is not None and steps % frame_every == 0:
             frame_sink(env.render())
         if done:
@@ -358,6 +399,8 @@ def run_episode(
         "final_divergence": float(divs_arr[-1]),
         "integrated_divergence": float(np.nansum(divs_arr[1:]) * _dt(env)),
         "effort": float(np.mean(efforts)) if efforts else 0.0,
+        "near_target": nanmean(near[-LAST_STEPS:]),
+        "group_spread": nanmean(spread[-LAST_STEPS:]),
         "ospa": nanmean(ospas),
         "policy_ms": 1e3 * t_pol / max(steps, 1),
         "env_ms": 1e3 * t_env / max(steps, 1),
@@ -391,6 +434,11 @@ def _fmt(x: float) -> str:
     return f"{x:.4g}"
 
 
+def _pct(mean_std: tuple[float, float]) -> str:
+    m, sd = mean_std
+    return "n/a" if not np.isfinite(m) else f"{100 * m:.0f}% ± {100 * sd:.0f}%"
+
+
 def summarize(episodes: list[dict[str, Any]], threshold: float) -> dict[str, Any]:
     fin = mean_std_ci([e["final_divergence"] for e in episodes])
     integ = mean_std_ci([e["integrated_divergence"] for e in episodes])
@@ -401,6 +449,8 @@ def summarize(episodes: list[dict[str, Any]], threshold: float) -> dict[str, Any
         "integrated": integ,
         "reach_rate": float(np.mean(reached)),
         "effort": mean_std_ci([e["effort"] for e in episodes])[:2],
+        "near_target": mean_std_ci([e.get("near_target", math.nan) for e in episodes])[:2],
+        "group_spread": mean_std_ci([e.get("group_spread", math.nan) for e in episodes])[:2],
         "ospa": nanmean([e["ospa"] for e in episodes]),
         "policy_ms": float(np.mean([e["policy_ms"] for e in episodes])),
         "env_ms": float(np.mean([e["env_ms"] for e in episodes])),
@@ -414,8 +464,9 @@ def markdown_table(
     head = (
         "| task | policy | episodes | final divergence (mean ± std) | 95% CI | "
         "integrated divergence (mean ± std) | 95% CI | reached threshold | "
-        "effort (m/s²)² | OSPA (m) | policy ms/step | env ms/step | return |\n"
-        "| --- | --- |" + " ---: |" * 11 + "\n"
+        "effort (m/s²)² | agents within 1 m of a target (last 20 steps) | "
+        "group spread (m, last 20 steps) | OSPA (m) | policy ms/step | env ms/step | return |\n"
+        "| --- | --- |" + " ---: |" * 13 + "\n"
     )
     lines = []
     for task, pol, s in rows:
@@ -424,7 +475,9 @@ def markdown_table(
             f"| {task} | {pol} | {s['episodes']} | {_fmt(f[0])} ± {_fmt(f[1])} | "
             f"[{_fmt(f[2])}, {_fmt(f[3])}] | {_fmt(i[0])} ± {_fmt(i[1])} | "
             f"[{_fmt(i[2])}, {_fmt(i[3])}] | {100 * s['reach_rate']:.0f}% | "
-            f"{_fmt(s['effort'][0])} | {_fmt(s['ospa'])} | {s['policy_ms']:.2f} | "
+            f"{_fmt(s['effort'][0])} | {_pct(s['near_target'])} | "
+            f"{_fmt(s['group_spread'][0])} ± {_fmt(s['group_spread'][1])} | "
+            f"{_fmt(s['ospa'])} | {s['policy_ms']:.2f} | "
             f"{s['env_ms']:.2f} | {_fmt(s['return'][0])} ± {_fmt(s['return'][1])} |"
         )
     notes = "\n".join(f"- threshold for {task}: D <= {_fmt(th)}" for task, th in thresholds.items())
@@ -551,18 +604,24 @@ def plot_divergence(
 def load_learning_curve(run: Path) -> dict[str, np.ndarray]:
     """Eval returns (``eval/evaluations.npz``) and training-episode returns (monitor csv).
 
-    Both on one axis of environment steps: the evaluation's ``timesteps`` count policy
-    decisions, so they are multiplied by the run's ``action_repeat`` (``config.json``); the
-    monitor files count environment steps already.
+    Both on one axis in the unit of ``train_ppo.py --total-timesteps`` (``config.json``'s
+    ``timesteps_unit``): commander decisions (single agent; the monitor files count env steps,
+    so they are divided by the run's ``action_repeat``) or parallel-env steps (multi-agent; runs
+    written before ``timesteps_unit`` existed logged agent-slot samples, divided by the slots).
     """
     out: dict[str, np.ndarray] = {}
-    cfg = run / "config.json"
-    repeat = int(json.loads(cfg.read_text()).get("action_repeat", 1) or 1) if cfg.exists() else 1
+    cfg_path = run / "config.json"
+    cfg = json.loads(cfg_path.read_text()) if cfg_path.exists() else {}
+    repeat = int(cfg.get("action_repeat", 1) or 1)
+    per_eval = 1
+    if cfg.get("setting") == "multi-agent" and "timesteps_unit" not in cfg:
+        copies = int((cfg.get("args") or {}).get("n_envs", 1) or 1)
+        per_eval = max(1, int(cfg.get("num_envs", copies)) // copies)  # slots per env step
     npz = run / "eval" / "evaluations.npz"
     if npz.exists():
         d = np.load(npz)
         if d["timesteps"].size:
-            out["eval_t"] = d["timesteps"] * repeat
+            out["eval_t"] = d["timesteps"] / per_eval
             out["eval_r"] = d["results"]
             if "final_divergence" in d and d["final_divergence"].size:
                 out["eval_div"] = d["final_divergence"]
@@ -578,9 +637,12 @@ def load_learning_curve(run: Path) -> dict[str, np.ndarray]:
         if rs:
             r, length, t = (np.concatenate(v) for v in (rs, ls, ts))
             order = np.argsort(t)
-            out["train_steps"] = np.cumsum(length[order])
+            out["train_steps"] = np.cumsum(length[order]) / repeat  # env steps -> decisions
             out["train_r"] = r[order]
     return out
+
+
+CURVE_X_LABEL = "training timesteps (single agent: decisions; multi-agent: env steps)"
 
 
 def plot_learning_curves(runs: dict[str, Path], path: Path) -> bool:
@@ -610,7 +672,7 @@ def plot_learning_curves(runs: dict[str, Path], path: Path) -> bool:
             m, s = c["eval_r"].mean(1), c["eval_r"].std(1)
             (ln,) = ax.plot(c["eval_t"], m, marker="o", ms=3, label=f"{name}: evaluation")
             ax.fill_between(c["eval_t"], m - s, m + s, color=ln.get_color(), alpha=0.2)
-    ax.set_xlabel("environment steps (multi-agent: agent-slot steps)")
+    ax.set_xlabel(CURVE_X_LABEL)
     ax.set_ylabel("episode return (training reward)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
@@ -620,7 +682,7 @@ def plot_learning_curves(runs: dict[str, Path], path: Path) -> bool:
             if "eval_div" in c:
                 d = c["eval_div"]
                 ax.plot(c["eval_t"], np.nanmean(d, 1), marker="o", ms=3, label=name)
-        ax.set_xlabel("environment steps (multi-agent: agent-slot steps)")
+        ax.set_xlabel(CURVE_X_LABEL)
         ax.set_ylabel("final divergence (evaluation)")
         ax.set_yscale("log")
         ax.grid(alpha=0.3)
@@ -671,15 +733,37 @@ def record_video(
 
 
 # ------------------------------------------------------------------------------------ main
+POLICY_HELP = """\
+policy kinds (--policy [LABEL=]KIND[:ARG], repeatable; default: mpc, zero, random):
+  ppo:RUN       a train_ppo.py model: RUN is its output folder (model.zip, vecnormalize.pkl,
+                config.json; RUN/best works too) or a .zip; single- or multi-agent as trained
+  mpc[:JSON]    rfs_swarm_env.mpc.RFSMPCPolicy(env, **JSON) (single agent)
+  dmpc[:JSON]   DecentralizedRFSMPCPolicy(env, **JSON) (multi-agent)
+  zero          zero control: env.unwrapped.zero_action() when the env defines it (zero
+                acceleration and zero gains in every action space), else all zeros
+  random        uniform random actions from the action space, seeded per episode
+
+extras: plots need the 'plot' extra (--no-plots skips them), videos 'video' (--no-video),
+ppo: policies 'train'; all are checked before the first episode.
+"""
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+        description=__doc__.split("\n\n")[0],
+        epilog=POLICY_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--task", action="append", default=[], help="ID[@JSON] (single agent)")
     p.add_argument(
         "--parallel-task", action="append", default=[], help="MODULE:FUNCTION[@JSON] (multi-agent)"
     )
-    p.add_argument("--policy", action="append", default=[], help="[LABEL=]KIND[:ARG]")
+    p.add_argument(
+        "--policy",
+        action="append",
+        default=[],
+        help="[LABEL=]KIND[:ARG] with KIND one of ppo:RUN, mpc, dmpc, zero, random (see below)",
+    )
     p.add_argument("--episodes", type=int, default=20, help="episodes per policy and task")
     p.add_argument(
         "--policy-episodes",
@@ -698,6 +782,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("eval_out"))
     p.add_argument("--runs", nargs="*", default=None, help="run folders for the learning curve")
     p.add_argument("--no-video", action="store_true", help="skip the videos")
+    p.add_argument(
+        "--no-plots", action="store_true", help="skip the divergence and learning-curve plots"
+    )
     p.add_argument("--video-size", type=int, default=320, help="max video side, px")
     p.add_argument("--video-fps", type=int, default=15)
     p.add_argument("--video-every", type=int, default=2, help="record every n-th step")
@@ -734,6 +821,17 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         n_eps[lab] = int(n)
     if args.paired is not None and args.paired not in labels:
         raise SystemExit(f"--paired: unknown policy label {args.paired!r} (labels: {labels})")
+    needed = []  # the extras this command line needs, checked before any episode runs
+    if any(s.kind == "ppo" for s in specs):
+        needed.append(("train", "evaluate.py --policy ppo:..."))
+    if not args.no_plots:
+        needed.append(("plot", "evaluate.py's plots (--no-plots skips them)"))
+    if not args.no_video:
+        needed.append(("video", "evaluate.py's videos (--no-video skips them)"))
+    for extra, purpose in needed:
+        message = missing_extra(extra, purpose)
+        if message is not None:
+            raise SystemExit(message)
     policies = {s.label: build_policy(s) for s in specs}
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -791,7 +889,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "episodes": {t: dict(d.items()) for t, d in results.items()},
     }
     (out / f"{args.name}.json").write_text(json.dumps(summary, indent=1, default=float))
-    if results:
+    if results and not args.no_plots:
         plot_divergence(results, dts, out / f"{args.name}_divergence.png")
     runs = {}
     if args.runs is not None:
@@ -801,7 +899,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             if spec.kind == "ppo" and spec.arg:
                 p = Path(spec.arg)
                 runs[spec.label] = p.parent if p.suffix == ".zip" else p
-    if runs:
+    if runs and not args.no_plots:
         plot_learning_curves(runs, out / f"{args.name}_learning_curve.png")
     if not args.no_video:
         # one video per policy: on the first task of its setting

@@ -48,8 +48,20 @@ Everything lands in ``--out``:
 ``tb/``                    TensorBoard logs (``tensorboard --logdir OUT/tb``)
 =========================  =================================================================
 
-``--total-timesteps`` counts policy decisions (env steps = decisions x ``--action-repeat``);
-``--time-budget-min`` stops earlier on wall clock (the model is saved as usual).
+Units. ``--total-timesteps``, ``--eval-freq`` and ``--checkpoint-freq`` count, summed over the
+``--n-envs`` copies:
+
+* single agent: **decisions** of the commander (each held for ``--action-repeat`` env steps, so
+  env steps = decisions x action repeat);
+* multi-agent: **env steps** of the parallel env (one step moves every agent; SB3 itself counts
+  ``--n-slots`` agent-slot samples per env step, as its progress bar shows).
+
+Training stops at the budget: it runs whole rollouts of ``--n-steps`` x copies, so the budget is
+rounded down to a whole number of rollouts (and ``--n-steps`` shrunk when one rollout would
+exceed it); both are printed and recorded in ``config.json`` (``timesteps_unit``,
+``timesteps_requested``, ``timesteps_trained``, ``env_steps_trained``, ``agent_slot_steps``).
+The learning curve of ``evaluate.py`` uses the same unit. ``--time-budget-min`` stops earlier on
+wall clock (the model is saved as usual). Needs the ``train`` extra.
 """
 
 from __future__ import annotations
@@ -200,21 +212,24 @@ def build_parser() -> argparse.ArgumentParser:
         "--total-timesteps",
         type=int,
         default=500_000,
-        help="policy decisions (x action repeat = env steps)",
+        help="training budget, summed over the env copies: single agent, commander decisions "
+        "(x --action-repeat = env steps); multi-agent, parallel-env steps",
     )
     g.add_argument(
         "--n-envs", type=int, default=2, help="parallel env copies (make_vec_env / slot copies)"
     )
     g.add_argument("--subproc", action="store_true", help="SubprocVecEnv (single agent)")
-    g.add_argument("--seed", type=int, default=0)
-    g.add_argument("--device", default="cpu")
+    g.add_argument("--seed", type=int, default=0, help="seed of PPO and of the envs")
+    g.add_argument("--device", default="cpu", help="torch device")
     g.add_argument("--torch-threads", type=int, default=1, help="torch.set_num_threads")
-    g.add_argument("--out", type=Path, default=Path("runs/ppo"))
+    g.add_argument("--out", type=Path, default=Path("runs/ppo"), help="output folder")
     g = p.add_argument_group("PPO hyper-parameters")
-    g.add_argument("--learning-rate", type=float, default=2e-4)
-    g.add_argument("--n-steps", type=int, default=512, help="rollout steps per env")
-    g.add_argument("--batch-size", type=int, default=128)
-    g.add_argument("--n-epochs", type=int, default=10)
+    g.add_argument("--learning-rate", type=float, default=2e-4, help="Adam step size")
+    g.add_argument(
+        "--n-steps", type=int, default=512, help="rollout length per env copy (vec-env steps)"
+    )
+    g.add_argument("--batch-size", type=int, default=128, help="minibatch size (samples)")
+    g.add_argument("--n-epochs", type=int, default=10, help="passes over each rollout")
     g.add_argument("--gamma", type=float, default=0.99, help="per decision")
     g.add_argument("--gae-lambda", type=float, default=0.95)
     g.add_argument("--clip-range", type=float, default=0.2)
@@ -244,18 +259,60 @@ def build_parser() -> argparse.ArgumentParser:
         help="VecNormalize rewards",
     )
     g = p.add_argument_group("evaluation, checkpoints, logging")
-    g.add_argument("--eval-freq", type=int, default=20_000, help="total env steps between evals")
-    g.add_argument("--n-eval-episodes", type=int, default=5)
-    g.add_argument("--checkpoint-freq", type=int, default=50_000, help="total env steps")
+    g.add_argument(
+        "--eval-freq",
+        type=int,
+        default=20_000,
+        help="evaluate every this many timesteps (the unit of --total-timesteps)",
+    )
+    g.add_argument("--n-eval-episodes", type=int, default=5, help="episodes per evaluation")
+    g.add_argument(
+        "--checkpoint-freq",
+        type=int,
+        default=50_000,
+        help="checkpoint every this many timesteps (the unit of --total-timesteps)",
+    )
     g.add_argument(
         "--time-budget-min",
         type=float,
         default=None,
         help="stop training (and save as usual) after this many minutes of wall clock",
     )
-    g.add_argument("--no-progress-bar", action="store_true")
-    g.add_argument("--verbose", type=int, default=1)
+    g.add_argument("--no-progress-bar", action="store_true", help="hide the progress bar")
+    g.add_argument("--verbose", type=int, default=1, help="SB3 verbosity (0, 1, 2)")
     return p
+
+
+# --------------------------------------------------------------------------- budget
+TIMESTEP_UNITS = {"single": "decisions", "multi": "env steps"}
+"""The unit of ``--total-timesteps``, ``--eval-freq`` and ``--checkpoint-freq`` per setting."""
+
+
+def rollout_budget(total: int, n_steps: int, n_envs: int) -> tuple[int, int, list[str]]:
+    """``(n_steps, budget, notes)``: a rollout length and a budget <= ``total`` timesteps.
+
+    PPO trains on whole rollouts of ``n_steps x n_envs`` timesteps; the budget is rounded down to
+    a whole number of them, and ``n_steps`` shrunk when a single rollout would exceed ``total``.
+    ``notes`` say what changed.
+    """
+    if total < n_envs:
+        raise SystemExit(
+            f"--total-timesteps {total} is less than one step of each of the {n_envs} env copies"
+        )
+    notes = []
+    if n_steps * n_envs > total:
+        notes.append(
+            f"--n-steps {n_steps} x {n_envs} copies exceeds --total-timesteps {total}: "
+            f"--n-steps {total // n_envs} instead"
+        )
+        n_steps = total // n_envs
+    rollout = n_steps * n_envs
+    budget = (total // rollout) * rollout
+    if budget < total:
+        notes.append(
+            f"training {budget} of the requested {total} timesteps (whole rollouts of {rollout})"
+        )
+    return n_steps, budget, notes
 
 
 # --------------------------------------------------------------------------- environments
@@ -357,7 +414,14 @@ def divergence_of(info: dict[str, Any]) -> float:
 
 
 # --------------------------------------------------------------------------- callbacks
-def make_callbacks(args: argparse.Namespace, out: Path, eval_env: Any, n_envs_total: int):
+def make_callbacks(args: argparse.Namespace, out: Path, eval_env: Any, slots: int = 1):
+    """Evaluation, checkpoint and time-budget callbacks.
+
+    ``--eval-freq`` / ``--checkpoint-freq`` are in the unit of ``--total-timesteps``, summed over
+    the ``--n-envs`` copies; a callback call is one vec-env step, i.e. ``--n-envs`` of them.
+    ``slots`` is the number of SB3 samples per timestep (agent slots per parallel-env step;
+    1 for the single agent): evaluation logs divide SB3's ``num_timesteps`` by it.
+    """
     from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
 
     class DivergenceEvalCallback(EvalCallback):
@@ -413,7 +477,7 @@ def make_callbacks(args: argparse.Namespace, out: Path, eval_env: Any, n_envs_to
             env.close()
             returns = [r["return"] for r in results]
             divs = [divergence_of(r["infos"][-1]) if r["infos"] else np.nan for r in results]
-            self.evaluations_timesteps.append(self.num_timesteps)
+            self.evaluations_timesteps.append(self.num_timesteps // slots)  # env steps
             self.evaluations_results.append(returns)
             self.evaluations_length.append([r["length"] for r in results])
             self.evaluations_divergence.append(divs)
@@ -425,7 +489,8 @@ def make_callbacks(args: argparse.Namespace, out: Path, eval_env: Any, n_envs_to
             self.logger.record("eval/mean_ep_length", float(np.mean(self.evaluations_length[-1])))
             if self.verbose >= 1:
                 print(
-                    f"Eval num_timesteps={self.num_timesteps}, team return={mean_reward:.2f}, "
+                    f"Eval env steps={self.num_timesteps // slots}, "
+                    f"team return={mean_reward:.2f}, "
                     f"final divergence={nanmean(divs):.4g}"
                 )
             if mean_reward > self.best_mean_reward:
@@ -470,8 +535,8 @@ def make_callbacks(args: argparse.Namespace, out: Path, eval_env: Any, n_envs_to
                 return False
             return True
 
-    eval_calls = max(1, args.eval_freq // n_envs_total)
-    ckpt_calls = max(1, args.checkpoint_freq // n_envs_total)
+    eval_calls = max(1, args.eval_freq // args.n_envs)
+    ckpt_calls = max(1, args.checkpoint_freq // args.n_envs)
     (out / "eval").mkdir(parents=True, exist_ok=True)
     if args.multi_agent:
         eval_cb: EvalCallback = TeamEvalCallback(
@@ -511,6 +576,11 @@ def make_callbacks(args: argparse.Namespace, out: Path, eval_env: Any, n_envs_to
 def main(argv: Sequence[str] | None = None) -> Path:
     """Train; returns the output folder."""
     args = build_parser().parse_args(argv)
+    from rfs_swarm_env.extras import missing_extra
+
+    message = missing_extra("train", "train_ppo.py")
+    if message is not None:
+        raise SystemExit(message)
     args.env_kwargs_dict = parse_json_object(args.env_kwargs, "--env-kwargs")
     if args.action_repeat is None:
         args.action_repeat = 1 if args.multi_agent else 5
@@ -548,9 +618,18 @@ def main(argv: Sequence[str] | None = None) -> Path:
         probe = gym.make(args.env, **args.env_kwargs_dict)
         env_config = env_config_dict(probe)
         spec_kwargs = _jsonable(dict(probe.spec.kwargs)) if probe.spec is not None else {}
-        max_episode_steps = probe.spec.max_episode_steps if probe.spec is not None else None
         probe.close()
     n_total = venv.num_envs
+    slots = n_total // args.n_envs  # SB3 samples per timestep (agent slots; 1 single agent)
+    n_steps, budget, notes = rollout_budget(args.total_timesteps, args.n_steps, args.n_envs)
+    for note in notes:
+        print(f"note: {note}", flush=True)
+    if args.eval_freq > budget:
+        print(
+            f"note: --eval-freq {args.eval_freq} > the budget {budget}: no periodic evaluation "
+            "runs (best/ stays empty)",
+            flush=True,
+        )
     if args.norm_obs or args.norm_reward:
         venv = VecNormalize(
             venv, norm_obs=args.norm_obs, norm_reward=args.norm_reward, gamma=args.gamma
@@ -562,10 +641,10 @@ def main(argv: Sequence[str] | None = None) -> Path:
     if eval_venv is None:
         # the multi-agent evaluation runs whole parallel-env episodes itself (TeamEvalCallback)
         eval_venv = make_multi_env(args, 1, args.seed + 10_000)
-    batch_size = min(args.batch_size, args.n_steps * n_total)
+    batch_size = min(args.batch_size, n_steps * n_total)
     hyper = {
         "learning_rate": args.learning_rate,
-        "n_steps": args.n_steps,
+        "n_steps": n_steps,
         "batch_size": batch_size,
         "n_epochs": args.n_epochs,
         "gamma": args.gamma,
@@ -590,7 +669,8 @@ def main(argv: Sequence[str] | None = None) -> Path:
         verbose=args.verbose,
         **hyper,
     )
-    callbacks = make_callbacks(args, out, eval_venv, n_total)
+    callbacks = make_callbacks(args, out, eval_venv, slots)
+    unit = TIMESTEP_UNITS["multi" if args.multi_agent else "single"]
     record: dict[str, Any] = {
         "command": [sys.executable, *sys.argv] if argv is None else ["train_ppo.py", *argv],
         "args": _jsonable({k: v for k, v in vars(args).items() if k != "env_kwargs_dict"}),
@@ -600,6 +680,10 @@ def main(argv: Sequence[str] | None = None) -> Path:
         "env_kwargs": args.env_kwargs_dict,
         "env_config": env_config,
         "num_envs": n_total,
+        "timesteps_unit": unit,
+        "timesteps_requested": args.total_timesteps,
+        "timesteps_budget": budget,
+        "episode_steps": (env_config or {}).get("max_steps"),
         "ppo": _jsonable(hyper),
         "vecnormalize": {"norm_obs": args.norm_obs, "norm_reward": args.norm_reward},
         "action_repeat": args.action_repeat,
@@ -608,11 +692,16 @@ def main(argv: Sequence[str] | None = None) -> Path:
     }
     if not args.multi_agent:
         record["spec_kwargs"] = spec_kwargs
-        record["max_episode_steps"] = max_episode_steps
     (out / "config.json").write_text(json.dumps(record, indent=2))
+    if args.verbose and slots > 1:
+        print(
+            f"training {budget} {unit} = {budget * slots} agent-slot samples ({slots} slots per "
+            "env step; the progress bar counts the samples)",
+            flush=True,
+        )
     t0 = time.perf_counter()
     model.learn(
-        total_timesteps=args.total_timesteps,
+        total_timesteps=budget * slots,
         callback=callbacks,
         progress_bar=not args.no_progress_bar,
         tb_log_name="PPO",
@@ -623,14 +712,17 @@ def main(argv: Sequence[str] | None = None) -> Path:
     if vn is not None:
         vn.save(str(out / "vecnormalize.pkl"))
     eval_cb = callbacks[0]
+    trained = int(model.num_timesteps) // slots
     record.update(
         {
             "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             "wall_clock_s": round(wall, 1),
-            "timesteps_trained": int(model.num_timesteps),
-            "env_steps_trained": int(model.num_timesteps) * args.action_repeat,
+            "timesteps_trained": trained,
+            # single agent: at most (an episode's last decision may be cut by its end)
+            "env_steps_trained": trained * args.action_repeat,
+            "agent_slot_steps": int(model.num_timesteps),
             "stopped_by_time_budget": bool(getattr(callbacks[-1], "stopped_early", False)),
-            "steps_per_s": round(model.num_timesteps / max(wall, 1e-9), 1),
+            "timesteps_per_s": round(trained / max(wall, 1e-9), 1),
             "last_eval": {
                 "timesteps": int(eval_cb.evaluations_timesteps[-1])
                 if eval_cb.evaluations_timesteps
@@ -648,7 +740,7 @@ def main(argv: Sequence[str] | None = None) -> Path:
     venv.close()
     eval_venv.close()
     if args.verbose:
-        print(f"saved {out / 'model.zip'} ({model.num_timesteps} steps in {wall:.0f} s)")
+        print(f"saved {out / 'model.zip'} ({trained} {unit} in {wall:.0f} s)")
     return out
 
 

@@ -1,4 +1,6 @@
-"""Multi-object estimation errors between finite point sets: OSPA and GOSPA.
+"""Multi-object estimation errors between finite point sets (OSPA, GOSPA), and two physical
+measures of a swarm's formation: :func:`fraction_within` (share of agents near a target) and
+:func:`group_spread` (mean size of the groups).
 
 - OSPA (Schuhmacher, Vo & Vo, IEEE Trans. Signal Process. 56(8), 2008), for ``|X| = n <= |Y| = m``:
 
@@ -28,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-__all__ = ["GOSPADecomposition", "gospa", "ospa"]
+__all__ = ["GOSPADecomposition", "fraction_within", "gospa", "group_spread", "ospa"]
 
 
 @dataclass(frozen=True)
@@ -156,3 +158,46 @@ def gospa(
     k = int(close.sum())
     loc = float(np.sum(dist[close] ** p))
     return value, GOSPADecomposition(value=value, localisation=loc, missed=n - k, false=m - k)
+
+
+def fraction_within(positions: np.ndarray, target_means: np.ndarray, radius: float = 1.0) -> float:
+    """Share of the agents within ``radius`` (m) of their nearest target.
+
+    Parameters
+    ----------
+    positions : (N, 2) or (N, d >= 2)
+        Agent positions (extra columns such as velocities are ignored).
+    target_means : (T, 2) or (T, d >= 2)
+        Target means (the formation's, position columns used).
+    radius : float
+        Distance in m (``<=`` counts as within).
+
+    Returns
+    -------
+    float in [0, 1]; 0 when there are no agents or no targets.
+    """
+    p = np.asarray(positions, dtype=np.float64).reshape(-1, np.shape(positions)[-1])[:, :2]
+    t = np.asarray(target_means, dtype=np.float64).reshape(-1, np.shape(target_means)[-1])[:, :2]
+    if not radius >= 0:
+        raise ValueError(f"radius must be >= 0, got {radius}")
+    if p.shape[0] == 0 or t.shape[0] == 0:
+        return 0.0
+    d2 = np.min(np.sum((p[:, None, :] - t[None, :, :]) ** 2, axis=-1), axis=1)
+    return float(np.mean(d2 <= radius * radius))
+
+
+def group_spread(groups: object) -> float:
+    """Mean over the non-empty groups of ``sqrt(trace)`` of each group's position covariance, m.
+
+    ``groups`` is a :class:`~rfs_swarm_env.mixture.GaussianMixture` of the groups (weights =
+    agent counts, covariances with the position block first), e.g. ``simulator.group_truth``;
+    groups of weight 0 are left out. For a group of isotropic position std ``s`` the value is
+    ``sqrt(2) s``. Returns 0 when every group is empty.
+    """
+    weights = np.asarray(groups.weights, dtype=np.float64)  # type: ignore[attr-defined]
+    covs = np.asarray(groups.covs, dtype=np.float64)  # type: ignore[attr-defined]
+    keep = weights > 0
+    if not np.any(keep):
+        return 0.0
+    trace = np.trace(covs[keep, :2, :2], axis1=1, axis2=2)
+    return float(np.mean(np.sqrt(np.maximum(trace, 0.0))))

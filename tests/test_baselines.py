@@ -88,7 +88,10 @@ def _check_run(out: Path, setting: str) -> dict:
         assert "policy.pth" in zf.namelist()
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["setting"] == setting
-    assert cfg["timesteps_trained"] >= 256
+    # stops at the budget, in the documented unit (multi-agent: env steps, not slot samples)
+    assert cfg["timesteps_trained"] == cfg["timesteps_requested"] == 256
+    unit = "env steps" if setting == "multi-agent" else "decisions"
+    assert cfg["timesteps_unit"] == unit
     for pkg in ("torch", "stable_baselines3", "gymnasium", "rfs_swarm_env", "numpy"):
         assert cfg["versions"][pkg] not in ("", "not installed")
     assert cfg["env_config"] is not None
@@ -142,6 +145,14 @@ def test_single_agent_train_evaluate(tmp_path, train_ppo, evaluate):
         assert 0.0 <= r["reach_rate"] <= 1.0
         assert math.isfinite(r["effort"][0]) and r["policy_ms"] > 0
     assert rows["zero"]["effort"][0] == 0.0 and rows["random"]["effort"][0] > 0.0
+    for r in rows.values():  # the physical measures (rfs_swarm_env.metrics)
+        assert 0.0 <= r["near_target"][0] <= 1.0 and r["group_spread"][0] > 0.0
+    table = (out / "results.md").read_text()
+    assert "agents within 1 m of a target" in table and "group spread (m" in table
+    # the learning curve's x-axis is in the unit of --total-timesteps (decisions), not x repeat
+    curve = evaluate.load_learning_curve(run)
+    assert curve["eval_t"].max() == cfg["timesteps_trained"] == 256
+    assert curve["train_steps"].max() <= 256
     # the same seeds for every policy: identical initial divergence
     eps = summary["episodes"]["RFSSwarm-v0 " + json.dumps(SMALL, separators=(",", ":"))]
     d0 = {p: [e["divergence"][0] for e in v] for p, v in eps.items()}
@@ -177,7 +188,9 @@ def test_multi_agent_train_evaluate(tmp_path, train_ppo, evaluate):
     # trained on the per-agent difference reward (as the committed run), evaluated on the default
     args[1] = json.dumps({**small, "team_reward": "difference", "observer": {"mode": "per_agent"}})
     train_ppo.main(args)
-    _check_run(run, "multi-agent")
+    cfg = _check_run(run, "multi-agent")
+    assert cfg["agent_slot_steps"] == 256 * cfg["num_envs"]  # SB3's samples: slots x env steps
+    assert evaluate.load_learning_curve(run)["eval_t"].max() == 256
     assert json.loads((run / "config.json").read_text())["env_kwargs"]["team_reward"] == (
         "difference"
     )
@@ -201,6 +214,17 @@ def test_multi_agent_train_evaluate(tmp_path, train_ppo, evaluate):
     for r in rows.values():
         assert all(math.isfinite(v) for v in r["final"]) and r["episodes"] == 2
     assert (out / "results.md").is_file()
+
+
+def test_rollout_budget_never_exceeds_the_request(train_ppo):
+    # the issue's case: 4096 env steps, 2 copies, 512-step rollouts: four whole rollouts
+    assert train_ppo.rollout_budget(4096, 512, 2) == (512, 4096, [])
+    n_steps, budget, notes = train_ppo.rollout_budget(100, 512, 2)  # one rollout is too long
+    assert (n_steps, budget) == (50, 100) and "--n-steps 50" in notes[0]
+    n_steps, budget, notes = train_ppo.rollout_budget(1000, 64, 2)
+    assert (n_steps, budget) == (64, 896) and "896 of the requested 1000" in notes[0]
+    with pytest.raises(SystemExit, match="less than one step"):
+        train_ppo.rollout_budget(3, 64, 4)
 
 
 def test_bad_command_lines(tmp_path, train_ppo, evaluate):

@@ -139,3 +139,33 @@ def test_invalid_arguments():
         ospa(X, np.zeros((2, 2, 2)), 1.0)
     with pytest.raises(TypeError, match="c must be a real"):
         ospa(X, X, "1")
+
+
+def test_fraction_within_by_hand() -> None:
+    from rfs_swarm_env.metrics import fraction_within
+
+    targets = np.array([[0.0, 0.0], [10.0, 0.0]])
+    # distances to the nearest target: 0.5, 1.0 (on the radius: counts), 1.5, 0.0, 5.0
+    agents = np.array([[0.5, 0.0], [0.0, 1.0], [8.5, 0.0], [10.0, 0.0], [5.0, 0.0]])
+    assert fraction_within(agents, targets, 1.0) == 3 / 5
+    assert fraction_within(agents, targets, 2.0) == 4 / 5
+    states = np.concatenate([agents, np.full((5, 2), 7.0)], axis=1)  # velocities ignored
+    assert fraction_within(states, np.concatenate([targets, np.ones((2, 2))], 1), 1.0) == 3 / 5
+    assert fraction_within(np.zeros((0, 2)), targets) == 0.0
+    with pytest.raises(ValueError, match="radius"):
+        fraction_within(agents, targets, -1.0)
+
+
+def test_group_spread_by_hand() -> None:
+    from rfs_swarm_env.metrics import group_spread
+    from rfs_swarm_env.mixture import GaussianMixture
+
+    covs = np.zeros((3, 4, 4))
+    covs[0, :2, :2] = np.diag([1.0, 3.0])  # sqrt(4) = 2
+    covs[1, :2, :2] = np.diag([0.5, 0.5])  # sqrt(1) = 1
+    covs[2, :2, :2] = np.diag([100.0, 100.0])  # empty group: left out
+    covs[:, 2:, 2:] = 9.0 * np.eye(2)  # velocity block: ignored
+    groups = GaussianMixture(np.array([10.0, 5.0, 0.0]), np.zeros((3, 4)), covs)
+    assert group_spread(groups) == pytest.approx(1.5)
+    empty = GaussianMixture(np.zeros(1), np.zeros((1, 4)), np.eye(4)[None])
+    assert group_spread(empty) == 0.0
