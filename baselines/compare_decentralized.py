@@ -6,6 +6,9 @@ All controllers run in the same PettingZoo env (:func:`rfs_swarm_env.parallel_en
 noisy detection with clutter; observer ``"both"`` so that the central filter and every agent's
 filter run in every episode) and episode ``i`` uses seed ``--seed + i`` for every controller:
 
+* ``density gradient``: :class:`rfs_swarm_env.density_policy.DensityGradientPolicy`, every
+  agent descends the gradient of the divergence between its own GM-PHD estimate (plus itself)
+  and the formation with respect to its own position (damped, speed-limited; no MPC);
 * ``decentralized``: :class:`rfs_swarm_env.decentralized.DecentralizedRFSMPCPolicy`, every agent
   solves the MPC on its own GM-PHD estimate (range-limited sensing) and applies the control of
   its Mahalanobis-nearest component;
@@ -34,6 +37,11 @@ steps, mean over the seeds; the machine is shared, so these are indicative).
 Usage (the table in ``docs/decentralization.md``)::
 
     python baselines/compare_decentralized.py --seeds 5 --steps 200
+
+and the density-gradient table (30 seeds)::
+
+    python baselines/compare_decentralized.py --seeds 30 --steps 200 \\
+        --controllers "density gradient" decentralized zero
 """
 
 from __future__ import annotations
@@ -46,6 +54,8 @@ from typing import Any
 import numpy as np
 
 from rfs_swarm_env.decentralized import DecentralizedRFSMPCPolicy
+from rfs_swarm_env.density_policy import DensityGradientPolicy
+from rfs_swarm_env.metrics import fraction_within, group_spread
 from rfs_swarm_env.mpc import RFSMPCPolicy
 from rfs_swarm_env.observation import DecodedObservation
 from rfs_swarm_env.parallel_env import RFSSwarmParallelEnv
@@ -105,6 +115,19 @@ class Decentralized:
         return self.policy.predict(obs)[0]
 
 
+class Density:
+    """Every agent descends the gradient of its own divergence (one batched evaluation)."""
+
+    def __init__(self, env: RFSSwarmParallelEnv) -> None:
+        self.policy = DensityGradientPolicy(env)
+
+    def reset(self) -> None:
+        self.policy.reset()
+
+    def predict(self, obs: dict) -> dict:
+        return self.policy.predict(obs)[0]
+
+
 class Zero:
     def __init__(self, env: RFSSwarmParallelEnv) -> None:
         self.env = env
@@ -117,6 +140,7 @@ class Zero:
 
 
 CONTROLLERS: dict[str, Callable[[RFSSwarmParallelEnv], Any]] = {
+    "density gradient": Density,
     "decentralized": lambda e: Decentralized(e, "mahalanobis"),
     "decentralized (observed group)": lambda e: Decentralized(e, "observed"),
     "centralized (central GM-PHD)": lambda e: GroupMPC(e, "estimate"),
@@ -145,12 +169,9 @@ def episode(name: str, seed: int, steps: int, env_kwargs: dict) -> dict[str, Any
         births += info["births"]
         deaths += info["deaths"]
         # physical state, independent of how D weighs it (evaluation only)
-        pos = sim.states[sim.alive_ids(), :2]
-        tgt = sim.targets.means[:, :2]
-        dist = np.sqrt(np.min(np.sum((pos[:, None] - tgt[None]) ** 2, axis=-1), axis=1))
-        near.append(float(np.mean(dist <= 1.0)) if dist.size else 0.0)
+        near.append(fraction_within(sim.states[sim.alive_ids(), :2], sim.targets.means, 1.0))
         gt, ge = sim.group_truth, sim.group_estimate
-        spread.append(float(np.mean(np.sqrt(np.trace(gt.covs[:, :2, :2], axis1=1, axis2=2)))))
+        spread.append(group_spread(gt))
         est_err.append(float(np.max(np.linalg.norm(ge.means[:, :2] - gt.means[:, :2], axis=1))))
     return {
         "d": np.array(d),

@@ -5,6 +5,7 @@ Doerr & Linares, "Control of Large Swarms via Random Finite Set Theory", ACC 201
 
 from rfs_swarm_env.config import PRESETS, SwarmConfig, make_config
 from rfs_swarm_env.decentralized import DecentralizedRFSMPCPolicy
+from rfs_swarm_env.density_policy import DensityGradientPolicy
 from rfs_swarm_env.divergence import (
     DIVERGENCES,
     Gradient,
@@ -39,6 +40,7 @@ __all__ = [
     "PRESETS",
     "RFSMPC",
     "DecentralizedRFSMPCPolicy",
+    "DensityGradientPolicy",
     "GaussianMixture",
     "Gradient",
     "MPCConfig",

@@ -178,17 +178,29 @@ def _embed(grad_means: np.ndarray, idx: np.ndarray | None, full_dim: int) -> np.
 
 # --------------------------------------------------------------------------- public API
 def inner_product(
-    f: GaussianMixture, g: GaussianMixture, *, dims: Sequence[int] | None = None
-) -> np.ndarray:
+    f: GaussianMixture,
+    g: GaussianMixture,
+    *,
+    dims: Sequence[int] | None = None,
+    return_grad: bool = False,
+) -> np.ndarray | tuple[np.ndarray, Gradient]:
     """L2 inner product of two mixture intensities.
 
     .. math::  \\langle f, g\\rangle = \\int f g \\, dx = \\sum_i\\sum_j w_i v_j
                \\mathcal N(m_i; n_j, P_i + S_j)
 
-    Returns an array of the batch shape.
+    Returns an array of the batch shape; with ``return_grad=True`` also the gradient with
+    respect to ``f`` (``g`` held fixed): ``d<f,g>/dm_i = -sum_j w_i v_j phi_ij C_ij^{-1} d_ij``,
+    ``d<f,g>/dw_i = sum_j v_j phi_ij``.
     """
-    f, g, _, _ = _prepare(f, g, dims)
-    return _scalar(_Rows.of(f, g, grad=False).inner(f.weights))
+    f, g, idx, full = _prepare(f, g, dims)
+    rows = _Rows.of(f, g, grad=return_grad)
+    value = _scalar(rows.inner(f.weights))
+    if not return_grad:
+        return value
+    e = np.exp(rows.lse)
+    gm = -f.weights[..., None] * e[..., None] * rows.gbar
+    return value, Gradient(_embed(gm, idx, full), e)
 
 
 def _l2_parts(
