@@ -1,15 +1,13 @@
 """Time per step of the density-gradient policy, beside the decentralized RFS-MPC, same run.
 
 The default PettingZoo env (``rfs_swarm_env.parallel_env()``: 100 agents, births, deaths,
-noisy detection, clutter, every agent with its own GM-PHD observer) is driven by
-:class:`rfs_swarm_env.DensityGradientPolicy` for ``--warmup`` steps (so that the agents have
-neighbours, some of them formed on the targets); then, on each of the next ``--steps`` steps,
-both policies are timed on the **same** observations (the env is stepped with the density
-policy's actions):
+noisy detection, clutter, every agent with its own GM-PHD observer), same seed, each policy
+in its **own closed loop** (the decentralized MPC dead-reckons its beliefs under its own
+controls, so timing it on another policy's trajectory would time a different, harder
+problem): after ``--warmup`` untimed steps, the next ``--steps`` calls are timed.
 
 * ``DensityGradientPolicy.predict``: every agent's gradient in one batched evaluation;
-* ``DecentralizedRFSMPCPolicy.predict``: every agent's MPC, one stacked L-BFGS-B call (its
-  beliefs are updated every step, as in closed loop).
+* ``DecentralizedRFSMPCPolicy.predict``: every agent's MPC, one stacked L-BFGS-B call.
 
 Reported: wall-clock ms per ``predict`` (median, p90) and CPU ms (``time.process_time``,
 mean), with the number of agents. Goal (issue 10): <= 10 ms per step for 100 agents.
@@ -35,35 +33,34 @@ def main(argv: list[str] | None = None) -> str:
     p.add_argument("--n-agents", type=int, default=100)
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
-    env = parallel_env(n_agents=args.n_agents, max_cycles=args.warmup + args.steps + 1)
-    density = DensityGradientPolicy(env)
-    mpc = DecentralizedRFSMPCPolicy(env)
-    obs, _ = env.reset(seed=args.seed)
-    # compile / warm both (numba caches are on disk, the first call still loads them)
-    density.predict(obs)
-    mpc.predict(obs)
-    for _ in range(args.warmup):
-        act, _ = density.predict(obs)
-        mpc.predict(obs)  # keep its beliefs current
-        obs, *_ = env.step(act)
-    rows: dict[str, list[tuple[float, float]]] = {"density": [], "mpc": []}
-    alive = []
-    for _ in range(args.steps):
-        if not env.agents:
-            break
-        alive.append(len(env.agents))
-        for name, pol in (("mpc", mpc), ("density", density)):
+    rows: dict[str, list[tuple[float, float]]] = {}
+    alive: dict[str, float] = {}
+    for name, make in (("density", DensityGradientPolicy), ("mpc", DecentralizedRFSMPCPolicy)):
+        env = parallel_env(n_agents=args.n_agents, max_cycles=args.warmup + args.steps + 1)
+        pol = make(env)
+        obs, _ = env.reset(seed=args.seed)
+        pol.predict(obs)  # loads the compiled kernels (cached on disk)
+        pol.reset()
+        obs, _ = env.reset(seed=args.seed)
+        for _ in range(args.warmup):
+            obs, *_ = env.step(pol.predict(obs)[0])
+        rows[name], n_alive = [], []
+        for _ in range(args.steps):
+            if not env.agents:
+                break
+            n_alive.append(len(env.agents))
             c, t = time.process_time(), time.perf_counter()
             act, _ = pol.predict(obs)
             rows[name].append((time.perf_counter() - t, time.process_time() - c))
-        obs, *_ = env.step(act)  # the density policy's actions
-    n = float(np.mean(alive))
+            obs, *_ = env.step(act)
+        alive[name] = float(np.mean(n_alive))
     lines = [
-        f"default parallel_env, {args.n_agents} initial agents ({n:.0f} alive on average), "
-        f"{len(alive)} timed steps after {args.warmup} warm-up steps, same observations",
+        f"default parallel_env, {args.n_agents} initial agents, seed {args.seed}, each policy in "
+        f"its own closed loop: {args.steps} timed steps after {args.warmup} warm-up steps",
         "",
-        "| policy | ms / predict (median, p90) | CPU ms / predict (mean) | goal |",
-        "| --- | --- | --- | --- |",
+        "| policy | agents alive (mean) | ms / predict (median, p90) | CPU ms / predict (mean) "
+        "| goal |",
+        "| --- | --- | --- | --- | --- |",
     ]
     for name, label, goal in (
         ("density", "DensityGradientPolicy (one batched gradient)", "<= 10 ms"),
@@ -72,7 +69,8 @@ def main(argv: list[str] | None = None) -> str:
         wall = 1000 * np.array([r[0] for r in rows[name]])
         cpu = 1000 * np.array([r[1] for r in rows[name]])
         lines.append(
-            f"| {label} | {np.median(wall):.2f}, {np.percentile(wall, 90):.2f} | "
+            f"| {label} | {alive[name]:.0f} | {np.median(wall):.2f}, "
+            f"{np.percentile(wall, 90):.2f} | "
             f"{cpu.mean():.2f} | {goal} |"
         )
     table = "\n".join(lines)
