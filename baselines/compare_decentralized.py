@@ -96,7 +96,7 @@ class GroupMPC:
 def _reward_options(cfg: Any) -> dict[str, Any]:
     from rfs_swarm_env.mpc import _env_defaults
 
-    out = _env_defaults(cfg)
+    out = _env_defaults(cfg, steering=False)  # the commanders here send accelerations only
     out.pop("max_accel", None)
     out.pop("dt", None)
     out["component_var"] = cfg.reward.component_var

@@ -39,6 +39,7 @@ __all__ = [
     "ObserverConfig",
     "RewardConfig",
     "SensingConfig",
+    "SteeringConfig",
     "SurvivalConfig",
     "SwarmConfig",
     "make_config",
@@ -441,6 +442,9 @@ class GroupConfig:
     assignment_var : float or None
         If set, the isotropic position variance used in the assignment distance, m^2
         (equal variances make it nearest-mean); ``None`` uses each group's own covariance.
+        Default 1 m^2, nearest mean: with each group's own covariance, a newborn far from every
+        group joins the *broadest* group wherever it is (the distance term ``d^2 / sigma^2``
+        dominates far away), and crosses the formation to reach it.
     cov_floor : float
         Variance added to every group covariance (position and velocity), so that a group of one
         agent still has a positive-definite covariance, m^2 (and m^2/s^2).
@@ -449,7 +453,7 @@ class GroupConfig:
     n_groups: int = 4
     reassign: bool = True
     rule: str = "likelihood"
-    assignment_var: float | None = None  # m^2
+    assignment_var: float | None = 1.0  # m^2
     cov_floor: float = 1e-3  # m^2
 
     def __post_init__(self) -> None:
@@ -463,6 +467,52 @@ class GroupConfig:
                 _real("groups.assignment_var", self.assignment_var, lo=0.0, lo_open=True),
             )
         _set(self, "cov_floor", _real("groups.cov_floor", self.cov_floor, lo=0.0, lo_open=True))
+
+
+@dataclass(frozen=True)
+class SteeringConfig:
+    """What a group command does (:mod:`rfs_swarm_env.steering`).
+
+    Attributes
+    ----------
+    mode : {"mean_covariance", "mean"}
+        ``"mean_covariance"`` (default): per group an acceleration and two feedback gains
+        ``(u_x, u_y, k_p, k_v)``; each agent applies ``u + k_p (phat - p) + k_v (vhat - v)``
+        around its group's broadcast mean, which steers the group's covariance as well as its
+        mean. ``"mean"``: the paper's command, one acceleration per group.
+    kp_max : float
+        Largest position gain ``k_p`` (1/s^2); the action maps ``[-1, 1]`` onto ``[0, kp_max]``.
+    kv_max : float
+        Largest velocity gain ``k_v`` (1/s); ``[-1, 1]`` maps onto ``[0, kv_max]``.
+    join_radius : float
+        Floor of the join radius ``r_g`` (m): an agent farther than ``r_g`` from its group's
+        broadcast mean is a straggler; it gets the extra position gain ``k_v^2 / 4`` and the
+        commander's group statistics leave it out. ``inf`` disables both.
+    join_sigmas : float
+        ``r_g = max(join_radius, join_sigmas sigma_g)`` with ``sigma_g`` the group's position
+        standard deviation as the commander estimates it (a broad group keeps its members).
+    """
+
+    mode: str = "mean_covariance"
+    kp_max: float = 4.0  # 1/s^2
+    kv_max: float = 4.0  # 1/s
+    join_radius: float = 1.0  # m
+    join_sigmas: float = 2.0  # standard deviations
+
+    def __post_init__(self) -> None:
+        _choice("steering.mode", self.mode, ("mean_covariance", "mean"))
+        _set(self, "kp_max", _real("steering.kp_max", self.kp_max, lo=0.0, lo_open=True))
+        _set(self, "kv_max", _real("steering.kv_max", self.kv_max, lo=0.0, lo_open=True))
+        _set(
+            self,
+            "join_radius",
+            _real("steering.join_radius", self.join_radius, lo=0.0, lo_open=True, allow_inf=True),
+        )
+        _set(
+            self,
+            "join_sigmas",
+            _real("steering.join_sigmas", self.join_sigmas, lo=0.0, lo_open=True),
+        )
 
 
 @dataclass(frozen=True)
@@ -666,6 +716,7 @@ _SECTIONS: dict[str, type] = {
     "sensing": SensingConfig,
     "observer": ObserverConfig,
     "groups": GroupConfig,
+    "steering": SteeringConfig,
     "formation": FormationConfig,
     "reward": RewardConfig,
 }
@@ -682,6 +733,7 @@ SHORTCUTS: dict[str, str] = {
     "detection_prob": "sensing.detection_prob",
     "sensing_range": "sensing.sensing_range",
     "formation_preset": "formation.preset",
+    "steering": "steering.mode",
 }
 """Flat keys accepted by :meth:`SwarmConfig.replace` / ``gymnasium.make`` kwargs."""
 
@@ -692,7 +744,7 @@ class SwarmConfig:
 
     Attributes
     ----------
-    dynamics, initial, birth, survival, sensing, observer, groups, formation, reward
+    dynamics, initial, birth, survival, sensing, observer, groups, steering, formation, reward
         The sections (see their classes).
     max_steps : int
         Episode length in control steps (the registered ``max_episode_steps``; also bounds the
@@ -711,6 +763,7 @@ class SwarmConfig:
     sensing: SensingConfig = field(default_factory=SensingConfig)
     observer: ObserverConfig = field(default_factory=ObserverConfig)
     groups: GroupConfig = field(default_factory=GroupConfig)
+    steering: SteeringConfig = field(default_factory=SteeringConfig)
     formation: FormationConfig = field(default_factory=FormationConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
     max_steps: int = 200
@@ -928,6 +981,7 @@ def _paper(divergence: str, targets: str, start: tuple[tuple[float, ...], ...]) 
         # the authors assign agents to components once, at t = 0 (re-assigning every step mixes
         # agents of different velocities into one component and MPC then diverges)
         "groups": {"n_groups": 4, "reassign": False, "assignment_var": 0.25},
+        "steering": {"mode": "mean"},
         "formation": {"preset": targets, "scale": 1.0, "position_var": 0.25},
         "reward": {
             "divergence": divergence,
@@ -951,6 +1005,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     "paper_case4": _paper("l2_quadratic", "square_center", _CORNERS3),
     "per_agent": {"observer": {"mode": "per_agent"}},
     "ground_truth": {"observer": {"mode": "none"}},
+    "mean_only": {"steering": {"mode": "mean"}},
     "no_birth_death": {"birth": {"enabled": False}, "survival": {"enabled": False}},
     "ring": {"formation": {"preset": "ring", "n_targets": 6, "scale": 4.0}},
     "rotating": {"formation": {"preset": "square", "scale": 3.0, "rotation_rate": 0.2}},

@@ -364,7 +364,7 @@ class DecentralizedRFSMPCPolicy:
         self.weight_mode = mpc_options.pop("weight_mode", reward.weight_mode)
         if self.weight_mode not in ("counts", "unit"):
             raise ValueError(f"weight_mode must be 'counts' or 'unit', got {self.weight_mode!r}")
-        options = _env_defaults(config)
+        options = _env_defaults(config, steering=False)  # per-agent accelerations
         options.update(mpc_options)
         self.config = MPCConfig(**options)
         if self.config.propagate_covariance:

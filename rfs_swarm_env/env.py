@@ -12,6 +12,7 @@ from rfs_swarm_env.config import SwarmConfig, make_config
 from rfs_swarm_env.observation import ObservationLayout
 from rfs_swarm_env.rendering import SceneRendering
 from rfs_swarm_env.simulator import StepResult, SwarmSimulator
+from rfs_swarm_env.steering import command_from_action, command_width, zero_action
 
 __all__ = ["RFSSwarmEnv"]
 
@@ -41,9 +42,28 @@ class RFSSwarmEnv(SceneRendering, gym.Env):
 
     ## Action Space
 
-    ``Box(-1, 1, (K, 2), float32)``: the acceleration of each group in units of
-    ``config.max_accel`` (m/s^2, per axis). Values outside ``[-1, 1]`` are clipped; actions of
-    the wrong shape or with NaN / inf raise ``ValueError``.
+    With covariance steering (``steering.mode = "mean_covariance"``, the default):
+    ``Box(-1, 1, (K, 4), float32)``, per group ``(a_x, a_y, a_p, a_v)``, mapped affinely onto
+    the command ``(u_x, u_y, k_p, k_v)`` (:mod:`rfs_swarm_env.steering`):
+
+    | entry | command | range | unit |
+    | --- | --- | --- | --- |
+    | ``a_x, a_y`` | group acceleration ``u = a max_accel`` | ``[-max_accel, max_accel]`` | m/s^2 |
+    | ``a_p`` | position gain ``k_p = (a_p + 1) / 2 kp_max`` | ``[0, steering.kp_max]`` | 1/s^2 |
+    | ``a_v`` | velocity gain ``k_v = (a_v + 1) / 2 kv_max`` | ``[0, steering.kv_max]`` | 1/s |
+
+    Each agent of the group applies ``u + k_p (phat - p) + k_v (vhat - v)`` around the group
+    mean ``(phat, vhat)`` the commander estimates (the observation's group mean), clipped to
+    ``max_accel``; stragglers farther than ``steering.join_radius`` get the extra position gain
+    ``k_v^2 / 4``. Zero control (``u = 0``, ``K = 0``: no acceleration at all) is the action
+    ``(0, 0, -1, -1)`` per group: ``env.unwrapped.zero_action()``.
+
+    With ``steering.mode = "mean"`` (the paper presets, ``RFSSwarmMeanOnly-v0``):
+    ``Box(-1, 1, (K, 2), float32)``, the acceleration of each group in units of
+    ``config.max_accel``; zero control is the zero action.
+
+    Values outside ``[-1, 1]`` are clipped; actions of the wrong shape or with NaN / inf raise
+    ``ValueError``.
 
     ## Observation Space
 
@@ -157,7 +177,9 @@ class RFSSwarmEnv(SceneRendering, gym.Env):
         )
         lay = self.observation_layout
         self.observation_space = spaces.Box(lay.low, lay.high, dtype=np.float32)
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(cfg.n_groups, 2), dtype=np.float32)
+        self.action_space = spaces.Box(
+            -1.0, 1.0, shape=(cfg.n_groups, command_width(cfg)), dtype=np.float32
+        )
         self._last_divergence: float | None = None
         # real-time playback where possible (dt = 0.1 s -> 10 fps), at most 30 fps
         self.metadata = {**self.metadata, "render_fps": int(min(30, max(1, round(1 / cfg.dt))))}
@@ -184,24 +206,31 @@ class RFSSwarmEnv(SceneRendering, gym.Env):
         return self._observation(), _public_info(info)
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        """Apply one group acceleration command ``action (K, 2)`` in ``[-1, 1]``."""
+        """Apply one group command ``action (K, w)`` in ``[-1, 1]`` (``w`` = 4 or 2)."""
         a = np.asarray(action, dtype=np.float64)
-        k = self.config.n_groups
-        if a.shape != (k, 2):
-            if a.size == 2 * k and a.ndim == 1:
-                a = a.reshape(k, 2)
+        shape = self.action_space.shape
+        if a.shape != shape:
+            if a.ndim == 1 and a.size == int(np.prod(shape)):
+                a = a.reshape(shape)
             else:
-                raise ValueError(f"action must have shape ({k}, 2), got {a.shape}")
+                raise ValueError(f"action must have shape {shape}, got {a.shape}")
         if not np.all(np.isfinite(a)):
             raise ValueError("action contains NaN or inf")
-        a = np.clip(a, -1.0, 1.0)
-        result: StepResult = self.simulator.step(a * self.config.max_accel)
+        command = command_from_action(a, self.config)  # clips to [-1, 1] first
+        if shape[1] == 4:
+            result: StepResult = self.simulator.step(group_command=command)
+        else:
+            result = self.simulator.step(command)
         self._last_divergence = result.info["divergence"]
         obs = self._observation()
         if self.render_mode == "human":
             self.render()
         truncated = not result.terminated and self.simulator.step_count >= self.config.max_steps
         return obs, result.reward, result.terminated, truncated, _public_info(result.info)
+
+    def zero_action(self) -> np.ndarray:
+        """The action of zero control (no acceleration, zero gains), shape ``action_space.shape``."""
+        return zero_action(self.config)
 
     def _observation(self) -> np.ndarray:
         groups, targets, time = self.simulator.commander_view()

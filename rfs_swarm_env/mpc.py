@@ -51,6 +51,7 @@ from scipy.optimize import minimize
 from rfs_swarm_env import _mpc_kernels as kern
 from rfs_swarm_env.divergence import DIVERGENCES
 from rfs_swarm_env.mixture import GaussianMixture
+from rfs_swarm_env.steering import command_bounds, to_action
 
 __all__ = [
     "RFSMPC",
@@ -160,6 +161,21 @@ class MPCConfig:
     single_thread_blas : bool
         Run the OpenBLAS bundled with scipy and numpy on one thread during the solve (restored
         afterwards): its threads only add latency on the optimiser's small matrices.
+    steer_covariance : bool
+        Optimise the feedback gains of covariance steering too (:mod:`rfs_swarm_env.steering`):
+        the controls become ``(u_x, u_y, k_p, k_v)`` per step and component, and the component
+        covariances are propagated under the gains, ``P_{k+1} = (A - B K_k) P_k (A - B K_k)^T
+        + sigma^2 B B^T`` (``sigma = accel_noise_std``), with exact gradients in ``u`` and
+        ``K``. Needs ``dims = (0, 1)``, ``max_accel`` and ``solver = "L-BFGS-B"``; the
+        optimiser then works in the box-scaled controls ``z = c / c_max``.
+    kp_max, kv_max : float
+        Bounds ``0 <= k_p <= kp_max`` (1/s^2) and ``kv_min <= k_v <= kv_max`` (1/s) of the
+        gains.
+    kv_min : float
+        Lower bound of the velocity gain (1/s). The model sees each group's core only; the
+        stragglers outside it are pulled in with the gain ``k_v^2 / 4``
+        (:mod:`rfs_swarm_env.steering`), which the model does not see, so a floor on ``k_v``
+        keeps them coming. ``0``: none.
     """
 
     divergence: str = "l2_quadratic"
@@ -182,6 +198,10 @@ class MPCConfig:
     preconditioner: str = "horizon"
     memory: int = 10
     parallel: bool | None = False
+    steer_covariance: bool = False
+    kp_max: float = 4.0  # 1/s^2
+    kv_max: float = 4.0  # 1/s
+    kv_min: float = 0.0  # 1/s
 
     def __post_init__(self) -> None:
         def real(name: str, *, positive: bool, allow_zero: bool = False) -> None:
@@ -260,6 +280,23 @@ class MPCConfig:
                     f"got {self.dims!r}"
                 )
             object.__setattr__(self, "dims", dims)
+        flag("steer_covariance")
+        real("kp_max", positive=True)
+        real("kv_max", positive=True)
+        real("kv_min", positive=True, allow_zero=True)
+        if self.kv_min > self.kv_max:
+            raise ValueError(f"MPCConfig.kv_min = {self.kv_min} exceeds kv_max = {self.kv_max}")
+        if self.steer_covariance:
+            if tuple(self.dims or ()) != (0, 1):
+                raise ValueError(
+                    "MPCConfig.steer_covariance needs dims=(0, 1) (the position marginals), "
+                    f"got dims={self.dims!r}"
+                )
+            if self.max_accel is None or self.solver != "L-BFGS-B":
+                raise ValueError(
+                    "MPCConfig.steer_covariance needs max_accel and solver='L-BFGS-B' (the "
+                    "gains are box-bounded)"
+                )
 
     def replace(self, **changes: Any) -> MPCConfig:
         """A copy with some fields changed (validated)."""
@@ -273,8 +310,9 @@ class MPCResult:
 
     Attributes
     ----------
-    controls : array, shape (H, K, 2)
-        Optimal acceleration sequence (m/s^2); ``controls[0]`` is applied.
+    controls : array, shape (H, K, 2), or (H, K, 4) with ``steer_covariance``
+        Optimal acceleration sequence (m/s^2), with the gains ``k_p`` (1/s^2), ``k_v`` (1/s)
+        when steering; ``controls[0]`` is applied.
     objective : float
         Objective ``J`` at ``controls``.
     initial_objective : float
@@ -312,7 +350,7 @@ class MPCResult:
 
     @property
     def action(self) -> np.ndarray:
-        """The first control ``u_0``, shape (K, 2) (m/s^2)."""
+        """The first control ``u_0``, shape (K, 2) (m/s^2), or (K, 4) with the gains."""
         return self.controls[0]
 
 
@@ -370,6 +408,110 @@ class _Problem:
 _NO_GRAD = np.zeros((1, 1, CONTROL_DIM))
 
 
+@dataclass(frozen=True)
+class _SteeredProblem:
+    """Covariance-steering objective: controls ``(H, K, 4)`` = ``(u_x, u_y, k_p, k_v)``.
+
+    The pair covariances change with the gains, so nothing is factorised ahead: the kernel
+    (:func:`~rfs_swarm_env._mpc_kernels.steered_objective`) inverts every 2 x 2 pair covariance
+    per evaluation.
+    """
+
+    m0: np.ndarray  # (K, 4)
+    P0: np.ndarray  # (K, 4, 4)
+    A: np.ndarray
+    B: np.ndarray
+    Qn: np.ndarray
+    r: float
+    logw: np.ndarray
+    w: np.ndarray
+    tx: np.ndarray  # (J, 2)
+    logv: np.ndarray
+    v: np.ndarray
+    S: np.ndarray  # (J, 2, 2)
+    kind: int
+    scale: float
+    attr: float
+    log_gg: float
+    horizon: int
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return (self.horizon, self.m0.shape[0], 2 * CONTROL_DIM)
+
+    def _eval(self, c: np.ndarray, need_grad: bool) -> tuple[float, np.ndarray | None]:
+        u = np.ascontiguousarray(c[..., :CONTROL_DIM])
+        k = np.ascontiguousarray(c[..., CONTROL_DIM:])
+        gu = np.empty_like(u) if need_grad else _NO_GRAD
+        gk = np.empty_like(k) if need_grad else _NO_GRAD
+        val = kern.steered_objective(
+            u, k, self.m0, self.P0, self.A, self.B, self.Qn, self.r, self.w, self.logw,
+            self.tx, self.v, self.logv, self.S, self.kind, self.scale, self.attr, self.log_gg,
+            need_grad, gu, gk,
+        )  # fmt: skip
+        return float(val), (np.concatenate([gu, gk], axis=-1) if need_grad else None)
+
+    def value(self, c: np.ndarray) -> float:
+        return self._eval(c, False)[0]
+
+    def value_and_grad(self, c: np.ndarray) -> tuple[float, np.ndarray]:
+        val, grad = self._eval(c, True)
+        return val, grad  # type: ignore[return-value]
+
+
+def _bounds(config: MPCConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Per-entry bounds ``(lo, hi)`` of the optimised controls (needs ``max_accel``)."""
+    amax = float(config.max_accel)  # type: ignore[arg-type]
+    if not config.steer_covariance:
+        return command_bounds(amax)
+    lo, hi = command_bounds(amax, config.kp_max, config.kv_max)
+    lo[3] = config.kv_min
+    return lo, hi
+
+
+class _BoxScaling:
+    """Optimiser variables of the steering controls: ``z = c / c_max`` (bounds stay boxes).
+
+    The accelerations are free per step, ``(H, K, 2)``; the gains are held over the horizon
+    (move blocking, ``(K, 2)``): one gain pair per component is what the commander applies
+    next, and it conditions the problem far better than ``H`` independent pairs.
+    """
+
+    def __init__(self, config: MPCConfig, shape: tuple[int, int, int]) -> None:
+        lo, hi = _bounds(config)
+        n_h, n_k, _ = shape
+        self.shape = shape
+        self.n_u = n_h * n_k * CONTROL_DIM
+        self.s = np.concatenate(
+            [
+                np.broadcast_to(hi[:2], (n_h, n_k, 2)).ravel(),
+                np.broadcast_to(hi[2:], (n_k, 2)).ravel(),
+            ]
+        )
+        zlo = np.concatenate(
+            [
+                np.broadcast_to(lo[:2] / hi[:2], (n_h, n_k, 2)).ravel(),
+                np.broadcast_to(lo[2:] / hi[2:], (n_k, 2)).ravel(),
+            ]
+        )
+        self.bounds = list(zip(zlo.tolist(), np.ones(zlo.size).tolist(), strict=True))
+
+    def to_z(self, c: np.ndarray) -> np.ndarray:
+        return np.concatenate([c[..., :2].ravel(), c[0, :, 2:].ravel()]) / self.s
+
+    def to_u(self, z: np.ndarray) -> np.ndarray:
+        n_h, n_k, _ = self.shape
+        x = z * self.s
+        c = np.empty(self.shape)
+        c[..., :2] = x[: self.n_u].reshape(n_h, n_k, 2)
+        c[..., 2:] = x[self.n_u :].reshape(n_k, 2)[None]
+        return c
+
+    def grad_z(self, grad: np.ndarray) -> np.ndarray:
+        g = np.concatenate([grad[..., :2].ravel(), grad[..., 2:].sum(axis=0).ravel()])
+        return g * self.s
+
+
 _PARALLEL_MIN_PAIRS = 20000
 
 
@@ -387,6 +529,24 @@ def _shared(P: np.ndarray) -> bool:
 def _log(x: np.ndarray) -> np.ndarray:
     with np.errstate(divide="ignore"):
         return np.log(x)
+
+
+def _log_target_inner(g: GaussianMixture, dims: np.ndarray) -> float:
+    """``ln <g, g>`` on ``dims``: a constant of the solve (it only shifts the objective)."""
+    if not g.n_components or not float(g.mass) > 0:
+        return -np.inf
+    sel = np.ix_(dims, dims)
+    Sg = np.ascontiguousarray(g.covs[:, sel[0], sel[1]])[None]
+    if _shared(Sg):
+        Sg = np.ascontiguousarray(Sg[:, :1])
+    dd = dims.size
+    pg = np.empty((1, Sg.shape[1], Sg.shape[1], dd, dd))
+    lg = np.empty((1, Sg.shape[1], Sg.shape[1]))
+    if not kern.pair_precisions(Sg, Sg, pg, lg):
+        raise ValueError("a target pair covariance S_j + S_l is not positive definite")
+    return float(
+        kern.log_self_inner(np.ascontiguousarray(g.means[:, dims]), _log(g.weights), pg, lg)
+    )
 
 
 def _check_mixture(name: str, mix: object) -> GaussianMixture:
@@ -606,6 +766,8 @@ class RFSMPC:
             raise ValueError("divergence 'cauchy_schwarz' needs components with total weight > 0")
         n_h = cfg.horizon
         sel = np.ix_(dims, dims)
+        if cfg.steer_covariance:
+            return self._prepare_steered(f, g)
         if cfg.propagate_covariance:
             P = np.empty((n_h,) + f.covs.shape)
             cur = f.covs
@@ -631,19 +793,6 @@ class RFSMPC:
             raise ValueError("a component pair covariance P_i + P_l is not positive definite")
         if n_a and Sb.shape[1] and not kern.pair_precisions(Pm, Sb, prec_fg, lnorm_fg):
             raise ValueError("a pair covariance P_i + S_j is not positive definite")
-        # <g, g> is a constant of the solve (it only shifts the reported objective).
-        log_gg = -np.inf
-        if g.n_components and float(g.mass) > 0:
-            Sg = np.ascontiguousarray(g.covs[:, sel[0], sel[1]])[None]
-            if _shared(Sg):
-                Sg = np.ascontiguousarray(Sg[:, :1])
-            pg = np.empty((1, Sg.shape[1], Sg.shape[1], dd, dd))
-            lg = np.empty((1, Sg.shape[1], Sg.shape[1]))
-            if not kern.pair_precisions(Sg, Sg, pg, lg):
-                raise ValueError("a target pair covariance S_j + S_l is not positive definite")
-            log_gg = kern.log_self_inner(
-                np.ascontiguousarray(g.means[:, dims]), _log(g.weights), pg, lg
-            )
         return _Problem(
             m0=np.ascontiguousarray(f.means),
             A=self.A,
@@ -662,9 +811,32 @@ class RFSMPC:
             kind=_KINDS[cfg.divergence],
             scale=cfg.cost_scale,
             attr=cfg.attraction_weight,
-            log_gg=float(log_gg),
+            log_gg=_log_target_inner(g, dims),
             horizon=n_h,
             parallel=_use_parallel(cfg.parallel, n_h, f.n_components, g.n_components),
+        )
+
+    def _prepare_steered(self, f: GaussianMixture, g: GaussianMixture) -> _SteeredProblem:
+        cfg = self.config
+        _, _, Qn = double_integrator(cfg.dt, cfg.accel_noise_std)
+        return _SteeredProblem(
+            m0=np.ascontiguousarray(f.means),
+            P0=np.ascontiguousarray(0.5 * (f.covs + np.swapaxes(f.covs, -1, -2))),
+            A=self.A,
+            B=self.B,
+            Qn=np.ascontiguousarray(Qn),
+            r=cfg.control_weight,
+            logw=_log(f.weights),
+            w=np.ascontiguousarray(f.weights),
+            tx=np.ascontiguousarray(g.means[:, :2]),
+            logv=_log(g.weights),
+            v=np.ascontiguousarray(g.weights),
+            S=np.ascontiguousarray(g.covs[:, :2, :2]),
+            kind=_KINDS[cfg.divergence],
+            scale=cfg.cost_scale,
+            attr=cfg.attraction_weight,
+            log_gg=_log_target_inner(g, np.array([0, 1], dtype=np.intp)),
+            horizon=cfg.horizon,
         )
 
     def objective(
@@ -687,7 +859,7 @@ class RFSMPC:
     def _check_controls(controls: np.ndarray, shape: tuple[int, ...], name: str) -> np.ndarray:
         u = np.ascontiguousarray(controls, dtype=np.float64)
         if u.shape != shape:
-            raise ValueError(f"{name} must have shape (H, K, 2) = {shape}, got {u.shape}")
+            raise ValueError(f"{name} must have shape (H, K, {shape[2]}) = {shape}, got {u.shape}")
         if not np.all(np.isfinite(u)):
             raise ValueError(f"{name} must be finite (found NaN or inf)")
         return u
@@ -701,10 +873,13 @@ class RFSMPC:
         prev = self._previous
         if not self.config.warm_start or prev is None or prev.shape != shape:
             return np.zeros(shape)
-        u = np.concatenate([prev[1:], prev[-1:]], axis=0)
-        if self.config.max_accel is not None:
-            u = np.clip(u, -self.config.max_accel, self.config.max_accel)
-        return u
+        return self._clip(np.concatenate([prev[1:], prev[-1:]], axis=0))
+
+    def _clip(self, controls: np.ndarray) -> np.ndarray:
+        """Controls clipped to their bounds (accelerations, and gains when steering)."""
+        if self.config.max_accel is None:
+            return controls
+        return np.clip(controls, *_bounds(self.config))
 
     # ------------------------------------------------------------------ solve
     def solve(
@@ -722,7 +897,7 @@ class RFSMPC:
             Unbatched, ``d = 4``: the swarm's group statistics (weights = agent counts).
         targets : GaussianMixture
             Unbatched, ``d = 4``: the desired formation.
-        initial_controls : array, shape (H, K, 2), optional
+        initial_controls : array, shape (H, K, 2) (``(H, K, 4)`` when steering), optional
             Overrides the warm start.
 
         Returns
@@ -742,9 +917,7 @@ class RFSMPC:
         prob = self.prepare(components, targets)
         shape = prob.shape
         if initial_controls is not None:
-            u0 = self._check_controls(initial_controls, shape, "initial_controls")
-            if cfg.max_accel is not None:
-                u0 = np.clip(u0, -cfg.max_accel, cfg.max_accel)
+            u0 = self._clip(self._check_controls(initial_controls, shape, "initial_controls"))
         else:
             u0 = self.initial_guess(shape)
         if shape[1] == 0:
@@ -752,7 +925,10 @@ class RFSMPC:
                 u0, 0.0, 0.0, True, "no_components", "no components to control", 0, 0,
                 time.perf_counter() - t0, False, np.zeros((shape[0] + 1, 0, STATE_DIM)),
             )  # fmt: skip
-        pre = _Preconditioner(self, prob, u0)
+        if cfg.steer_covariance:
+            pre: _Preconditioner | _BoxScaling = _BoxScaling(cfg, shape)
+        else:
+            pre = _Preconditioner(self, prob, u0)
         counter = [0]
 
         def fun_grad(z: np.ndarray) -> tuple[float, np.ndarray]:
@@ -772,7 +948,9 @@ class RFSMPC:
         if cfg.solver == "L-BFGS-B":
             options["ftol"] = cfg.ftol
             options["maxfun"] = max(15000, 20 * cfg.max_iterations)
-            if cfg.max_accel is not None:
+            if isinstance(pre, _BoxScaling):
+                bounds = pre.bounds
+            elif cfg.max_accel is not None:
                 zb = cfg.max_accel * pre.diag
                 bounds = list(zip((-zb).tolist(), zb.tolist(), strict=True))
         analytic = cfg.gradient == "analytic"
@@ -794,9 +972,7 @@ class RFSMPC:
             message = f"optimiser raised {type(exc).__name__}: {exc}"
         u, fval, fallback = u0, f0, True
         if x is not None and np.all(np.isfinite(x)):
-            cand = pre.to_u(x)
-            if cfg.max_accel is not None:
-                cand = np.clip(cand, -cfg.max_accel, cfg.max_accel)
+            cand = self._clip(pre.to_u(x))
             fc = float(prob.value(cand))
             if math.isfinite(fc) and (fc <= f0 or not math.isfinite(f0)):
                 u, fval, fallback = cand, fc, False
@@ -829,13 +1005,25 @@ class RFSMPC:
             evaluations=counter[0],
             solve_time=time.perf_counter() - t0,
             fallback=fallback,
-            predicted_means=kern.rollout(u, prob.m0, prob.A, prob.B),
+            predicted_means=kern.rollout(
+                np.ascontiguousarray(u[..., :CONTROL_DIM]), prob.m0, prob.A, prob.B
+            ),
         )
 
 
 # --------------------------------------------------------------------------- SB3-style policy
-def _env_defaults(config: Any) -> dict[str, Any]:
-    """MPC settings matching an environment's :class:`SwarmConfig` (reward and dynamics)."""
+STEERING_HORIZON = 10
+"""Default horizon (steps) of :class:`RFSMPCPolicy` under covariance steering: the gains act on
+the position spread through the velocities, which one step barely shows."""
+STEERING_KV_MIN = 3.0
+"""Default ``kv_min`` (1/s) of :class:`RFSMPCPolicy` under covariance steering: keeps the
+stragglers' pull ``k_v^2 / 4 >= 2.25`` 1/s^2, which the MPC's model of the group cores does not
+see (the floors tried are in ``docs/results/README.md``)."""
+
+
+def _env_defaults(config: Any, *, steering: bool = True) -> dict[str, Any]:
+    """MPC settings matching an environment's :class:`SwarmConfig` (reward and dynamics; with
+    ``steering``, also its covariance-steering command)."""
     out: dict[str, Any] = {}
     if config is None:
         return out
@@ -862,6 +1050,15 @@ def _env_defaults(config: Any) -> dict[str, Any]:
             out["control_weight"] = cost
         dims = getattr(reward, "dims", "position")
         out["dims"] = (0, 1) if dims == "position" else None
+    st = getattr(config, "steering", None) if steering else None
+    if st is not None and st.mode == "mean_covariance":
+        out["steer_covariance"] = True
+        out["kp_max"] = float(st.kp_max)
+        out["kv_max"] = float(st.kv_max)
+        out["horizon"] = STEERING_HORIZON
+        out["kv_min"] = min(STEERING_KV_MIN, float(st.kv_max))
+        dyn = getattr(config, "dynamics", None)
+        out["accel_noise_std"] = float(getattr(dyn, "actuation_noise_std", 0.0))
     return out
 
 
@@ -923,6 +1120,17 @@ class RFSMPCPolicy:
             )
         self.config = MPCConfig(**options)
         self.max_accel = float(self.config.max_accel)  # type: ignore[arg-type]
+        if self.config.steer_covariance and self.component_var is not None:
+            raise ValueError(
+                "component_var replaces the covariances that covariance steering controls; "
+                "use steer_covariance=False (steering.mode='mean') with it"
+            )
+        cfg = self.config
+        self._bounds = (
+            command_bounds(self.max_accel, cfg.kp_max, cfg.kv_max)
+            if cfg.steer_covariance
+            else command_bounds(self.max_accel)
+        )  # the env's action map (steering.command_from_action)
         self._controllers: list[RFSMPC] = []
         self.last_results: list[MPCResult] = []
 
@@ -963,7 +1171,7 @@ class RFSMPCPolicy:
         while len(self.last_results) <= index:
             self.last_results.append(res)
         self.last_results[index] = res
-        act = np.clip(res.action / self.max_accel, -1.0, 1.0)
+        act = to_action(res.action, *self._bounds)  # the env's affine command map, inverted
         return np.nan_to_num(act, nan=0.0).astype(np.float32)  # res.action is always finite
 
     def predict(

@@ -17,6 +17,7 @@ id                                configuration (kwargs of ``RFSSwarmEnv``)     
                                   5 clutter/scan), central GM-PHD, 4 targets (+-2, +-2)
 ``RFSSwarmPerAgent-v0``           default with a GM-PHD filter per agent (range 2.5 m)  200
 ``RFSSwarmGroundTruth-v0``        default without observer (the commander sees truth)   200
+``RFSSwarmMeanOnly-v0``           default with the paper's mean-only command (K, 2)     200
 ``RFSSwarmNoBirthDeath-v0``       default without births and deaths                     200
 ``RFSSwarmRing-v0``               six targets on a ring of radius 4 m                   200
 ``RFSSwarmRotating-v0``           square formation rotating at 0.2 rad/s                200
@@ -46,6 +47,7 @@ ENV_IDS: dict[str, str] = {
     "RFSSwarm-v0": "default",
     "RFSSwarmPerAgent-v0": "per_agent",
     "RFSSwarmGroundTruth-v0": "ground_truth",
+    "RFSSwarmMeanOnly-v0": "mean_only",
     "RFSSwarmNoBirthDeath-v0": "no_birth_death",
     "RFSSwarmRing-v0": "ring",
     "RFSSwarmRotating-v0": "rotating",

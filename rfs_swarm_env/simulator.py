@@ -7,7 +7,10 @@ is its array slot and is never reused** within an episode (a newborn takes the n
 One :meth:`SwarmSimulator.step` (time ``t -> t + dt``), in order:
 
 1. **Control**: each alive agent applies the acceleration of its group (``group_accel (K, 2)``,
-   the commander's command, as in the paper) or its own (``agent_accel``, PettingZoo), in m/s^2.
+   the commander's command, as in the paper), the covariance-steering law of its group
+   (``group_command (K, 4)``: acceleration and feedback gains around the group's broadcast
+   mean, :mod:`rfs_swarm_env.steering`) or its own acceleration (``agent_accel``, PettingZoo),
+   in m/s^2.
 2. **Motion**: double integrator with bounds, actuation noise and walls
    (:mod:`rfs_swarm_env.dynamics`).
 3. **Death**: each alive agent survives with probability ``p_s`` (``survival.survival_prob``).
@@ -26,7 +29,11 @@ One :meth:`SwarmSimulator.step` (time ``t -> t + dt``), in order:
    the agents; the commander's estimate from the central filter's intensity (each PHD component
    assigned to the nearest group by Mahalanobis distance, then moment-matched), or the truth when
    the central filter is off. With ``groups.reassign`` every agent is re-assigned to the nearest
-   group of the commander's estimate (the paper's rule).
+   group of the commander's estimate (the paper's rule). Under covariance steering the
+   commander's statistics are the groups' *cores*: members (agents, or PHD components) farther
+   than the group's join radius (:func:`rfs_swarm_env.steering.join_radii`) from its predicted
+   mean are stragglers and are left out, so that one newborn far away does not make the commander contract the whole group. The
+   reward's ground-truth groups always hold every agent.
 7. **Reward** ``r = -scale * D(f, g) - R sum ||u||^2`` with ``f`` the true (default) or estimated
    group mixture and ``g`` the formation at ``t + dt``; termination when no agent is alive.
 
@@ -52,6 +59,7 @@ from rfs_swarm_env.dynamics import DoubleIntegrator
 from rfs_swarm_env.formation import as_formation, make_formation
 from rfs_swarm_env.mixture import GaussianMixture, log_overlap
 from rfs_swarm_env.sensing import agent_scan, global_scan
+from rfs_swarm_env.steering import feedback_accelerations, join_radii
 
 __all__ = [
     "StepResult",
@@ -572,6 +580,9 @@ class SwarmSimulator:
         self._rng: np.random.Generator | None = None
         self._pending_agent_birth: GaussianMixture | None = None
         self._pending_rows: np.ndarray | None = None
+        self._last_command: np.ndarray | None = None
+        self._central_labels: np.ndarray | None = None
+        self.group_radii = np.full(self.n_groups, config.steering.join_radius)
 
     # ------------------------------------------------------------------ construction helpers
     def _birth_intensity(self) -> GaussianMixture:
@@ -764,10 +775,16 @@ class SwarmSimulator:
         self._prior = prior
         self.group_truth = self._truth_groups(prior.means, prior.covs)
         self.group_estimate = self.group_truth
+        if self.gates_stragglers:
+            self.group_radii = self._join_radii(self.group_truth)
+            self.group_estimate = self._truth_groups(
+                prior.means, prior.covs, prior.means, self.group_radii
+            )
 
         # observers
         self._models()
         self.central_intensity = None
+        self._central_labels = None
         self.agent_intensity = None
         self.last_global_scan = None
         self.last_agent_scan = None
@@ -786,6 +803,7 @@ class SwarmSimulator:
             )
             self._agent_observe(initial=True)
         self._last_accel = np.zeros((k, 2))
+        self._last_command = None
         info = self._info(0, 0, np.zeros(0, np.int64), np.zeros(0, np.int64), 0, 0.0)
         return info
 
@@ -837,17 +855,26 @@ class SwarmSimulator:
         group_accel: np.ndarray | None = None,
         *,
         agent_accel: np.ndarray | None = None,
+        group_command: np.ndarray | None = None,
     ) -> StepResult:
         """Advance the swarm by one control step.
 
         Parameters
         ----------
         group_accel : array, shape (K, 2), optional
-            One acceleration per group, m/s^2 (clipped per axis to ``max_accel``).
+            One acceleration per group, m/s^2 (clipped per axis to ``max_accel``): the paper's
+            mean-only command (every agent of the group applies it).
         agent_accel : array, shape (capacity, 2) indexed by agent id, or (n_alive, 2) in the
             order of :meth:`alive_ids`, optional
             Per-agent accelerations (PettingZoo); rows of agents that are not alive are ignored.
-            Exactly one of ``group_accel`` / ``agent_accel`` must be given.
+        group_command : array, shape (K, 4), optional
+            Covariance-steering commands ``(u_x, u_y, k_p, k_v)`` per group (m/s^2, 1/s^2,
+            1/s): each agent applies the feedback law of :mod:`rfs_swarm_env.steering` around
+            its group's mean in :attr:`group_estimate` (the commander's broadcast). ``u`` is
+            clipped to ``max_accel``, the gains to ``[0, steering.kp_max]`` and
+            ``[0, steering.kv_max]``.
+
+            Exactly one of ``group_accel`` / ``agent_accel`` / ``group_command`` must be given.
 
         Returns
         -------
@@ -869,7 +896,7 @@ class SwarmSimulator:
         rng = self.rng
         cfg = self.config
         ids = self.alive_ids()
-        u, cost = self._accelerations(ids, group_accel, agent_accel)
+        u, cost = self._accelerations(ids, group_accel, agent_accel, group_command)
 
         # motion
         if ids.size:
@@ -902,7 +929,7 @@ class SwarmSimulator:
         if cfg.observer.central:
             self.group_estimate = self._estimate_groups(previous)
         else:
-            self.group_estimate = self.group_truth
+            self.group_estimate = self._commander_truth(previous)
         if cfg.groups.reassign and self.n_alive:
             alive = self.alive_ids()
             est = self.group_estimate
@@ -916,20 +943,59 @@ class SwarmSimulator:
             )
             self.group_truth = self._truth_groups(previous.means, previous.covs)
             if not cfg.observer.central:
-                self.group_estimate = self.group_truth
+                self.group_estimate = self._commander_truth(previous)
         self.births_dropped_total += dropped
         info = self._info(born_ids.size, dead_ids.size, born_ids, dead_ids, dropped, cost)
         reward = -cfg.reward.scale * info["divergence"] - cost
         return StepResult(float(reward), self.n_alive == 0, info)
 
     def _accelerations(
-        self, ids: np.ndarray, group_accel: np.ndarray | None, agent_accel: np.ndarray | None
+        self,
+        ids: np.ndarray,
+        group_accel: np.ndarray | None,
+        agent_accel: np.ndarray | None,
+        group_command: np.ndarray | None = None,
     ) -> tuple[np.ndarray, float]:
-        """Per-agent accelerations of the alive ``ids`` (n, 2) and the control cost."""
+        """Per-agent accelerations of the alive ``ids`` (n, 2) and the control cost.
+
+        The control cost ``R sum_g ||u_g||^2`` counts the group commands (the commander's
+        effort); with ``agent_accel`` it counts every agent's acceleration.
+        """
         cfg = self.config
         amax = cfg.max_accel
-        if (group_accel is None) == (agent_accel is None):
-            raise ValueError("give exactly one of group_accel (K, 2) or agent_accel")
+        given = sum(x is not None for x in (group_accel, agent_accel, group_command))
+        if given != 1:
+            raise ValueError(
+                "give exactly one of group_accel (K, 2), group_command (K, 4) or agent_accel"
+            )
+        if group_command is not None:
+            c = np.asarray(group_command, dtype=np.float64)
+            if c.shape != (self.n_groups, 4):
+                raise ValueError(
+                    f"group_command must have shape ({self.n_groups}, 4), got {c.shape}"
+                )
+            if not np.all(np.isfinite(c)):
+                raise ValueError("group_command must be finite (found NaN or inf)")
+            st = cfg.steering
+            c = np.column_stack(
+                [
+                    np.clip(c[:, :2], -amax, amax),
+                    np.clip(c[:, 2], 0.0, st.kp_max),
+                    np.clip(c[:, 3], 0.0, st.kv_max),
+                ]
+            )
+            self._last_accel = c[:, :2]
+            self._last_command = c
+            cost = cfg.reward.control_cost * float(np.sum(c[:, :2] ** 2))
+            a = feedback_accelerations(
+                self.states[ids],
+                self.groups[ids],
+                self.group_estimate.means,
+                c,
+                join_radius=self.group_radii,
+                max_accel=amax,
+            )
+            return a, cost
         if group_accel is not None:
             a = np.asarray(group_accel, dtype=np.float64)
             if a.shape != (self.n_groups, 2):
@@ -938,6 +1004,7 @@ class SwarmSimulator:
                 raise ValueError("group_accel must be finite (found NaN or inf)")
             a = np.clip(a, -amax, amax)
             self._last_accel = a
+            self._last_command = np.column_stack([a, np.zeros((self.n_groups, 2))])
             cost = cfg.reward.control_cost * float(np.sum(a * a))
             return a[self.groups[ids]], cost
         a = np.asarray(agent_accel, dtype=np.float64)
@@ -951,6 +1018,7 @@ class SwarmSimulator:
             raise ValueError("agent_accel must be finite for alive agents (found NaN or inf)")
         rows = np.clip(rows, -amax, amax)
         self._last_accel = np.zeros((self.n_groups, 2))
+        self._last_command = None
         cost = cfg.reward.control_cost * float(np.sum(rows * rows))
         return rows, cost
 
@@ -983,16 +1051,65 @@ class SwarmSimulator:
         return new, dropped
 
     # ------------------------------------------------------------------ groups
-    def _truth_groups(self, fallback_means: np.ndarray, fallback_covs: np.ndarray):
+    @property
+    def gates_stragglers(self) -> bool:
+        """Whether the commander's group statistics leave stragglers out (covariance steering
+        with a finite ``steering.join_radius``)."""
+        st = self.config.steering
+        return st.mode == "mean_covariance" and bool(np.isfinite(st.join_radius))
+
+    def _predicted(self, previous: GaussianMixture) -> tuple[np.ndarray, np.ndarray]:
+        """The previous group statistics through the dynamics and the last mean command:
+        ``mu <- A mu + B u``, ``Sigma <- A Sigma A^T``."""
+        A, B = self.dynamics.matrices
+        return previous.means @ A.T + self._last_accel @ B.T, A @ previous.covs @ A.T
+
+    def _join_radii(self, groups: GaussianMixture) -> np.ndarray:
+        """Join radii (:func:`rfs_swarm_env.steering.join_radii`) from the spread of the *whole*
+        groups, shape (K,). (The core's own spread would shrink the radius step by step: a
+        distribution cut at ``2 sigma`` has a smaller ``sigma``.)"""
+        st = self.config.steering
+        return join_radii(groups.covs, st.join_radius, st.join_sigmas)
+
+    def _core(
+        self, positions: np.ndarray, labels: np.ndarray, centres: np.ndarray, radii: np.ndarray
+    ) -> np.ndarray:
+        """1.0 for members within their group's join radius of its ``centres``, else 0."""
+        d = positions - centres[labels, :2]
+        r = radii[labels]
+        return (np.einsum("nd,nd->n", d, d) <= r * r).astype(np.float64)
+
+    def _truth_groups(
+        self,
+        fallback_means: np.ndarray,
+        fallback_covs: np.ndarray,
+        centres: np.ndarray | None = None,
+        radii: np.ndarray | None = None,
+    ) -> GaussianMixture:
+        """Moment-matched groups of the alive agents; with ``centres`` (K, 4) and ``radii``
+        (K,) only the members within their group's radius of its centre (the core) count."""
         ids = self.alive_ids()
+        labels = self.groups[ids]
+        weights = None
+        if centres is not None:
+            weights = self._core(self.states[ids, :2], labels, centres, radii)
         return moment_match(
-            self.groups[ids],
+            labels,
             self.states[ids],
             self.n_groups,
+            weights=weights,
             floor=self.config.groups.cov_floor,
             fallback_means=fallback_means,
             fallback_covs=fallback_covs,
         )
+
+    def _commander_truth(self, previous: GaussianMixture) -> GaussianMixture:
+        """The commander's groups without an observer: the truth, or its core when gating."""
+        if not self.gates_stragglers:
+            return self.group_truth
+        mu, cov = self._predicted(previous)
+        self.group_radii = self._join_radii(self.group_truth)
+        return self._truth_groups(mu, cov, centres=mu, radii=self.group_radii)
 
     def _estimate_groups(
         self, previous: GaussianMixture, *, predict: bool = True
@@ -1011,9 +1128,7 @@ class SwarmSimulator:
         w, m, P = mix.weights[keep], mix.means[keep], mix.covs[keep]
         pred_means, pred_covs = previous.means, previous.covs
         if predict:
-            A, B = self.dynamics.matrices
-            pred_means = previous.means @ A.T + self._last_accel @ B.T
-            pred_covs = A @ previous.covs @ A.T
+            pred_means, pred_covs = self._predicted(previous)
         labels = assign_by_likelihood(
             m[:, :2],
             P[:, :2, :2],
@@ -1021,6 +1136,12 @@ class SwarmSimulator:
             pred_covs[:, :2, :2],
             eligible=previous.weights >= 0.5,
         )
+        self._central_labels = np.full(keep.shape, -1, dtype=np.int64)
+        self._central_labels[keep] = labels
+        if self.gates_stragglers:  # stragglers' components leave the core statistics
+            full = moment_match(labels, m, self.n_groups, weights=w, covs=P)
+            self.group_radii = self._join_radii(full)
+            w = w * self._core(m[:, :2], labels, pred_means, self.group_radii)
         return moment_match(
             labels,
             m,
@@ -1045,11 +1166,41 @@ class SwarmSimulator:
         )
         self.last_global_scan = scan
         prev = self.central_intensity
-        batch = GaussianMixture(
-            prev.weights[None], prev.means[None], prev.covs[None], validate=False
-        )
+        means = self._with_known_input(prev.means)
+        batch = GaussianMixture(prev.weights[None], means[None], prev.covs[None], validate=False)
         post, _ = fused_phd_step(self._central_model, batch, scan.measurements, scan.mask)
         self.central_intensity = post[0]
+
+    def _with_known_input(self, means: np.ndarray) -> np.ndarray:
+        """Component means ``(J, 4)`` shifted so that the filter's prediction ``F m`` becomes
+        ``F m + B a_i``: the commander knows what it commanded.
+
+        Each component of the central intensity carries the group label of the last estimate;
+        its known acceleration ``a_i`` is the group command applied at the component's mean
+        (:func:`rfs_swarm_env.steering.feedback_accelerations`, the agents' own law; for a
+        mean-only command ``a_i = u_g``). ``F^{-1} B = [-dt^2/2 I; dt I]`` gives the shift.
+        Without a group command (per-agent accelerations) the means are returned unchanged.
+        """
+        cmd, labels = self._last_command, self._central_labels
+        if cmd is None or labels is None or labels.shape[0] != means.shape[0]:
+            return means
+        live = labels >= 0
+        if not np.any(live):
+            return means
+        cfg = self.config
+        a = feedback_accelerations(
+            means[live],
+            labels[live],
+            self.group_estimate.means,
+            cmd,
+            join_radius=self.group_radii,
+            max_accel=cfg.max_accel,
+        )
+        dt = cfg.dt
+        out = means.copy()
+        out[live, :2] -= 0.5 * dt * dt * a
+        out[live, 2:] += dt * a
+        return out
 
     def _agent_observe(self, *, initial: bool) -> None:
         from rfs_swarm_env import phd

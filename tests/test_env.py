@@ -70,7 +70,13 @@ def test_spaces_and_attributes() -> None:
     env = gym.make("RFSSwarm-v0")
     u = env.unwrapped
     k = u.config.n_groups
-    assert env.action_space.shape == (k, 2) and env.action_space.dtype == np.float32
+    assert env.action_space.shape == (k, 4) and env.action_space.dtype == np.float32
+    mean_only = gym.make("RFSSwarmMeanOnly-v0")
+    assert mean_only.action_space.shape == (k, 2)
+    np.testing.assert_array_equal(mean_only.unwrapped.zero_action(), np.zeros((k, 2)))
+    zero = u.zero_action()
+    np.testing.assert_array_equal(zero, np.tile([0.0, 0.0, -1.0, -1.0], (k, 1)))
+    assert env.action_space.contains(zero)
     assert np.all(env.action_space.low == -1) and np.all(env.action_space.high == 1)
     space = env.observation_space
     assert np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))
@@ -85,7 +91,7 @@ def test_seeded_trajectories_are_bit_identical() -> None:
         obs, _ = env.reset(seed=seed)
         out = [obs]
         for k in range(15):
-            obs, r, *_ = env.step(np.full((4, 2), np.sin(k), dtype=np.float32))
+            obs, r, *_ = env.step(np.full((4, 4), np.sin(k), dtype=np.float32))
             out.append(obs)
             out.append(np.array([r]))
         return out
@@ -115,10 +121,16 @@ def test_bad_actions_and_kwargs() -> None:
     env = RFSSwarmEnv(**FAST)
     env.reset(seed=0)
     with pytest.raises(ValueError, match="shape"):
-        env.step(np.zeros((3, 2)))
+        env.step(np.zeros((3, 4)))
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros((4, 2)))  # a mean-only action on the steering env
     with pytest.raises(ValueError, match="NaN"):
-        env.step(np.full((4, 2), np.nan))
-    _, r, *_ = env.step(np.full((4, 2), 5.0))  # out of range: clipped, not an error
+        env.step(np.full((4, 4), np.nan))
+    gains = np.zeros((4, 4))
+    gains[:, 2] = np.inf  # an infinite gain is as bad as an infinite acceleration
+    with pytest.raises(ValueError, match="NaN or inf"):
+        env.step(gains)
+    _, r, *_ = env.step(np.full((4, 4), 5.0))  # out of range: clipped, not an error
     assert np.isfinite(r)
     with pytest.raises(TypeError, match="bogus"):
         gym.make("RFSSwarm-v0", bogus=1)
@@ -193,7 +205,7 @@ def test_pickle_roundtrip_continues_identically() -> None:
     env.reset(seed=2)
     env.step(env.action_space.sample())
     clone = pickle.loads(pickle.dumps(env))
-    a = np.full((4, 2), 0.25, dtype=np.float32)
+    a = np.full((4, 4), 0.25, dtype=np.float32)
     for _ in range(3):
         o1, r1, *_ = env.step(a)
         o2, r2, *_ = clone.step(a)

@@ -464,11 +464,11 @@ def test_policy_closed_loop_decreases_divergence_on_fake_layout():
 
 
 # --------------------------------------------------------------------------- RFSSwarm-v0
-def _rollout_env(policy_fn, seed: int, steps: int) -> np.ndarray:
+def _rollout_env(policy_fn, seed: int, steps: int, env_id: str = "RFSSwarm-v0") -> np.ndarray:
     gym = pytest.importorskip("gymnasium")
     import rfs_swarm_env  # noqa: F401  (registers the environments)
 
-    env = gym.make("RFSSwarm-v0")
+    env = gym.make(env_id)
     obs, info = env.reset(seed=seed)
     divs = [info["divergence"]]
     for _ in range(steps):
@@ -482,7 +482,7 @@ def _rollout_env(policy_fn, seed: int, steps: int) -> np.ndarray:
     return np.asarray(divs)
 
 
-def test_policy_on_rfsswarm_env_decreases_divergence():
+def test_mean_only_policy_on_rfsswarm_env_decreases_divergence():
     policies: dict[int, RFSMPCPolicy] = {}
 
     def mpc_action(env, obs):
@@ -495,8 +495,8 @@ def test_policy_on_rfsswarm_env_decreases_divergence():
     def zero_action(env, obs):
         return np.zeros(env.action_space.shape, dtype=np.float32)
 
-    d = _rollout_env(mpc_action, seed=0, steps=40)
-    d0 = _rollout_env(zero_action, seed=0, steps=40)
+    d = _rollout_env(mpc_action, seed=0, steps=40, env_id="RFSSwarmMeanOnly-v0")
+    d0 = _rollout_env(zero_action, seed=0, steps=40, env_id="RFSSwarmMeanOnly-v0")
     # approach phase: the divergence decreases (5-step trend; per-step noise from the observer)
     assert np.all(np.diff(d[:26:5]) < 0)
     assert d[25] < 0.5 * d[0]

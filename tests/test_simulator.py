@@ -306,14 +306,20 @@ def test_paper_case_runs_open_loop_with_reassignment() -> None:
 
 
 # --------------------------------------------------------------------------- observers
-def test_central_observer_tracks_cardinality_with_births_and_deaths() -> None:
+@pytest.mark.parametrize("steering", ["mean", "mean_covariance"])
+def test_central_observer_tracks_cardinality_with_births_and_deaths(steering: str) -> None:
     """Seeded run, 60 agents, births 1/step, p_s = 0.99, 60 steps, random commands.
 
     Stated tolerance: mean |E[N] - N| <= 3 agents and max <= 9 agents; OSPA (c = 1 m, p = 1)
-    of the extracted states below 0.3 m on average.
+    of the extracted states below 0.3 m on average. Under covariance steering the commander's
+    group weights are the cores' (stragglers left out): at most the intensity's mass.
     """
     cfg = SwarmConfig().replace(
-        observer="central", n_agents=60, birth={"rate": 1.0}, survival={"survival_prob": 0.99}
+        observer="central",
+        n_agents=60,
+        birth={"rate": 1.0},
+        survival={"survival_prob": 0.99},
+        steering=steering,
     )
     sim = SwarmSimulator(cfg)
     sim.reset(np.random.default_rng(0))
@@ -331,8 +337,11 @@ def test_central_observer_tracks_cardinality_with_births_and_deaths() -> None:
     assert np.mean(ospa) < 0.3
     est = sim.central_intensity
     assert est.weights.sum() == pytest.approx(r.info["expected_count"])
-    # the commander's group weights are the intensity's mass
-    assert sim.group_estimate.weights.sum() == pytest.approx(est.weights.sum())
+    # the commander's group weights are the intensity's mass (or the cores' part of it)
+    if steering == "mean":
+        assert sim.group_estimate.weights.sum() == pytest.approx(est.weights.sum())
+    else:
+        assert 0 < sim.group_estimate.weights.sum() <= est.weights.sum() + 1e-9
     assert r.info["divergence_estimate"] != r.info["divergence_truth"]
 
 
