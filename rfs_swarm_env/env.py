@@ -229,7 +229,7 @@ class RFSSwarmEnv(SceneRendering, gym.Env):
         return obs, result.reward, result.terminated, truncated, _public_info(result.info)
 
     def zero_action(self) -> np.ndarray:
-        """The action of zero control (no acceleration, zero gains), shape ``action_space.shape``."""
+        """The action of zero control (no acceleration, zero gains): ``action_space.shape``."""
         return zero_action(self.config)
 
     def _observation(self) -> np.ndarray:

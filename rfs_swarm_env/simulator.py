@@ -32,8 +32,9 @@ One :meth:`SwarmSimulator.step` (time ``t -> t + dt``), in order:
    group of the commander's estimate (the paper's rule). Under covariance steering the
    commander's statistics are the groups' *cores*: members (agents, or PHD components) farther
    than the group's join radius (:func:`rfs_swarm_env.steering.join_radii`) from its predicted
-   mean are stragglers and are left out, so that one newborn far away does not make the commander contract the whole group. The
-   reward's ground-truth groups always hold every agent.
+   mean are stragglers and are left out, so that one newborn far away does not make the
+   commander contract the whole group. The reward's ground-truth groups always hold every
+   agent.
 7. **Reward** ``r = -scale * D(f, g) - R sum ||u||^2`` with ``f`` the true (default) or estimated
    group mixture and ``g`` the formation at ``t + dt``; termination when no agent is alive.
 
