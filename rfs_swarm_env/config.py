@@ -497,7 +497,7 @@ class SteeringConfig:
     kp_max: float = 4.0  # 1/s^2
     kv_max: float = 4.0  # 1/s
     join_radius: float = 1.0  # m
-    join_sigmas: float = 2.0  # standard deviations
+    join_sigmas: float = 1.5  # standard deviations
 
     def __post_init__(self) -> None:
         _choice("steering.mode", self.mode, ("mean_covariance", "mean"))
