@@ -16,6 +16,8 @@ Policies (``--policy [LABEL=]KIND[:ARG]``, repeatable):
                 too) or a ``.zip``; single- or multi-agent as trained
 ``mpc[:JSON]``  ``rfs_swarm_env.mpc.RFSMPCPolicy(env, **JSON)`` (single agent)
 ``dmpc[:JSON]`` ``DecentralizedRFSMPCPolicy(env, **JSON)`` (multi-agent, when it exists)
+``dgrad[:JSON]`` ``rfs_swarm_env.density_policy.DensityGradientPolicy(env, **JSON)``
+                (multi-agent: every agent descends its own divergence gradient)
 ``zero``        zero control (both settings): ``env.unwrapped.zero_action()`` when the env
                 defines it (zero acceleration and zero gains in every action space), else
                 the all-zero action
@@ -72,7 +74,7 @@ from rfs_swarm_env.cli import zero_action
 from rfs_swarm_env.extras import missing_extra
 from rfs_swarm_env.metrics import fraction_within, group_spread
 
-POLICY_KINDS = ("ppo", "mpc", "dmpc", "zero", "random")
+POLICY_KINDS = ("ppo", "mpc", "dmpc", "dgrad", "zero", "random")
 NEAR_RADIUS = 1.0  # m: "within 1 m of a target"
 LAST_STEPS = 20  # the physical measures average over the last 20 steps
 
@@ -206,6 +208,22 @@ class DecentralizedMPCPolicy(Policy):
         return action
 
 
+class DensityGradient(Policy):
+    settings = ("multi",)
+
+    def __init__(self, options: dict[str, Any]) -> None:
+        self.options = options
+
+    def reset(self, env: Any, seed: int) -> None:
+        from rfs_swarm_env.density_policy import DensityGradientPolicy
+
+        self.policy = DensityGradientPolicy(env, **self.options)
+
+    def act(self, obs: Any, env: Any) -> Any:
+        action, _ = self.policy.predict(obs, deterministic=True)
+        return action
+
+
 class PPOPolicy(Policy):
     """A ``train_ppo.py`` model with its VecNormalize observation statistics (if any)."""
 
@@ -271,6 +289,8 @@ def build_policy(spec: PolicySpec) -> Policy:
     opts = parse_json_object(spec.arg, "--policy") if spec.arg else {}
     if spec.kind == "mpc":
         return MPCPolicy(opts)
+    if spec.kind == "dgrad":
+        return DensityGradient(parse_json_object(spec.arg, "--policy dgrad") if spec.arg else {})
     if spec.kind == "dmpc":
         return DecentralizedMPCPolicy(opts)
     return ZeroPolicy() if spec.kind == "zero" else RandomPolicy()
@@ -556,6 +576,29 @@ def paired_markdown(paired: dict[str, list[dict[str, Any]]]) -> str:
 
 
 # ------------------------------------------------------------------------------------ plots
+def mean_band(eps: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-step mean and 10th / 90th percentiles of the episodes' divergence (NaN-padded)."""
+    n = max(len(e["divergence"]) for e in eps)
+    arr = np.full((len(eps), n), np.nan)
+    for k, e in enumerate(eps):
+        d = np.asarray(e["divergence"], dtype=float)
+        arr[k, : d.size] = d
+    mean, lo, hi = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
+    for j in range(n):
+        col = arr[:, j][np.isfinite(arr[:, j])]
+        if col.size:
+            mean[j], lo[j], hi[j] = col.mean(), *np.percentile(col, [10, 90])
+    return mean, lo, hi
+
+
+def _y_scale(ax: Any, values: Sequence[float]) -> None:
+    finite = [v for v in values if np.isfinite(v)]
+    if finite and min(finite) > 0:
+        ax.set_yscale("log")
+    elif finite:
+        ax.set_yscale("symlog", linthresh=10.0)
+
+
 def plot_divergence(
     results: dict[str, dict[str, list[dict[str, Any]]]], dts: dict[str, float], path: Path
 ) -> None:
@@ -568,34 +611,43 @@ def plot_divergence(
     fig, axes = plt.subplots(1, len(tasks), figsize=(6.5 * len(tasks), 4.2), squeeze=False)
     for ax, task in zip(axes[0], tasks, strict=True):
         for pol, eps in results[task].items():
-            n = max(len(e["divergence"]) for e in eps)
-            arr = np.full((len(eps), n), np.nan)
-            for k, e in enumerate(eps):
-                d = np.asarray(e["divergence"], dtype=float)
-                arr[k, : d.size] = d
-            t = np.arange(n) * dts[task]
-            mean, lo, hi = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
-            for j in range(n):
-                col = arr[:, j][np.isfinite(arr[:, j])]
-                if col.size:
-                    mean[j], lo[j], hi[j] = col.mean(), *np.percentile(col, [10, 90])
+            mean, lo, hi = mean_band(eps)
+            t = np.arange(mean.size) * dts[task]
             (line,) = ax.plot(t, mean, label=f"{pol} (n={len(eps)})")
             ax.fill_between(t, lo, hi, color=line.get_color(), alpha=0.2, linewidth=0)
         ax.set_xlabel("time (s)")
         ax.set_ylabel("true divergence D_t")
         ax.set_title(task, fontsize=9)
-        finite = [
-            v
-            for eps in results[task].values()
-            for e in eps
-            for v in e["divergence"]
-            if np.isfinite(v)
-        ]
-        if finite and min(finite) > 0:
-            ax.set_yscale("log")
+        _y_scale(ax, [v for eps in results[task].values() for e in eps for v in e["divergence"]])
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.suptitle("divergence vs time: mean over episodes, shaded 10th-90th percentile", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_overlay(
+    results: dict[str, dict[str, list[dict[str, Any]]]], dts: dict[str, float], path: Path
+) -> None:
+    """Every (task, policy) mean divergence curve in one panel."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8.0, 4.6))
+    means = []
+    for task, pols in results.items():
+        for pol, eps in pols.items():
+            mean, _, _ = mean_band(eps)
+            means.extend(mean.tolist())
+            ax.plot(np.arange(mean.size) * dts[task], mean, label=f"{pol} on {task} (n={len(eps)})")
+    _y_scale(ax, means)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("true divergence D_t (mean over episodes)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -739,6 +791,8 @@ policy kinds (--policy [LABEL=]KIND[:ARG], repeatable; default: mpc, zero, rando
                 config.json; RUN/best works too) or a .zip; single- or multi-agent as trained
   mpc[:JSON]    rfs_swarm_env.mpc.RFSMPCPolicy(env, **JSON) (single agent)
   dmpc[:JSON]   DecentralizedRFSMPCPolicy(env, **JSON) (multi-agent)
+  dgrad[:JSON]  DensityGradientPolicy(env, **JSON) (multi-agent: each agent descends the
+                gradient of its own divergence)
   zero          zero control: env.unwrapped.zero_action() when the env defines it (zero
                 acceleration and zero gains in every action space), else all zeros
   random        uniform random actions from the action space, seeded per episode
@@ -762,7 +816,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--policy",
         action="append",
         default=[],
-        help="[LABEL=]KIND[:ARG] with KIND one of ppo:RUN, mpc, dmpc, zero, random (see below)",
+        help="[LABEL=]KIND[:ARG] with KIND one of ppo:RUN, mpc, dmpc, dgrad, zero, random "
+        "(see below)",
     )
     p.add_argument("--episodes", type=int, default=20, help="episodes per policy and task")
     p.add_argument(
@@ -789,6 +844,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--video-fps", type=int, default=15)
     p.add_argument("--video-every", type=int, default=2, help="record every n-th step")
     p.add_argument("--name", default="results", help="basename of the table/json/plots")
+    p.add_argument(
+        "--overlay",
+        action="store_true",
+        help="also plot every task's and policy's mean divergence in one panel (NAME_overlay.png)",
+    )
     p.add_argument(
         "--paired",
         default=None,
@@ -891,6 +951,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     (out / f"{args.name}.json").write_text(json.dumps(summary, indent=1, default=float))
     if results and not args.no_plots:
         plot_divergence(results, dts, out / f"{args.name}_divergence.png")
+        if args.overlay:
+            plot_overlay(results, dts, out / f"{args.name}_overlay.png")
     runs = {}
     if args.runs is not None:
         runs = {Path(r).name: Path(r) for r in args.runs}

@@ -526,23 +526,16 @@ def _steered_forward(u, gains, m0, P0, A, B, Qn, means, covs, MP):
 
     ``P_{k+1}`` is evaluated on its upper triangle and mirrored, so it is exactly symmetric.
     """
-    n_h, n_k, n_u = u.shape
+    n_h, n_k, _ = u.shape
     n = m0.shape[1]
     M = np.empty((n, n))
     for i in range(n_k):
         for a in range(n):
-            means[0, i, a] = m0[i, a]
             for b in range(n):
                 covs[0, i, a, b] = P0[i, a, b]
+    means[:] = rollout(u, m0, A, B)  # the means move with u alone (the feedback is zero-mean)
     for k in range(n_h):
         for i in range(n_k):
-            for a in range(n):
-                acc = 0.0
-                for c in range(n):
-                    acc += A[a, c] * means[k, i, c]
-                for c in range(n_u):
-                    acc += B[a, c] * u[k, i, c]
-                means[k + 1, i, a] = acc
             _gain_matrix(A, B, gains[k, i, 0], gains[k, i, 1], M)
             for a in range(n):
                 for b in range(n):
