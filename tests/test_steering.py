@@ -305,3 +305,19 @@ def test_rfs_mpc_with_steering_holds_the_formation() -> None:
         steered = _episode(seed, "mpc")
         assert steered <= 0.4 * zero, (seed, steered, zero)
         assert _episode(seed, "mpc_no_gains") > 0.4 * zero, seed
+
+
+def test_paper_presets_keep_the_mean_only_command() -> None:
+    """The paper's cases use the paper's command (their reproduction tests run unchanged)."""
+    import gymnasium as gym
+
+    import rfs_swarm_env  # noqa: F401
+    from rfs_swarm_env.config import PRESETS, make_config
+
+    for name in PRESETS:
+        mode = make_config(name).steering.mode
+        assert mode == (
+            "mean" if name.startswith("paper") or name == "mean_only" else "mean_covariance"
+        ), name
+    env = gym.make("RFSSwarmPaperCase2-v0")
+    assert env.action_space.shape == (4, 2)
