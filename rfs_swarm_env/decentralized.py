@@ -314,6 +314,35 @@ def _mahalanobis_labels(
 
 
 # --------------------------------------------------------------------------- policy
+def stack_agent_observations(
+    observations: Mapping[str, np.ndarray], index: Mapping[str, int], env: Any
+) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """The alive agents' names, pool indices ``(n,)`` and stacked observations ``(n, D)``.
+
+    Observations of agents the env no longer lists in ``env.agents`` (reported dead this step)
+    are dropped; an agent outside the name pool raises ``KeyError``.
+    """
+    names = list(observations)
+    unknown = [a for a in names if a not in index]
+    if unknown:
+        raise KeyError(f"unknown agents {unknown[:10]}")
+    alive = getattr(env, "agents", None)
+    if alive:
+        live = set(alive)
+        names = [a for a in names if a in live]
+    if not names:
+        return [], np.zeros(0, dtype=np.int64), np.zeros((0, 0))
+    ids = np.array([index[a] for a in names], dtype=np.int64)
+    obs = np.stack([np.asarray(observations[a], dtype=np.float64) for a in names])
+    return names, ids, obs
+
+
+def agent_actions(names: list[str], accel: np.ndarray, max_accel: float) -> dict[str, np.ndarray]:
+    """``{agent: action (2,)}``: accelerations ``(n, 2)`` (m/s^2) scaled to ``[-1, 1]``."""
+    act = np.clip(accel / max_accel, -1.0, 1.0).astype(np.float32)
+    return dict(zip(names, act, strict=True))
+
+
 class DecentralizedRFSMPCPolicy:
     """Decentralized RFS-MPC with the stable-baselines3 calling convention (dict in, dict out).
 
@@ -421,22 +450,10 @@ class DecentralizedRFSMPCPolicy:
             raise TypeError("observations must be a dict {agent: observation}")
         if episode_start is not None and bool(np.any(episode_start)):
             self.reset()
-        names = list(observations)
-        unknown = [a for a in names if a not in self._index]
-        if unknown:
-            raise KeyError(f"unknown agents {unknown[:10]}")
-        alive = getattr(self._env, "agents", None)
-        if alive:
-            # observations of agents reported dead this step get no action
-            live = set(alive)
-            names = [a for a in names if a in live]
+        names, ids, obs = stack_agent_observations(observations, self._index, self._env)
         if not names:
             return {}, state
-        ids = np.array([self._index[a] for a in names], dtype=np.int64)
-        obs = np.stack([np.asarray(observations[a], dtype=np.float64) for a in names])
-        u = self.controls(ids, obs)
-        act = np.clip(u / self.max_accel, -1.0, 1.0).astype(np.float32)
-        return dict(zip(names, act, strict=True)), state
+        return agent_actions(names, self.controls(ids, obs), self.max_accel), state
 
     def controls(self, ids: np.ndarray, obs: np.ndarray) -> np.ndarray:
         """Accelerations ``(n, 2)`` (m/s^2) of agents ``ids`` (pool indices) from ``obs (n, D)``."""

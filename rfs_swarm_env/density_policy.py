@@ -76,6 +76,7 @@ from typing import Any
 
 import numpy as np
 
+from rfs_swarm_env.decentralized import agent_actions, stack_agent_observations
 from rfs_swarm_env.divergence import inner_product, l2, l2_softmin
 from rfs_swarm_env.mixture import GaussianMixture
 
@@ -299,21 +300,10 @@ class DensityGradientPolicy:
         """
         if not isinstance(observations, Mapping):
             raise TypeError("observations must be a dict {agent: observation}")
-        names = list(observations)
-        unknown = [a for a in names if a not in self._index]
-        if unknown:
-            raise KeyError(f"unknown agents {unknown[:10]}")
-        alive = getattr(self._env, "agents", None)
-        if alive:
-            live = set(alive)
-            names = [a for a in names if a in live]
+        names, ids, obs = stack_agent_observations(observations, self._index, self._env)
         if not names:
             return {}, state
-        ids = np.array([self._index[a] for a in names], dtype=np.int64)
-        obs = np.stack([np.asarray(observations[a], dtype=np.float64) for a in names])
-        u = self.controls(ids, obs)
-        act = np.clip(u / self.max_accel, -1.0, 1.0).astype(np.float32)
-        return dict(zip(names, act, strict=True)), state
+        return agent_actions(names, self.controls(ids, obs), self.max_accel), state
 
     def divergences(self, ids: np.ndarray, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``D_a`` ``(n,)`` and ``dD_a/dp_a`` ``(n, 2)`` of agents ``ids`` from ``obs (n, D)``."""
