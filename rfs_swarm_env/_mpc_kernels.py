@@ -161,6 +161,24 @@ def log_self_inner(x, logw, prec, lnorm):
 
 
 @njit(**_NJIT)
+def _log_cross(logw, rows):
+    """``ln sum_i exp(logw_i + rows_i)`` (``ln <f, g>`` from the per-row ``rows_i``), stable;
+    ``-inf`` when every term is."""
+    n_k = logw.shape[0]
+    mx = -np.inf
+    for i in range(n_k):
+        t = logw[i] + rows[i]
+        if t > mx:
+            mx = t
+    acc = 0.0
+    for i in range(n_k):
+        t = logw[i] + rows[i]
+        if t > -np.inf:
+            acc += math.exp(t - mx)
+    return mx + math.log(acc) if acc > 0.0 else -np.inf
+
+
+@njit(**_NJIT)
 def step_divergence(
     x, logw, w, tx, logv, v, prec_ff, lnorm_ff, prec_fg, lnorm_fg, slot, kind, scale, attr,
     log_gg, want_grad, grad,
@@ -224,17 +242,7 @@ def step_divergence(
     # ---- assemble
     if kind == KIND_CS:
         log_ff = shift + math.log(sum_ff)
-        mx = -np.inf
-        for i in range(n_k):
-            t = logw[i] + rows[i]
-            if t > mx:
-                mx = t
-        acc = 0.0
-        for i in range(n_k):
-            t = logw[i] + rows[i]
-            if t > -np.inf:
-                acc += math.exp(t - mx)
-        log_fg = mx + math.log(acc)
+        log_fg = _log_cross(logw, rows)
         cost = scale * (0.5 * (log_ff + log_gg) - log_fg)
         if want_grad:
             for i in range(n_k):
@@ -426,15 +434,7 @@ def attraction_curvature(
             elif kind == KIND_L2_SOFTMIN:
                 out[k - 1, i] += attr * w[i] * tr_resp[i]
         if kind == KIND_CS:
-            mx = -np.inf
-            for i in range(n_k):
-                if logw[i] + rows[i] > mx:
-                    mx = logw[i] + rows[i]
-            tot = 0.0
-            for i in range(n_k):
-                if logw[i] + rows[i] > -np.inf:
-                    tot += math.exp(logw[i] + rows[i] - mx)
-            log_fg = mx + math.log(tot) if tot > 0.0 else -np.inf
+            log_fg = _log_cross(logw, rows)
             for i in range(n_k):
                 if rows[i] > -np.inf and log_fg > -np.inf:
                     out[k - 1, i] += scale * math.exp(logw[i] + rows[i] - log_fg) * tr_resp[i]
@@ -725,15 +725,7 @@ def _steered_step(
     # ---- assemble: dD/d ln phi_ij = a_i r_ij + b_i v_j, dD/d<f,f> terms scaled by c_ff
     if kind == KIND_CS:
         log_ff = shift + math.log(sum_ff)
-        mx = -np.inf
-        for i in range(n_k):
-            if logw[i] + rows[i] > mx:
-                mx = logw[i] + rows[i]
-        acc = 0.0
-        for i in range(n_k):
-            if logw[i] + rows[i] > -np.inf:
-                acc += math.exp(logw[i] + rows[i] - mx)
-        log_fg = mx + math.log(acc)
+        log_fg = _log_cross(logw, rows)
         cost = scale * (0.5 * (log_ff + log_gg) - log_fg)
         c_ff = 0.5 * scale / sum_ff
     else:
