@@ -314,6 +314,18 @@ def _mahalanobis_labels(
 
 
 # --------------------------------------------------------------------------- policy
+def parallel_env_parts(env: Any) -> tuple[Any, Any, Any, Any]:
+    """``(unwrapped env, observation_layout, config, possible_agents)`` of a PettingZoo
+    :class:`~rfs_swarm_env.parallel_env.RFSSwarmParallelEnv` (``TypeError`` for anything else)."""
+    base = getattr(env, "unwrapped", env)
+    layout = getattr(base, "observation_layout", None)
+    config = getattr(base, "config", None)
+    names = getattr(base, "possible_agents", None)
+    if layout is None or config is None or names is None or not hasattr(layout, "unpack"):
+        raise TypeError("env must be an RFSSwarmParallelEnv (observation_layout, config)")
+    return base, layout, config, names
+
+
 def stack_agent_observations(
     observations: Mapping[str, np.ndarray], index: Mapping[str, int], env: Any
 ) -> tuple[list[str], np.ndarray, np.ndarray]:
@@ -376,12 +388,7 @@ class DecentralizedRFSMPCPolicy:
     """
 
     def __init__(self, env: Any, *, membership: str = "mahalanobis", **mpc_options: Any) -> None:
-        base = getattr(env, "unwrapped", env)
-        layout = getattr(base, "observation_layout", None)
-        config = getattr(base, "config", None)
-        names = getattr(base, "possible_agents", None)
-        if layout is None or config is None or names is None or not hasattr(layout, "unpack"):
-            raise TypeError("env must be an RFSSwarmParallelEnv (observation_layout, config)")
+        base, layout, config, names = parallel_env_parts(env)
         if membership not in ("mahalanobis", "observed"):
             raise ValueError(f"membership must be 'mahalanobis' or 'observed', got {membership!r}")
         self.layout = layout

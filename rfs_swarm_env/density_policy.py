@@ -76,7 +76,11 @@ from typing import Any
 
 import numpy as np
 
-from rfs_swarm_env.decentralized import agent_actions, stack_agent_observations
+from rfs_swarm_env.decentralized import (
+    agent_actions,
+    parallel_env_parts,
+    stack_agent_observations,
+)
 from rfs_swarm_env.divergence import inner_product, l2, l2_softmin
 from rfs_swarm_env.mixture import GaussianMixture
 
@@ -246,12 +250,7 @@ class DensityGradientPolicy:
         mass: str = "expected",
         intensity: str = "filter",
     ) -> None:
-        base = getattr(env, "unwrapped", env)
-        layout = getattr(base, "observation_layout", None)
-        config = getattr(base, "config", None)
-        names = getattr(base, "possible_agents", None)
-        if layout is None or config is None or names is None or not hasattr(layout, "unpack"):
-            raise TypeError("env must be an RFSSwarmParallelEnv (observation_layout, config)")
+        base, layout, config, names = parallel_env_parts(env)
         if mass not in ("expected", "local"):
             raise ValueError(f"mass must be 'expected' or 'local', got {mass!r}")
         if intensity not in ("filter", "observation"):
