@@ -15,6 +15,9 @@ Policies (``--policy [LABEL=]KIND[:ARG]``, repeatable):
                 ``model.zip``, ``vecnormalize.pkl`` and ``config.json``; ``RUN/best`` works
                 too) or a ``.zip``; single- or multi-agent as trained
 ``mpc[:JSON]``  ``rfs_swarm_env.mpc.RFSMPCPolicy(env, **JSON)`` (single agent)
+``rllib:DIR``   an RLlib module trained by ``train_rllib.py``: ``DIR`` is its
+                ``--checkpoint-dir`` (or the ``checkpoint`` folder in it); deterministic
+                actions (the Gaussian's mean, clipped), multi- or single-agent as trained
 ``dmpc[:JSON]`` ``DecentralizedRFSMPCPolicy(env, **JSON)`` (multi-agent, when it exists)
 ``dgrad[:JSON]`` ``rfs_swarm_env.density_policy.DensityGradientPolicy(env, **JSON)``
                 (multi-agent: every agent descends its own divergence gradient)
@@ -43,7 +46,8 @@ policy (mean difference and its CI, share of seeds where LABEL is
 better, paired t-test).
 
 Extras: plots need ``plot`` (``--no-plots`` skips them), videos ``video`` (``--no-video``),
-``ppo:`` policies ``train``; they are checked before any episode runs.
+``ppo:`` policies ``train``, ``rllib:`` policies ``rllib``; they are checked before any
+episode runs.
 """
 
 from __future__ import annotations
@@ -74,7 +78,7 @@ from rfs_swarm_env.cli import zero_action
 from rfs_swarm_env.extras import missing_extra
 from rfs_swarm_env.metrics import fraction_within, group_spread
 
-POLICY_KINDS = ("ppo", "mpc", "dmpc", "dgrad", "zero", "random")
+POLICY_KINDS = ("ppo", "rllib", "mpc", "dmpc", "dgrad", "zero", "random")
 NEAR_RADIUS = 1.0  # m: "within 1 m of a target"
 LAST_STEPS = 20  # the physical measures average over the last 20 steps
 
@@ -125,8 +129,10 @@ def parse_policy(text: str) -> PolicySpec:
         raise SystemExit(f"--policy: unknown kind {kind!r} in {text!r}")
     if kind == "ppo" and not arg:
         raise SystemExit("--policy ppo needs a run folder or model: ppo:PATH")
+    if kind == "rllib" and not arg:
+        raise SystemExit("--policy rllib needs a train_rllib.py checkpoint folder: rllib:PATH")
     return PolicySpec(
-        label=label or (kind if kind != "ppo" else f"ppo:{Path(arg).name}"),
+        label=label or (kind if kind not in ("ppo", "rllib") else f"{kind}:{Path(arg).name}"),
         kind=kind,
         arg=arg or None,
     )
@@ -283,9 +289,69 @@ class PPOPolicy(Policy):
         return self._held
 
 
+class RLlibPolicy(Policy):
+    """A ``train_rllib.py`` result: its RLModule (the shared one, multi-agent), deterministic.
+
+    ``path``: the ``--checkpoint-dir`` of the run (with ``checkpoint/`` and ``config.json``) or
+    the checkpoint folder itself. The commander's flat action is reshaped to the env's action
+    shape and held for the run's ``action_repeat`` steps, as in training.
+    """
+
+    def __init__(self, path: str) -> None:
+        p = Path(path)
+        ckpt = p / "checkpoint" if (p / "checkpoint" / "rllib_checkpoint.json").exists() else p
+        if not (ckpt / "rllib_checkpoint.json").exists():
+            raise SystemExit(
+                f"--policy rllib: no RLlib checkpoint at {p} (no rllib_checkpoint.json)"
+            )
+        cfg_path = next(
+            (f / "config.json" for f in (ckpt, ckpt.parent) if (f / "config.json").exists()), None
+        )
+        self.config = json.loads(cfg_path.read_text()) if cfg_path else {}
+        multi = self.config.get("setting", "multi-agent") == "multi-agent"
+        self.settings = ("multi",) if multi else ("single",)
+        module_id = self.config.get("module_id", "shared" if multi else "default_policy")
+        module_dir = ckpt / "learner_group" / "learner" / "rl_module" / module_id
+        if not module_dir.exists():
+            raise SystemExit(f"--policy rllib: no module {module_id!r} in {ckpt}")
+        import torch
+        from ray.rllib.core.rl_module.rl_module import RLModule
+
+        self.torch = torch
+        self.module = RLModule.from_checkpoint(str(module_dir))
+        self.module.eval()
+        self.repeat = int(self.config.get("action_repeat", 1) or 1)
+        self._held: Any = None
+        self._age = 0
+
+    def reset(self, env: Any, seed: int) -> None:
+        self._held, self._age = None, 0
+
+    def _mean(self, obs: np.ndarray) -> np.ndarray:
+        with self.torch.no_grad():
+            out = self.module.forward_inference({"obs": self.torch.as_tensor(obs)})
+        dist = out["action_dist_inputs"].numpy()
+        return np.clip(dist[:, : dist.shape[1] // 2], -1.0, 1.0)  # [mean, log_std] -> mean
+
+    def act(self, obs: Any, env: Any) -> Any:
+        if isinstance(obs, dict):
+            names = list(obs)
+            if not names:
+                return {}
+            actions = self._mean(np.stack([obs[a] for a in names]).astype(np.float32))
+            return dict(zip(names, actions.astype(np.float32), strict=True))
+        if self._held is None or self._age % self.repeat == 0:
+            flat = self._mean(np.asarray(obs, dtype=np.float32)[None])[0]
+            self._held = flat.reshape(env.action_space.shape).astype(env.action_space.dtype)
+        self._age += 1
+        return self._held
+
+
 def build_policy(spec: PolicySpec) -> Policy:
     if spec.kind == "ppo":
         return PPOPolicy(spec.arg or "")
+    if spec.kind == "rllib":
+        return RLlibPolicy(spec.arg or "")
     opts = parse_json_object(spec.arg, "--policy") if spec.arg else {}
     if spec.kind == "mpc":
         return MPCPolicy(opts)
@@ -789,6 +855,8 @@ POLICY_HELP = """\
 policy kinds (--policy [LABEL=]KIND[:ARG], repeatable; default: mpc, zero, random):
   ppo:RUN       a train_ppo.py model: RUN is its output folder (model.zip, vecnormalize.pkl,
                 config.json; RUN/best works too) or a .zip; single- or multi-agent as trained
+  rllib:DIR     a train_rllib.py result: DIR is its --checkpoint-dir (checkpoint/ and
+                config.json) or the checkpoint folder; multi- or single-agent as trained
   mpc[:JSON]    rfs_swarm_env.mpc.RFSMPCPolicy(env, **JSON) (single agent)
   dmpc[:JSON]   DecentralizedRFSMPCPolicy(env, **JSON) (multi-agent)
   dgrad[:JSON]  DensityGradientPolicy(env, **JSON) (multi-agent: each agent descends the
@@ -798,7 +866,7 @@ policy kinds (--policy [LABEL=]KIND[:ARG], repeatable; default: mpc, zero, rando
   random        uniform random actions from the action space, seeded per episode
 
 extras: plots need the 'plot' extra (--no-plots skips them), videos 'video' (--no-video),
-ppo: policies 'train'; all are checked before the first episode.
+ppo: policies 'train', rllib: policies 'rllib'; all are checked before the first episode.
 """
 
 
@@ -816,8 +884,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--policy",
         action="append",
         default=[],
-        help="[LABEL=]KIND[:ARG] with KIND one of ppo:RUN, mpc, dmpc, dgrad, zero, random "
-        "(see below)",
+        help="[LABEL=]KIND[:ARG] with KIND one of ppo:RUN, rllib:DIR, mpc, dmpc, dgrad, zero, "
+        "random (see below)",
     )
     p.add_argument("--episodes", type=int, default=20, help="episodes per policy and task")
     p.add_argument(
@@ -884,6 +952,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     needed = []  # the extras this command line needs, checked before any episode runs
     if any(s.kind == "ppo" for s in specs):
         needed.append(("train", "evaluate.py --policy ppo:..."))
+    if any(s.kind == "rllib" for s in specs):
+        needed.append(("rllib", "evaluate.py --policy rllib:..."))
     if not args.no_plots:
         needed.append(("plot", "evaluate.py's plots (--no-plots skips them)"))
     if not args.no_video:

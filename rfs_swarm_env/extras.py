@@ -11,6 +11,7 @@ extra       modules checked                        needed by
 ``video``   ``imageio_ffmpeg``                     mp4 output (``rfs-swarm demo``)
 ``plot``    ``matplotlib``                         plots of the baselines scripts
 ``train``   ``stable_baselines3``, ``torch``       PPO training and PPO policies
+``rllib``   ``ray.rllib``, ``torch``               RLlib training (``rllib_env``)
 ==========  =====================================  ================================
 """
 
@@ -24,6 +25,7 @@ EXTRAS: dict[str, tuple[str, ...]] = {
     "video": ("imageio_ffmpeg",),
     "plot": ("matplotlib",),
     "train": ("stable_baselines3", "torch"),
+    "rllib": ("ray", "ray.rllib", "torch"),
 }
 """Extra name -> the modules whose import it provides (the ones checked)."""
 
