@@ -28,7 +28,10 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from rfs_swarm_env.memory import DEFAULT_LIMIT_GB, check_limit, format_bytes
+
 __all__ = [
+    "PLAUSIBLE",
     "PRESETS",
     "SHORTCUTS",
     "BirthConfig",
@@ -42,6 +45,7 @@ __all__ = [
     "SteeringConfig",
     "SurvivalConfig",
     "SwarmConfig",
+    "estimate_memory",
     "make_config",
     "register_preset",
 ]
@@ -52,6 +56,21 @@ DIVERGENCE_NAMES = ("l2", "cauchy_schwarz", "l2_quadratic", "l2_softmin")
 FORMATION_PRESETS = ("square", "triangle", "square_center", "ring", "line", "random", "custom")
 FIXED_TARGET_COUNTS = {"square": 4, "triangle": 3, "square_center": 5}
 """Number of targets of the formation presets whose count is fixed by their shape."""
+
+PLAUSIBLE: dict[str, float] = {
+    "time": 1e3,  # s: dynamics.dt
+    "length": 1e6,  # m: arena coordinates, every configured position and extent
+    "speed": 1e6,  # m/s: dynamics.max_speed, configured velocities
+    "accel": 1e6,  # m/s^2: dynamics.max_accel, noise and process-noise stds
+    "reward_weight": 1e6,  # reward.scale, weights, control cost, extinction divergence
+    "rate": 1e9,  # agents or false alarms per step: birth.rate, clutter rates
+    "duration": 1e15,  # s: max_steps * dt (the observed time stays finite in float32)
+}
+"""Upper bounds of the physical parameters (a larger value raises ``ValueError`` naming it).
+
+Far beyond any swarm this package simulates, and small enough that every product the
+simulator forms (squared accelerations times the control cost, squared distances over
+covariances in the divergences, the observed time in float32) stays finite."""
 
 
 # --------------------------------------------------------------------------- validation helpers
@@ -136,6 +155,11 @@ class DynamicsConfig:
     boundary : {"reflect", "clip"}
         ``"reflect"``: elastic walls (position mirrored into the arena, normal velocity
         negated); ``"clip"``: inelastic walls (position clipped, normal velocity zeroed).
+
+    Every quantity has a plausible range (:data:`PLAUSIBLE`): ``dt <= 1e3`` s, ``max_accel``
+    and ``actuation_noise_std <= 1e6`` m/s^2, ``max_speed <= 1e6`` m/s, arena coordinates
+    within ``+-1e6`` m; beyond it a ``ValueError`` names the field (squares of larger values
+    overflow to ``inf`` in the control cost and the divergences).
     """
 
     dt: float = 0.1  # s
@@ -146,16 +170,20 @@ class DynamicsConfig:
     boundary: str = "reflect"
 
     def __post_init__(self) -> None:
-        _set(self, "dt", _real("dynamics.dt", self.dt, lo=0.0, lo_open=True))
-        _set(self, "max_accel", _real("dynamics.max_accel", self.max_accel, lo=0.0, lo_open=True))
-        _set(self, "max_speed", _real("dynamics.max_speed", self.max_speed, lo=0.0, lo_open=True))
+        b = PLAUSIBLE
+        _set(self, "dt", _real("dynamics.dt", self.dt, lo=0.0, lo_open=True, hi=b["time"]))
+        for name, unit in (("max_accel", "accel"), ("max_speed", "speed")):
+            path = f"dynamics.{name}"
+            _set(self, name, _real(path, getattr(self, name), lo=0.0, lo_open=True, hi=b[unit]))
         _set(
             self,
             "actuation_noise_std",
-            _real("dynamics.actuation_noise_std", self.actuation_noise_std, lo=0.0),
+            _real("dynamics.actuation_noise_std", self.actuation_noise_std, lo=0.0, hi=b["accel"]),
         )
         try:
-            arena = tuple(_real("dynamics.arena", v) for v in self.arena)
+            arena = tuple(
+                _real("dynamics.arena", v, lo=-b["length"], hi=b["length"]) for v in self.arena
+            )
         except TypeError:
             raise TypeError("dynamics.arena must be (x_min, x_max, y_min, y_max)") from None
         if len(arena) != 4 or not (arena[0] < arena[1] and arena[2] < arena[3]):
@@ -665,6 +693,10 @@ class RewardConfig:
     extinction_divergence : float
         Value of D when the swarm is empty and D is undefined (Cauchy-Schwarz); the L2 family
         is defined for an empty swarm (``D = <g, g>``).
+
+    ``scale``, ``quadratic_weight``, ``attraction_weight``, ``control_cost`` and
+    ``extinction_divergence`` lie in ``[0, 1e6]`` (:data:`PLAUSIBLE`): with the dynamics'
+    bounds every reward is then finite (a larger weight raises ``ValueError``).
     """
 
     divergence: str = "l2_softmin"
@@ -681,18 +713,9 @@ class RewardConfig:
     def __post_init__(self) -> None:
         _choice("reward.divergence", self.divergence, DIVERGENCE_NAMES)
         _choice("reward.dims", self.dims, ("position", "state"))
-        _set(self, "scale", _real("reward.scale", self.scale, lo=0.0))
-        _set(
-            self,
-            "quadratic_weight",
-            _real("reward.quadratic_weight", self.quadratic_weight, lo=0.0),
-        )
-        _set(
-            self,
-            "attraction_weight",
-            _real("reward.attraction_weight", self.attraction_weight, lo=0.0),
-        )
-        _set(self, "control_cost", _real("reward.control_cost", self.control_cost, lo=0.0))
+        hi = PLAUSIBLE["reward_weight"]
+        for name in ("scale", "quadratic_weight", "attraction_weight", "control_cost"):
+            _set(self, name, _real(f"reward.{name}", getattr(self, name), lo=0.0, hi=hi))
         _choice("reward.weight_mode", self.weight_mode, ("counts", "unit"))
         if self.component_var is not None:
             _set(
@@ -704,7 +727,7 @@ class RewardConfig:
         _set(
             self,
             "extinction_divergence",
-            _real("reward.extinction_divergence", self.extinction_divergence, lo=0.0),
+            _real("reward.extinction_divergence", self.extinction_divergence, lo=0.0, hi=hi),
         )
 
 
@@ -754,6 +777,18 @@ class SwarmConfig:
         Ids are never reused; births beyond the capacity are dropped (``info["births_dropped"]``).
         ``None`` chooses ``n_agents + ceil(m + 6 sqrt(m) + 8)`` with ``m = rate * max_steps``
         the expected number of births, so that dropping essentially never happens.
+    memory_limit_gb : float or None
+        Largest accepted :meth:`memory_estimate` (GB = 10^9 bytes; default 8): a configuration
+        whose estimated working set is larger raises a ``ValueError``
+        (:class:`~rfs_swarm_env.memory.MemoryLimitError`) at construction that names the
+        parameter driving it and gives the estimate. Raise it (or pass ``None``: no limit) to
+        run a configuration that really needs more memory.
+
+    Validation across sections: ``groups.n_groups <= initial.n_agents``; one initial mean per
+    group; ``observer.max_components >= groups.n_groups`` when the central filter runs (it
+    starts with one component per group); every configured position, velocity, spread, rate
+    and ``max_steps * dt`` within :data:`PLAUSIBLE`; the memory estimate within
+    ``memory_limit_gb``.
     """
 
     dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
@@ -768,6 +803,7 @@ class SwarmConfig:
     reward: RewardConfig = field(default_factory=RewardConfig)
     max_steps: int = 200
     capacity: int | None = None
+    memory_limit_gb: float | None = DEFAULT_LIMIT_GB
 
     def __post_init__(self) -> None:
         for name, cls in _SECTIONS.items():
@@ -792,6 +828,18 @@ class SwarmConfig:
             if cap < n:
                 raise ValueError(f"capacity = {cap} is smaller than initial.n_agents = {n}")
             _set(self, "capacity", cap)
+        if self.memory_limit_gb is not None:
+            limit = _real("memory_limit_gb", self.memory_limit_gb, lo=0.0, lo_open=True)
+            _set(self, "memory_limit_gb", limit)
+        _check_plausible(self)
+        if self.observer.central and self.observer.max_components < k:
+            raise ValueError(
+                f"observer.max_components = {self.observer.max_components} is smaller than "
+                f"groups.n_groups = {k}: the central GM-PHD filter starts with one component "
+                "per group; raise observer.max_components (or use observer.mode 'none' or "
+                "'per_agent')"
+            )
+        _check_memory(self)
 
     # ------------------------------------------------------------------ shortcuts
     @property
@@ -802,6 +850,11 @@ class SwarmConfig:
         m = self.birth.active_rate * self.max_steps
         extra = math.ceil(m + 6.0 * math.sqrt(m) + 8.0) if m > 0 else 0
         return max(self.initial.n_agents + extra, 1)
+
+    def memory_estimate(self) -> dict[str, float]:
+        """Estimated working set in bytes, by part, and its ``"total"``
+        (:func:`estimate_memory`)."""
+        return estimate_memory(self)
 
     @property
     def dt(self) -> float:
@@ -853,6 +906,195 @@ class SwarmConfig:
     def preset(cls, name: str, **overrides: Any) -> SwarmConfig:
         """A registered configuration (see :data:`PRESETS`) with ``overrides`` applied."""
         return make_config(name, **overrides)
+
+
+# --------------------------------------------------------------------------- cross-checks
+def _check_plausible(cfg: SwarmConfig) -> None:
+    """Every configured position, velocity, spread and rate within :data:`PLAUSIBLE`."""
+    b = PLAUSIBLE
+
+    def at_most(path: str, value: float, bound: float, unit: str) -> None:
+        if abs(value) > bound:
+            raise ValueError(f"{path} must be at most {bound:g} {unit} in magnitude, got {value}")
+
+    for section in ("initial", "birth"):
+        sec = getattr(cfg, section)
+        for i, m in enumerate(sec.means):
+            at_most(f"{section}.means[{i}]", max(abs(m[0]), abs(m[1])), b["length"], "m")
+            at_most(f"{section}.means[{i}] velocity", max(abs(m[2]), abs(m[3])), b["speed"], "m/s")
+        at_most(f"{section}.position_std", sec.position_std, b["length"], "m")
+        at_most(f"{section}.velocity_std", sec.velocity_std, b["speed"], "m/s")
+    at_most("birth.rate", cfg.birth.rate, b["rate"], "agents/step")
+    sen = cfg.sensing
+    for name in ("clutter_rate", "global_clutter_rate"):
+        at_most(f"sensing.{name}", getattr(sen, name), b["rate"], "false alarms/scan")
+    for name in ("noise_std", "global_noise_std", "sensing_range"):
+        at_most(f"sensing.{name}", getattr(sen, name), b["length"], "m")
+    at_most("observer.sigma_accel", cfg.observer.sigma_accel, b["accel"], "m/s^2")
+    at_most("observer.birth_velocity_std", cfg.observer.birth_velocity_std, b["speed"], "m/s")
+    fo = cfg.formation
+    cx, cy = fo.center
+    at_most("formation.center", max(abs(cx), abs(cy)), b["length"], "m")
+    at_most("formation.scale", fo.scale, b["length"], "m")
+    for i, m in enumerate(fo.means or ()):
+        at_most(f"formation.means[{i}]", max(abs(m[0]), abs(m[1])), b["length"], "m")
+        at_most(f"formation.means[{i}] velocity", max(abs(m[2]), abs(m[3])), b["speed"], "m/s")
+    at_most("formation.position_var", fo.position_var, b["length"] ** 2, "m^2")
+    at_most("formation.velocity_var", fo.velocity_var, b["speed"] ** 2, "m^2/s^2")
+    at_most("formation.rotation_rate * scale", fo.rotation_rate * fo.scale, b["speed"], "m/s")
+    for w in fo.weights or ():
+        at_most("formation.weights", w, b["reward_weight"], "")
+    gr = cfg.groups
+    at_most("groups.cov_floor", gr.cov_floor, b["length"] ** 2, "m^2")
+    if gr.assignment_var is not None:
+        at_most("groups.assignment_var", gr.assignment_var, b["length"] ** 2, "m^2")
+    if cfg.reward.component_var is not None:
+        at_most("reward.component_var", cfg.reward.component_var, b["length"] ** 2, "m^2")
+    at_most("max_steps * dynamics.dt", cfg.max_steps * cfg.dt, b["duration"], "s")
+
+
+_ID_BYTES = 256
+"""Per agent id: the simulator's arrays (states 32 B, alive, group, birth and death steps 25 B)
+and, in the PettingZoo env, the name pool and its index (about 200 B)."""
+_COMPONENT_BYTES = 168
+"""One 4-D Gaussian component: weight 8 B, mean 32 B, covariance 128 B."""
+_MEASUREMENT_BYTES = 64
+"""One measurement of a scan: value 16 B, mask, sensor and source ids, unexplained weight."""
+_PAIR_BYTES = 224
+"""One (component, measurement) pair in the fused GM-PHD scan's buffers: the emitted
+component (weight, mean, covariance index: 48 B) and its merge slot (weight, mean, covariance,
+member index: 176 B)."""
+_CENTRAL_COPIES = 8
+"""Copies of the central intensity alive at once (prior, posterior, the scan's input and
+output, the commander's filtered view, rendering)."""
+_AGENT_COPIES = 4
+"""Copies of the per-agent intensities alive at once (the batch, the alive rows, the scan's
+input and output)."""
+
+
+def _poisson_bound(mean: float) -> float:
+    """A count that a Poisson (or binomial) count of mean ``mean`` essentially never exceeds."""
+    return mean + 6.0 * math.sqrt(mean) + 8.0 if mean > 0 else 0.0
+
+
+def _neighbours(cfg: SwarmConfig, n: float) -> float:
+    """Expected agents within the sensing range ``r`` of an agent of a swarm of ``n``: the
+    largest of an even spread over the arena (``n pi r^2 / area``), the initial blobs (``n / K``
+    agents each, position std ``s``) and the formation (``n w_max / sum w`` agents around a
+    target of position variance ``v``); for a Gaussian blob of variance ``s^2`` the fraction of
+    its agents within ``r`` of one of them is ``1 - exp(-r^2 / (4 s^2))``."""
+    r2 = cfg.sensing.sensing_range**2
+    x0, x1, y0, y1 = cfg.dynamics.arena
+    even = n * math.pi * r2 / ((x1 - x0) * (y1 - y0))
+
+    def blob(count: float, var: float) -> float:
+        return count * (-math.expm1(-r2 / (4.0 * var)) if var > 0 else 1.0)
+
+    fo = cfg.formation
+    weights = fo.weights or (1.0,) * fo.n_targets
+    initial = blob(n / cfg.n_groups, cfg.initial.position_std**2)
+    formation = blob(n * max(weights) / sum(weights), fo.position_var)
+    return max(even, initial, formation)
+
+
+def estimate_memory(cfg: SwarmConfig, *, capacity: int | None = None) -> dict[str, float]:
+    """Estimated working set of a simulator (and its envs) for ``cfg``, in bytes, by part.
+
+    With ``C = cfg.max_agents`` agent ids (the capacity), the parts are
+
+    * ``"agents"``: ``256 C`` (the simulator's per-id arrays and the PettingZoo name pool);
+    * ``"central_observer"`` (central filter on): ``J = observer.max_components`` plus the
+      birth components, ``M = p_d,global C + global_clutter_rate`` measurements per scan
+      (plus 6 standard deviations): ``8 * 168 J + 64 M + 224 J M`` (intensity copies, the
+      scan, and the worst case of the fused scan's pair buffers, every component within the
+      gate of every measurement);
+    * ``"per_agent_observers"`` (per-agent filters on): ``J_a =
+      observer.per_agent_max_components``, ``M_a = p_d n_r + clutter_rate`` measurements per
+      agent scan (plus 6 standard deviations) with ``n_r`` the neighbours within the sensing
+      range ``r`` (at most ``C - 1``): the largest of an even spread over the arena
+      (``C pi r^2 / area``), the initial blobs and the formation, where the swarm crowds
+      (``C / K`` agents of position std ``s`` around a blob give
+      ``(C / K) (1 - exp(-r^2 / 4 s^2))``):
+      ``C (4 * 168 J_a + M_a (64 + 3 * 168)) + 224 (J_a + M_a) M_a`` (intensity copies, the
+      scans, the measurement-driven birth components, one observer's pair buffers);
+    * ``"total"``: their sum.
+
+    ``capacity`` replaces ``C`` (what-if estimates). Not counted: the Python interpreter and
+    compiled kernels (about 200 MB, independent of the configuration), the OSPA diagnostics of
+    ``info`` (bounded by ``observer.ospa_max_points``) and a policy's own memory. The
+    estimate bounds the arrays the simulator allocates for these sizes, except where the swarm
+    crowds denser than its initial blobs and its formation (per-agent scans then see more
+    neighbours than ``n_r``).
+    """
+    cap = float(cfg.max_agents if capacity is None else capacity)
+    parts: dict[str, float] = {"agents": _ID_BYTES * cap}
+    obs, sen = cfg.observer, cfg.sensing
+    if obs.central:
+        j = float(obs.max_components + (len(cfg.birth.means) if cfg.birth.active_rate else 0))
+        m = _poisson_bound(sen.global_detection_prob * cap + sen.global_clutter_rate)
+        parts["central_observer"] = (
+            _CENTRAL_COPIES * _COMPONENT_BYTES * j + _MEASUREMENT_BYTES * m + _PAIR_BYTES * j * m
+        )
+    if obs.per_agent:
+        ja = float(obs.per_agent_max_components)
+        neighbours = min(max(cap - 1.0, 0.0), _neighbours(cfg, cap))
+        ma = _poisson_bound(sen.detection_prob * neighbours + sen.clutter_rate)
+        per_id = _AGENT_COPIES * _COMPONENT_BYTES * ja + ma * (
+            _MEASUREMENT_BYTES + 3 * _COMPONENT_BYTES
+        )
+        parts["per_agent_observers"] = cap * per_id + _PAIR_BYTES * (ja + ma) * ma
+    parts["total"] = float(sum(parts.values()))
+    return parts
+
+
+def _check_memory(cfg: SwarmConfig) -> None:
+    """Raise :class:`~rfs_swarm_env.memory.MemoryLimitError` naming the largest part."""
+    parts = estimate_memory(cfg)
+    total = parts["total"]
+    if cfg.memory_limit_gb is None or total <= cfg.memory_limit_gb * 1e9:
+        return
+    limit = cfg.memory_limit_gb * 1e9
+    cap = cfg.max_agents
+    obs = cfg.observer
+    biggest = max((k for k in parts if k != "total"), key=parts.__getitem__)
+    share = f"{format_bytes(parts[biggest])} of it"
+    initial = max(cfg.n_agents, 1)
+    # the capacity drives it when the initial agents alone would fit
+    if cap > initial and estimate_memory(cfg, capacity=initial)["total"] <= limit:
+        biggest = "agents"
+    if biggest == "agents":
+        if cfg.capacity is None:
+            what = (
+                f"capacity {cap:,} agents (initial.n_agents + the births of max_steps = "
+                f"{cfg.max_steps:,} steps x birth.rate = {cfg.birth.active_rate:g})"
+            )
+            fix = "lower max_steps or birth.rate, or set capacity"
+        else:
+            what = f"capacity {cap:,} agents"
+            fix = "lower capacity"
+    elif biggest == "central_observer":
+        what = (
+            f"the central GM-PHD observer (observer.max_components = {obs.max_components:,} "
+            f"components against the global scans of up to {cap:,} agents and "
+            f"sensing.global_clutter_rate = {cfg.sensing.global_clutter_rate:g}; {share})"
+        )
+        fix = "lower observer.max_components, initial.n_agents or the clutter rate"
+    else:
+        what = (
+            f"the per-agent GM-PHD observers ({cap:,} observers x "
+            f"observer.per_agent_max_components = {obs.per_agent_max_components:,} components, "
+            f"sensing.sensing_range = {cfg.sensing.sensing_range:g} m; {share})"
+        )
+        fix = (
+            "lower initial.n_agents, observer.per_agent_max_components, sensing.sensing_range "
+            "or sensing.clutter_rate"
+        )
+    check_limit(
+        total,
+        cfg.memory_limit_gb,
+        what,
+        f"{fix}, or raise memory_limit_gb (None: no limit)",
+    )
 
 
 def _build_section(name: str, data: Mapping[str, Any]) -> Any:

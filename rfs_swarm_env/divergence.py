@@ -16,10 +16,25 @@ gradient is then zero in the other state dimensions.
 Products ``w_i v_j phi_ij`` are accumulated in the log domain where a logarithm is taken
 (Cauchy–Schwarz, soft-min), so that mixtures far apart give finite values and gradients
 instead of ``ln 0``.
+
+Non-finite numbers are never returned:
+
+* the inputs must be finite. A mixture built with ``validate=False`` is checked here (NaN or
+  inf in its weights, means or covariances raises ``ValueError`` naming the array; the
+  kernels would otherwise skip a NaN pair as if it were absent). Validated mixtures are
+  finite by construction and are not checked again.
+* the results are finite wherever float64 can hold them: Cauchy–Schwarz and the soft-min and
+  quadratic terms grow like the squared Mahalanobis distance ``d^T C^{-1} d`` between
+  components, which stays finite (values and gradients) up to separations of about
+  ``1e154`` standard deviations. Beyond that the divergence itself exceeds the largest
+  float64 (~1.8e308), and :class:`DivergenceOverflowError` (a ``ValueError``) is raised
+  instead of returning ``inf`` or a NaN gradient. ``l2`` and ``inner_product`` stay finite at
+  any separation.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -30,6 +45,7 @@ from rfs_swarm_env.mixture import GaussianMixture
 
 __all__ = [
     "DIVERGENCES",
+    "DivergenceOverflowError",
     "Gradient",
     "cauchy_schwarz",
     "divergence",
@@ -66,6 +82,46 @@ class Gradient:
     __rmul__ = __mul__
 
 
+class DivergenceOverflowError(ValueError):
+    """A divergence or its gradient is beyond the range of float64 (see the module doc)."""
+
+
+def _check_inputs(mix: GaussianMixture, name: str) -> None:
+    """NaN / inf in a mixture that skipped validation raises ``ValueError`` naming it."""
+    if mix.validate:
+        return  # checked at construction
+    for part in ("weights", "means", "covs"):
+        if not np.isfinite(getattr(mix, part)).all():
+            raise ValueError(
+                f"{name}.{part} contains NaN or inf (a GaussianMixture built with "
+                "validate=False); the divergences need finite mixtures"
+            )
+
+
+def _finite_result(fn: Callable[..., object]) -> Callable[..., object]:
+    """Raise :class:`DivergenceOverflowError` instead of returning a non-finite value or
+    gradient from ``fn``."""
+
+    @functools.wraps(fn)
+    def wrapper(f: GaussianMixture, g: GaussianMixture, **kwargs: object) -> object:
+        out = fn(f, g, **kwargs)
+        value, grad = out if isinstance(out, tuple) else (out, None)
+        finite = bool(np.isfinite(value).all())
+        if finite and grad is not None:
+            finite = bool(np.isfinite(grad.means).all() and np.isfinite(grad.weights).all())
+        if not finite:
+            what = "value" if not np.isfinite(value).all() else "gradient"
+            raise DivergenceOverflowError(
+                f"{fn.__name__}: the {what} overflows float64 (it grows like the squared "
+                "Mahalanobis distance between components, which exceeds ~1.8e308 when means "
+                "are more than ~1e154 standard deviations apart, or the weights are too "
+                "large); rescale the problem, or use l2, which stays finite at any separation"
+            )
+        return out
+
+    return wrapper
+
+
 # --------------------------------------------------------------------------- internals
 def _scalar(x: np.ndarray) -> np.ndarray:
     return x[()] if np.ndim(x) == 0 else x
@@ -96,6 +152,8 @@ def _prepare(
         raise TypeError("f and g must be GaussianMixture instances")
     if f.dim != g.dim:
         raise ValueError(f"f has state dimension {f.dim} but g has {g.dim}")
+    _check_inputs(f, "f")
+    _check_inputs(g, "g")
     full_dim = f.dim
     if dims is None:
         return f, g, None, full_dim
@@ -177,6 +235,7 @@ def _embed(grad_means: np.ndarray, idx: np.ndarray | None, full_dim: int) -> np.
 
 
 # --------------------------------------------------------------------------- public API
+@_finite_result
 def inner_product(
     f: GaussianMixture,
     g: GaussianMixture,
@@ -218,6 +277,7 @@ def _l2_parts(
     return value, gm, 2.0 * eff - 2.0 * efg
 
 
+@_finite_result
 def l2(
     f: GaussianMixture,
     g: GaussianMixture,
@@ -244,6 +304,7 @@ def l2(
     return _scalar(value), Gradient(_embed(gm, idx, full), gw)
 
 
+@_finite_result
 def cauchy_schwarz(
     f: GaussianMixture,
     g: GaussianMixture,
@@ -281,14 +342,16 @@ def cauchy_schwarz(
     if not return_grad:
         return _scalar(value)
     # d/dm_i [0.5 ln<f,f> - ln<f,g>] and d/dw_i of the same.
-    aff = np.exp(rff.lse - lff[..., None])  # sum_k w_k phi_ik / <f,f>
-    afg = np.exp(rfg.lse - lfg[..., None])  # sum_j v_j phi_ij / <f,g>
+    with np.errstate(invalid="ignore"):  # -inf - -inf: overflow, raised by _finite_result
+        aff = np.exp(rff.lse - lff[..., None])  # sum_k w_k phi_ik / <f,f>
+        afg = np.exp(rfg.lse - lfg[..., None])  # sum_j v_j phi_ij / <f,g>
     w = f.weights[..., None]
     gm = -w * aff[..., None] * rff.gbar + w * afg[..., None] * rfg.gbar
     gw = aff - afg
     return _scalar(value), Gradient(_embed(gm, idx, full), gw)
 
 
+@_finite_result
 def quadratic_term(
     f: GaussianMixture,
     g: GaussianMixture,
@@ -315,6 +378,7 @@ def quadratic_term(
     return _scalar(value), Gradient(_embed(gm, idx, full), gw)
 
 
+@_finite_result
 def softmin_term(
     f: GaussianMixture,
     g: GaussianMixture,
@@ -367,6 +431,7 @@ def _combine(
     return _scalar(np.asarray(v1) + weight * np.asarray(v2)), g1 + g2 * weight
 
 
+@_finite_result
 def l2_quadratic(
     f: GaussianMixture,
     g: GaussianMixture,
@@ -386,6 +451,7 @@ def l2_quadratic(
     return _combine(f, g, quadratic_term, quadratic_weight, dims, return_grad)
 
 
+@_finite_result
 def l2_softmin(
     f: GaussianMixture,
     g: GaussianMixture,

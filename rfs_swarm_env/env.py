@@ -11,7 +11,7 @@ from gymnasium import spaces
 from rfs_swarm_env.config import SwarmConfig, make_config
 from rfs_swarm_env.observation import ObservationLayout
 from rfs_swarm_env.rendering import SceneRendering
-from rfs_swarm_env.simulator import StepResult, SwarmSimulator
+from rfs_swarm_env.simulator import StepResult, SwarmSimulator, real_array
 from rfs_swarm_env.steering import command_from_action, command_width, zero_action
 
 __all__ = ["RFSSwarmEnv"]
@@ -62,8 +62,11 @@ class RFSSwarmEnv(SceneRendering, gym.Env):
     ``Box(-1, 1, (K, 2), float32)``, the acceleration of each group in units of
     ``config.max_accel``; zero control is the zero action.
 
-    Values outside ``[-1, 1]`` are clipped; actions of the wrong shape or with NaN / inf raise
-    ``ValueError``.
+    Values outside ``[-1, 1]`` are clipped. An action of shape ``(K, w)``, or flat with
+    ``K w`` entries (the form of learners that flatten a ``Box``), read group by group
+    (row-major: ``(a_x, a_y, a_p, a_v)`` of group 0 first), is accepted; any other shape and NaN
+    / inf raise ``ValueError``, a non-real dtype (complex, string, non-numeric object)
+    ``TypeError``.
 
     ## Observation Space
 
@@ -206,8 +209,12 @@ class RFSSwarmEnv(SceneRendering, gym.Env):
         return self._observation(), _public_info(info)
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        """Apply one group command ``action (K, w)`` in ``[-1, 1]`` (``w`` = 4 or 2)."""
-        a = np.asarray(action, dtype=np.float64)
+        """Apply one group command ``action (K, w)`` in ``[-1, 1]`` (``w`` = 4 or 2).
+
+        A flat action of ``K w`` entries is read row-major (group by group); any other shape or
+        NaN / inf raises ``ValueError``, a non-real dtype (e.g. complex) ``TypeError``.
+        """
+        a = real_array("action", action)
         shape = self.action_space.shape
         if a.shape != shape:
             if a.ndim == 1 and a.size == int(np.prod(shape)):
@@ -242,6 +249,7 @@ class RFSSwarmEnv(SceneRendering, gym.Env):
         from rfs_swarm_env.rendering import Scene
 
         sim = self.simulator
+        sim.require_reset("render()")
         ids = sim.alive_ids()
         est = sim.central_intensity
         if est is not None:
@@ -273,6 +281,7 @@ class RFSSwarmEnv(SceneRendering, gym.Env):
                 'render_mode="rgb_array")'
             )
             return None
+        self.simulator.require_reset("render()")
         return self._draw()
 
 

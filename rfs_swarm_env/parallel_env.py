@@ -14,9 +14,10 @@ from pettingzoo import ParallelEnv
 
 from rfs_swarm_env.agent_observation import AgentObservationLayout
 from rfs_swarm_env.config import SwarmConfig, make_config
+from rfs_swarm_env.memory import MemoryLimitError
 from rfs_swarm_env.mixture import GaussianMixture
 from rfs_swarm_env.rendering import SceneRendering
-from rfs_swarm_env.simulator import SwarmSimulator, reward_divergence_batch
+from rfs_swarm_env.simulator import SwarmSimulator, real_array, reward_divergence_batch
 
 __all__ = ["RFSSwarmParallelEnv", "agent_name"]
 
@@ -39,6 +40,32 @@ def _check_reset_options(options: Mapping[str, Any]) -> None:
                 f"unknown reset option {key!r}; did you mean {close[0]!r}? "
                 f"(reset options: {list(_RESET_OPTIONS)})"
             )
+
+
+_AGENT_BYTES = 2048
+"""Per agent name, beyond :func:`rfs_swarm_env.config.estimate_memory`: its observation-dict
+entry, info dict, reward / termination / truncation entries and spaces (about 2 kB)."""
+
+
+def _check_env_memory(cfg: SwarmConfig, n_observed_components: int) -> None:
+    """The configuration's memory estimate plus the env's per-agent dicts and observations
+    (``C (2048 + 8 size)`` bytes for ``C`` names and observations of ``size`` entries) within
+    ``cfg.memory_limit_gb``; checked before the name pool is built."""
+    from rfs_swarm_env.env import _n_targets
+    from rfs_swarm_env.memory import check_limit
+
+    cap = cfg.max_agents
+    size = 5 + cfg.n_groups + 15 * n_observed_components + 15 * _n_targets(cfg)
+    total = cfg.memory_estimate()["total"] + cap * (_AGENT_BYTES + 8 * size)
+    check_limit(
+        total,
+        cfg.memory_limit_gb,
+        f"the PettingZoo env's {cap:,} agent names (capacity: initial.n_agents + the births of "
+        f"max_cycles = {cfg.max_steps:,} steps x birth.rate = {cfg.birth.active_rate:g}) with "
+        f"observations of {size} entries",
+        "lower max_cycles, birth.rate or n_observed_components, or set capacity, or raise "
+        "memory_limit_gb (None: no limit)",
+    )
 
 
 def agent_name(agent_id: int) -> str:
@@ -82,7 +109,8 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
     ``Box(-1, 1, (2,), float32)`` per agent: its own acceleration in units of
     ``config.max_accel`` (m/s^2, per axis). Out-of-box values are clipped. ``step`` needs an
     action for every agent in ``agents`` and nothing else; a missing agent, an unknown or dead
-    name, a wrong shape or NaN / inf raises ``ValueError`` naming the agent.
+    name, a wrong shape or NaN / inf raises ``ValueError`` naming the agent, a non-real dtype
+    (complex, string, non-numeric object) ``TypeError`` naming the agent.
 
     Spaces: one ``Box`` object per name of ``possible_agents``, created on first use and the
     same object ever after (``action_space(a) is action_space(a)``); ``reset(seed=s)`` gives
@@ -226,7 +254,11 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
                     f"max_cycles = {max_cycles} and max_steps = {overrides['max_steps']} are the "
                     "same setting (the episode length); give one of them"
                 )
-            cfg = cfg.replace(max_steps=int(max_cycles))
+            try:
+                cfg = cfg.replace(max_steps=int(max_cycles))
+            except MemoryLimitError as err:  # name the setting as it was given here
+                msg = str(err).replace("max_steps", "max_cycles (max_steps)")
+                raise MemoryLimitError(msg) from None
         mode = {"none": "per_agent", "central": "both"}.get(cfg.observer.mode, cfg.observer.mode)
         if mode != cfg.observer.mode:
             cfg = cfg.replace(**{"observer.mode": mode})
@@ -256,6 +288,7 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
         self.render_mode = render_mode
         self.local_reward_weight = lam
         self.team_reward = team_reward
+        _check_env_memory(cfg, int(n_observed_components))
         self.simulator = SwarmSimulator(cfg)
         self.possible_agents = [agent_name(i) for i in range(self.simulator.capacity)]
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
@@ -462,8 +495,14 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
             if gone:
                 parts.append(f"actions for agents that are not alive {gone[:10]}")
             raise ValueError("; ".join(parts))
+        raw = []
+        for a in self.agents:
+            r = np.asarray(actions[a])
+            if r.dtype.kind not in "biuf":  # complex, strings, objects: TypeError naming a
+                r = real_array(f"action of {a}", r)
+            raw.append(r)
         try:
-            u = np.array([actions[a] for a in self.agents], dtype=np.float64)
+            u = np.array(raw, dtype=np.float64)
         except (ValueError, TypeError):
             u = None
         if u is None or u.shape != (ids.size, 2):
@@ -594,6 +633,7 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
         from rfs_swarm_env.rendering import Scene
 
         sim = self.simulator
+        sim.require_reset("render()")
         ids = sim.alive_ids()
         est = None
         caption = f"N={ids.size}"

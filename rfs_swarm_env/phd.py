@@ -80,6 +80,7 @@ import numba
 import numpy as np
 
 from rfs_swarm_env import _phd_kernels as _k
+from rfs_swarm_env.memory import DEFAULT_LIMIT_GB, check_limit
 from rfs_swarm_env.mixture import GaussianMixture
 
 __all__ = [
@@ -904,14 +905,26 @@ def birth_from_measurements(
 
 
 # ---------------------------------------------------------------------------- extract
-def extract(intensity: GaussianMixture, threshold: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+def extract(
+    intensity: GaussianMixture,
+    threshold: float = 0.5,
+    *,
+    memory_limit_gb: float | None = DEFAULT_LIMIT_GB,
+) -> tuple[np.ndarray, np.ndarray]:
     """Multi-target state estimate: each component with ``w > threshold`` repeated
     ``max(1, round(w))`` times (Vo & Ma 2006, Table III).
+
+    The number of estimates is known from the weights before anything is allocated: the
+    result takes ``B K (8 d + 1)`` bytes plus ``24`` per estimate for the indices, and when
+    that exceeds ``memory_limit_gb`` (GB = 10^9 bytes; default 8, ``None``: no limit) a
+    :class:`~rfs_swarm_env.memory.MemoryLimitError` (``ValueError``) names the heaviest
+    weight and the estimate (a component of weight ``1e12`` asks for 10^12 states).
 
     Parameters
     ----------
     intensity : GaussianMixture, batch shape (B,) (or unbatched), J components
     threshold : float
+    memory_limit_gb : float or None
 
     Returns
     -------
@@ -932,7 +945,19 @@ def extract(intensity: GaussianMixture, threshold: float = 0.5) -> tuple[np.ndar
     if not np.all(np.isfinite(w)):
         raise ValueError("intensity weights must be finite")
     B, J = w.shape
-    counts = np.where(w > thr, np.maximum(1, np.rint(w)), 0).astype(np.int64)  # (B, J)
+    rounded = np.where(w > thr, np.maximum(1.0, np.rint(w)), 0.0)  # (B, J), float: no overflow
+    per_obs_f = rounded.sum(axis=1)
+    k_f = float(per_obs_f.max(initial=0.0))
+    nbytes = B * k_f * (8.0 * d + 1.0) + 24.0 * float(per_obs_f.sum())
+    check_limit(
+        nbytes,
+        memory_limit_gb,
+        f"phd.extract of {k_f:.4g} states per observer (round(w) per component, heaviest "
+        f"weight {float(w.max(initial=0.0)):.4g})",
+        "check the intensity weights (they are expected numbers of targets), or raise "
+        "memory_limit_gb (None: no limit)",
+    )
+    counts = rounded.astype(np.int64)
     per_obs = counts.sum(axis=1)
     K = int(per_obs.max(initial=0))
     states = np.zeros((B, K, d))

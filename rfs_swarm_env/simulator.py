@@ -68,6 +68,7 @@ __all__ = [
     "assign_groups",
     "leave_one_out_groups",
     "moment_match",
+    "real_array",
     "reward_divergence",
     "reward_divergence_batch",
 ]
@@ -78,6 +79,24 @@ PARALLEL_MIN_OBSERVERS: int | None = None
 
 Threads pay off only on an otherwise idle multi-core machine; on a shared 2-core machine the
 serial kernel was faster (N = 100 per-agent observers: 7.4 ms vs 15 ms per env step)."""
+
+
+def real_array(name: str, value: object) -> np.ndarray:
+    """``value`` as a float64 array; ``TypeError`` for a non-real dtype.
+
+    Complex numbers would lose their imaginary part silently (numpy only warns), strings,
+    dates and arbitrary objects are not accelerations: only bool, integer and real
+    floating-point input (or sequences of Python numbers) is accepted.
+    """
+    arr = np.asarray(value)
+    if arr.dtype.kind not in "biuf":
+        if arr.dtype.kind == "O":
+            try:
+                return np.asarray(arr.astype(np.float64))
+            except (TypeError, ValueError):
+                pass
+        raise TypeError(f"{name} must be real-valued (int or float), got dtype {arr.dtype}")
+    return np.asarray(arr, dtype=np.float64)
 
 
 # --------------------------------------------------------------------------- group statistics
@@ -658,23 +677,38 @@ class SwarmSimulator:
         return self._rng
 
     @property
+    def is_reset(self) -> bool:
+        """Whether :meth:`reset` has been called (the swarm exists)."""
+        return self._rng is not None
+
+    def require_reset(self, what: str) -> None:
+        """``RuntimeError("call reset() before {what}")`` before the first :meth:`reset`."""
+        if self._rng is None:
+            raise RuntimeError(f"call reset() before {what}")
+
+    @property
     def n_alive(self) -> int:
         """Number of alive agents."""
+        self.require_reset("n_alive")
         return int(np.count_nonzero(self.alive))
 
     def alive_ids(self) -> np.ndarray:
         """Ids of the alive agents, increasing, shape (n_alive,)."""
+        self.require_reset("alive_ids()")
         return np.flatnonzero(self.alive)
 
     def positions(self) -> np.ndarray:
         """Positions of the alive agents (order of :meth:`alive_ids`), shape (n_alive, 2), m."""
+        self.require_reset("positions()")
         return self.states[self.alive, :2]
 
     def agent_estimate(self, agent_id: int) -> GaussianMixture:
         """Agent ``agent_id``'s own GM-PHD intensity (unbatched, 4-D; zero-weight padded).
 
-        Raises ``RuntimeError`` without per-agent observers, ``KeyError`` for an unknown id.
+        Raises ``RuntimeError`` before :meth:`reset` or without per-agent observers,
+        ``KeyError`` for an unknown id.
         """
+        self.require_reset("agent_estimate()")
         if self.agent_intensity is None:
             raise RuntimeError("per-agent observers are off (observer.mode)")
         if not 0 <= int(agent_id) < self.n_ids:
@@ -683,10 +717,12 @@ class SwarmSimulator:
 
     def commander_view(self) -> tuple[GaussianMixture, GaussianMixture, float]:
         """What the commander observes: (group statistics, reward-weighted targets, time s)."""
+        self.require_reset("commander_view()")
         return self.group_estimate, self.reward_targets(), self.time
 
     def reward_targets(self) -> GaussianMixture:
         """The formation at the current time with the weights the reward uses (4-D)."""
+        self.require_reset("reward_targets()")
         g = self.targets
         if self.config.reward.weight_mode == "counts":
             n = self.n_alive if self.n_alive > 0 else self.config.n_agents
@@ -891,6 +927,8 @@ class SwarmSimulator:
         ------
         ValueError
             Wrong shapes, NaN / inf accelerations, both or neither of the inputs.
+        TypeError
+            A non-real dtype (complex, string, object that is not a number).
         RuntimeError
             Before :meth:`reset`.
         """
@@ -970,7 +1008,7 @@ class SwarmSimulator:
                 "give exactly one of group_accel (K, 2), group_command (K, 4) or agent_accel"
             )
         if group_command is not None:
-            c = np.asarray(group_command, dtype=np.float64)
+            c = real_array("group_command", group_command)
             if c.shape != (self.n_groups, 4):
                 raise ValueError(
                     f"group_command must have shape ({self.n_groups}, 4), got {c.shape}"
@@ -998,7 +1036,7 @@ class SwarmSimulator:
             )
             return a, cost
         if group_accel is not None:
-            a = np.asarray(group_accel, dtype=np.float64)
+            a = real_array("group_accel", group_accel)
             if a.shape != (self.n_groups, 2):
                 raise ValueError(f"group_accel must have shape ({self.n_groups}, 2), got {a.shape}")
             if not np.all(np.isfinite(a)):
@@ -1008,7 +1046,7 @@ class SwarmSimulator:
             self._last_command = np.column_stack([a, np.zeros((self.n_groups, 2))])
             cost = cfg.reward.control_cost * float(np.sum(a * a))
             return a[self.groups[ids]], cost
-        a = np.asarray(agent_accel, dtype=np.float64)
+        a = real_array("agent_accel", agent_accel)
         if a.ndim != 2 or a.shape[1] != 2 or a.shape[0] not in (self.capacity, ids.size):
             raise ValueError(
                 f"agent_accel must have shape (capacity={self.capacity}, 2) or "
