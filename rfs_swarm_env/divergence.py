@@ -110,12 +110,22 @@ def _finite_result(fn: Callable[..., object]) -> Callable[..., object]:
         if finite and grad is not None:
             finite = bool(np.isfinite(grad.means).all() and np.isfinite(grad.weights).all())
         if not finite:
-            what = "value" if not np.isfinite(value).all() else "gradient"
+            if not np.isfinite(value).all():
+                what = (
+                    "value overflows float64 (it grows like the squared Mahalanobis distance "
+                    "between components, beyond ~1.8e308 when means are more than ~1e154 "
+                    "standard deviations apart, or the weights are too large)"
+                )
+            else:
+                what = (
+                    "gradient overflows float64 (a derivative by a weight grows like "
+                    "N(m_i; n_j, C_ij) / <f, g>, beyond ~1.8e308 when a component of f, even "
+                    "one of weight 0, lies some 50 standard deviations closer to g than the "
+                    "mass of f; or the value's bound above is reached)"
+                )
             raise DivergenceOverflowError(
-                f"{fn.__name__}: the {what} overflows float64 (it grows like the squared "
-                "Mahalanobis distance between components, which exceeds ~1.8e308 when means "
-                "are more than ~1e154 standard deviations apart, or the weights are too "
-                "large); rescale the problem, or use l2, which stays finite at any separation"
+                f"{fn.__name__}: the {what}; rescale the problem, drop unused components, or "
+                "use l2, which stays finite at any separation"
             )
         return out
 
@@ -342,11 +352,13 @@ def cauchy_schwarz(
     if not return_grad:
         return _scalar(value)
     # d/dm_i [0.5 ln<f,f> - ln<f,g>] and d/dw_i of the same.
-    with np.errstate(invalid="ignore"):  # -inf - -inf: overflow, raised by _finite_result
+    with np.errstate(invalid="ignore", over="ignore"):  # raised by _finite_result
         aff = np.exp(rff.lse - lff[..., None])  # sum_k w_k phi_ik / <f,f>
         afg = np.exp(rfg.lse - lfg[..., None])  # sum_j v_j phi_ij / <f,g>
     w = f.weights[..., None]
-    gm = -w * aff[..., None] * rff.gbar + w * afg[..., None] * rfg.gbar
+    with np.errstate(invalid="ignore"):  # 0 * inf for a zero-weight slot: its term is 0
+        gm = -w * aff[..., None] * rff.gbar + w * afg[..., None] * rfg.gbar
+    gm = np.where(w > 0, gm, 0.0)  # a zero-weight component does not move anything
     gw = aff - afg
     return _scalar(value), Gradient(_embed(gm, idx, full), gw)
 

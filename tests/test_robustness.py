@@ -506,3 +506,17 @@ def test_cauchy_schwarz_far_apart_value_and_gradient():
         assert value == pytest.approx(sep**2 / 4, rel=1e-9)
         np.testing.assert_allclose(grad.means[0], [-sep / 2, 0.0], rtol=1e-9)
         assert np.isfinite(grad.weights).all()
+
+
+def test_cauchy_schwarz_weight_gradient_overflow_is_named():
+    """A zero-weight slot of f next to g while f's mass is 60 sigma away: dD/dw of the slot is
+    ~exp(900), beyond float64: a clear error about the weight gradient, not -inf / NaN; the
+    value alone stays finite and equals the value without the slot."""
+    f = GaussianMixture(
+        np.array([1.0, 0.0]), np.array([[60.0, 0.0], [0.0, 0.0]]), np.stack([np.eye(2)] * 2)
+    )
+    g = GaussianMixture(np.ones(1), np.zeros((1, 2)), np.eye(2)[None])
+    with pytest.raises(DivergenceOverflowError, match="derivative by a weight"):
+        divergence("cauchy_schwarz", f, g, return_grad=True)
+    alone = GaussianMixture(np.ones(1), np.array([[60.0, 0.0]]), np.eye(2)[None])
+    assert divergence("cauchy_schwarz", f, g) == divergence("cauchy_schwarz", alone, g)
