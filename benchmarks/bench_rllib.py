@@ -17,16 +17,14 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "baselines"))
 
 
 def bench_rllib(runners: int, env_config: dict, steps: int) -> dict:
     import ray
+    import train_rllib
     from ray import cloudpickle
 
-    import train_rllib
     from rfs_swarm_env import rllib_env
 
     ray.init(
