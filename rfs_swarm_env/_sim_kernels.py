@@ -262,6 +262,59 @@ def _inv4(P, out, L, Li):
 
 
 @njit(cache=True)
+def _merge_grid(em, ne, ec, trace, U):
+    """Cell lists for the greedy merge: entry ``e`` (position ``em[e, :2]``) is listed in
+    every cell of side ``h`` that its disc of radius ``sqrt(U trace[ec[e]])`` (slightly
+    widened against rounding) touches; entries touching more than 64 cells go to one shared
+    list. Returns ``x0, y0, h, nx, ny, start (nx ny + 1), items, big, n_big``."""
+    rho = np.empty(ne)
+    x0, y0, x1, y1 = np.inf, np.inf, -np.inf, -np.inf
+    for e in range(ne):
+        rho[e] = math.sqrt(max(U * trace[ec[e]], 0.0)) * (1.0 + 1e-9) + 1e-12
+        x0 = min(x0, em[e, 0])
+        x1 = max(x1, em[e, 0])
+        y0 = min(y0, em[e, 1])
+        y1 = max(y1, em[e, 1])
+    if ne == 0:
+        x0, y0, x1, y1 = 0.0, 0.0, 0.0, 0.0
+    # cell side: the median radius, at least extent / sqrt(4 ne) (at most ~4 ne cells)
+    h = np.median(rho) if ne else 1.0
+    h = max(h, max(x1 - x0, y1 - y0) / math.sqrt(4.0 * ne + 1.0), 1e-9)
+    nx = int((x1 - x0) / h) + 1
+    ny = int((y1 - y0) / h) + 1
+    counts = np.zeros(nx * ny + 1, dtype=np.int64)
+    big = np.empty(ne, dtype=np.int64)
+    n_big = 0
+    lox = np.empty(ne, dtype=np.int64)
+    hix = np.empty(ne, dtype=np.int64)
+    loy = np.empty(ne, dtype=np.int64)
+    hiy = np.empty(ne, dtype=np.int64)
+    for e in range(ne):
+        lox[e] = min(max(math.floor((em[e, 0] - rho[e] - x0) / h), 0), nx - 1)
+        hix[e] = min(max(math.floor((em[e, 0] + rho[e] - x0) / h), 0), nx - 1)
+        loy[e] = min(max(math.floor((em[e, 1] - rho[e] - y0) / h), 0), ny - 1)
+        hiy[e] = min(max(math.floor((em[e, 1] + rho[e] - y0) / h), 0), ny - 1)
+        if (hix[e] - lox[e] + 1) * (hiy[e] - loy[e] + 1) > 64:
+            big[n_big] = e
+            n_big += 1
+            lox[e] = 1
+            hix[e] = 0  # empty range: not listed in cells
+            continue
+        for ix in range(lox[e], hix[e] + 1):
+            for iy in range(loy[e], hiy[e] + 1):
+                counts[ix * ny + iy + 1] += 1
+    start = np.cumsum(counts)
+    fill = start[:-1].copy()
+    items = np.empty(start[-1], dtype=np.int64)
+    for e in range(ne):
+        for ix in range(lox[e], hix[e] + 1):
+            for iy in range(loy[e], hiy[e] + 1):
+                items[fill[ix * ny + iy]] = e
+                fill[ix * ny + iy] += 1
+    return x0, y0, h, nx, ny, start, items, big[:n_big], n_big
+
+
+@njit(cache=True)
 def _observer_step(
     w,
     m,
@@ -427,14 +480,24 @@ def _observer_step(
     cP = np.zeros((ne, 4, 4))
     members = np.zeros(ne, dtype=np.int64)
     mu = np.zeros(4)
-    # candidates of a cluster lie in an x-window: d^T P^-1 d >= dp^T P_pp^-1 dp (minimum over
-    # the velocity difference, a Schur complement) >= |dp|^2 / trace(P_pp)
+    # a candidate e of a cluster lies within rho_e = sqrt(U trace_e) of the cluster's first
+    # member: d^T P^-1 d >= dp^T P_pp^-1 dp (minimum over the velocity difference, a Schur
+    # complement) >= |dp|^2 / trace(P_pp). Each entry is listed in the grid cells its disc
+    # touches (entries touching too many cells in one shared list), so a cluster looks at one
+    # cell; candidates are visited in increasing x (the order of the former x-window scan).
     by_x = np.argsort(em[:ne, 0])
-    xs = em[by_x, 0]
-    max_tr = 0.0
+    rank = np.empty(ne, dtype=np.int64)
+    for t in range(ne):
+        rank[by_x[t]] = t
+    g_x0, g_y0, g_h, g_nx, g_ny, g_start, g_items, g_big, n_big = _merge_grid(em, ne, ec, trace, U)
+    cand = np.empty(ne, dtype=np.int64)
+    # early stop (exact): once ``jmax`` clusters exist and the weight not yet merged is below
+    # the jmax-th heaviest cluster, no later cluster can enter the capped output
+    rem = 0.0
     for e in range(ne):
-        max_tr = max(max_tr, trace[ec[e]])
-    half = math.sqrt(U * max_tr)
+        rem += ew[e]
+    slack = 1e-9 * rem  # covers the rounding of the running difference
+    top = np.full(jmax, -np.inf)  # the jmax heaviest cluster weights, ascending
     n_c = 0
     for r in range(ne):
         best = by_weight[r]
@@ -444,17 +507,45 @@ def _observer_step(
         n_mem = 0
         for a in range(4):
             mu[a] = 0.0
-        lo = np.searchsorted(xs, em[best, 0] - half, side="left")
-        hi = np.searchsorted(xs, em[best, 0] + half, side="right")
-        for t in range(lo, hi):
-            e = by_x[t]
+        n_cand = 0
+        ix = min(max(math.floor((em[best, 0] - g_x0) / g_h), 0), g_nx - 1)
+        iy = min(max(math.floor((em[best, 1] - g_y0) / g_h), 0), g_ny - 1)
+        cell = ix * g_ny + iy
+        for t in range(g_start[cell], g_start[cell + 1]):
+            e = g_items[t]
             if not alive[e]:
                 continue
             d0 = em[e, 0] - em[best, 0]
             d1 = em[e, 1] - em[best, 1]
-            c = ec[e]
-            if e != best and d0 * d0 + d1 * d1 > U * trace[c]:
+            if e != best and d0 * d0 + d1 * d1 > U * trace[ec[e]]:
                 continue
+            cand[n_cand] = rank[e]
+            n_cand += 1
+        for t in range(n_big):
+            e = g_big[t]
+            if not alive[e]:
+                continue
+            d0 = em[e, 0] - em[best, 0]
+            d1 = em[e, 1] - em[best, 1]
+            if e != best and d0 * d0 + d1 * d1 > U * trace[ec[e]]:
+                continue
+            cand[n_cand] = rank[e]
+            n_cand += 1
+        if n_cand > 32:
+            cand[:n_cand].sort()
+        else:  # insertion sort: the usual handful of candidates
+            for t in range(1, n_cand):
+                cv = cand[t]
+                k = t - 1
+                while k >= 0 and cand[k] > cv:
+                    cand[k + 1] = cand[k]
+                    k -= 1
+                cand[k + 1] = cv
+        for t in range(n_cand):
+            e = by_x[cand[t]]
+            d0 = em[e, 0] - em[best, 0]
+            d1 = em[e, 1] - em[best, 1]
+            c = ec[e]
             d2_ = em[e, 2] - em[best, 2]
             d3 = em[e, 3] - em[best, 3]
             if not have[c]:  # inverse covariances on demand
@@ -502,6 +593,15 @@ def _observer_step(
             cm[n_c, a] = mu[a]
         cw[n_c] = tw
         n_c += 1
+        rem -= tw
+        if tw > top[0]:
+            k = 0
+            while k + 1 < jmax and top[k + 1] < tw:
+                top[k] = top[k + 1]
+                k += 1
+            top[k] = tw
+        if n_c >= jmax and rem + slack < top[0]:
+            break
     order = np.argsort(-cw[:n_c], kind="mergesort")
     keep = min(n_c, jmax)
     for r in range(jmax):

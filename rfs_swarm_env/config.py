@@ -368,7 +368,20 @@ class ObserverConfig:
     ospa_order : float
         OSPA order p.
     ospa_observers : int
-        Number of per-agent observers (lowest alive ids) evaluated by OSPA per step.
+        Number of per-agent observers (lowest alive ids) evaluated by ``info["ospa_agents"]``.
+    diagnostics_every : int
+        The OSPA diagnostics of ``info`` (``"ospa"``, ``"ospa_agents"``) are computed at reset
+        and at steps ``1, 1 + k, 1 + 2k, ...`` for ``k = diagnostics_every``; the steps in
+        between repeat the last values (``info["ospa_step"]`` names the step they were
+        computed at). ``0`` switches them off (both 0.0, ``ospa_step = -1``). Default 20: with
+        ``ospa_max_points`` they cost at most a few per cent of a step at every N <= 10,000
+        (README, Performance).
+    ospa_max_points : int
+        Largest point set an OSPA is computed on. When the truth or the estimate has more
+        points, the OSPA is that of both sets restricted to a disc (a spatial sample): centred
+        on one alive agent (the central OSPA; a different agent at each evaluation) or on the
+        observer (per-agent OSPA), of the largest radius that holds at most this many points of
+        either set. Cost ``O(K^3)`` for ``K = ospa_max_points`` instead of ``O(N^3)``.
     """
 
     mode: str = "central"
@@ -384,6 +397,8 @@ class ObserverConfig:
     ospa_cutoff: float = 1.0  # m
     ospa_order: float = 1.0
     ospa_observers: int = 4
+    diagnostics_every: int = 20  # steps; 0 = off
+    ospa_max_points: int = 256
 
     def __post_init__(self) -> None:
         _choice("observer.mode", self.mode, OBSERVER_MODES)
@@ -431,6 +446,16 @@ class ObserverConfig:
         )
         _set(self, "ospa_order", _real("observer.ospa_order", self.ospa_order, lo=1.0))
         _set(self, "ospa_observers", _int("observer.ospa_observers", self.ospa_observers, lo=0))
+        _set(
+            self,
+            "diagnostics_every",
+            _int("observer.diagnostics_every", self.diagnostics_every, lo=0),
+        )
+        _set(
+            self,
+            "ospa_max_points",
+            _int("observer.ospa_max_points", self.ospa_max_points, lo=1),
+        )
 
     @property
     def central(self) -> bool:

@@ -44,6 +44,7 @@ by every later step), so equal seeds give bit-identical trajectories.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -603,6 +604,8 @@ class SwarmSimulator:
         self._last_command: np.ndarray | None = None
         self._central_labels: np.ndarray | None = None
         self.group_radii = np.full(self.n_groups, config.steering.join_radius)
+        if config.observer.per_agent:
+            _warn_neighbours(config)
 
     # ------------------------------------------------------------------ construction helpers
     def _birth_intensity(self) -> GaussianMixture:
@@ -921,7 +924,10 @@ class SwarmSimulator:
             ``born_ids``, ``dead_ids`` (int arrays), ``births_dropped``, ``expected_count``
             (central filter mass, or the truth), ``ospa`` (central filter vs truth, 0 without
             it), ``ospa_agents`` (mean per-agent OSPA over the neighbourhood of the
-            ``observer.ospa_observers`` lowest alive ids, 0 without them), ``time``, ``step``.
+            ``observer.ospa_observers`` lowest alive ids, 0 without them), ``ospa_step`` (the
+            step the two OSPA values were computed at: every ``observer.diagnostics_every``
+            steps, on at most ``observer.ospa_max_points`` points, see
+            :class:`~rfs_swarm_env.config.ObserverConfig`; -1 when off), ``time``, ``step``.
 
         Raises
         ------
@@ -1336,6 +1342,7 @@ class SwarmSimulator:
             if self.group_estimate is not self.group_truth
             else d_truth
         )
+        ospa_value, ospa_agents, ospa_step = self._diagnostics()
         info: dict[str, Any] = {
             "divergence": d_truth if cfg.reward.source == "truth" else d_est,
             "divergence_truth": d_truth,
@@ -1352,29 +1359,45 @@ class SwarmSimulator:
                 if self.central_intensity is not None
                 else self.n_alive
             ),
-            "ospa": self._central_ospa(),
-            "ospa_agents": self._agent_ospa(),
+            "ospa": ospa_value,
+            "ospa_agents": ospa_agents,
+            "ospa_step": ospa_step,
             "time": self.time,
             "step": self.step_count,
         }
         return info
 
+    def _diagnostics(self) -> tuple[float, float, int]:
+        """``(ospa, ospa_agents, ospa_step)``: computed at reset and at steps ``1, 1 + k, ...``
+        (``k = observer.diagnostics_every``), otherwise the last values (0, 0, -1 when off)."""
+        every = self.config.observer.diagnostics_every
+        if every == 0:
+            return 0.0, 0.0, -1
+        t = self.step_count
+        if t == 0 or (t - 1) % every == 0 or getattr(self, "_last_diagnostics", None) is None:
+            self._last_diagnostics = (self._central_ospa(), self._agent_ospa(), t)
+        return self._last_diagnostics
+
     def _central_ospa(self) -> float:
         if self.central_intensity is None:
             return 0.0
-        from rfs_swarm_env.metrics import ospa
         from rfs_swarm_env.phd import extract
 
         obs = self.config.observer
         est, mask = extract(self.central_intensity, obs.extract_threshold)
-        return float(ospa(self.positions(), est[mask][:, :2], obs.ospa_cutoff, obs.ospa_order))
+        truth = self.positions()
+        if truth.shape[0] == 0:
+            return _disc_ospa(truth, est[mask][:, :2], np.zeros(2), np.inf, obs)
+        # the disc's centre when the sets exceed ospa_max_points: a different agent each time
+        k = (self.step_count + obs.diagnostics_every - 1) // max(obs.diagnostics_every, 1)
+        centre = truth[(7919 * k) % truth.shape[0]]
+        return _disc_ospa(truth, est[mask][:, :2], centre, np.inf, obs)
 
     def _agent_ospa(self) -> float:
         """Mean OSPA of per-agent estimates vs the other agents within sensing range."""
         obs = self.config.observer
         if self.agent_intensity is None or obs.ospa_observers == 0 or self.n_alive == 0:
             return 0.0
-        from rfs_swarm_env.metrics import ospa
         from rfs_swarm_env.phd import extract
 
         ids = self.alive_ids()[: obs.ospa_observers]
@@ -1387,6 +1410,62 @@ class SwarmSimulator:
             truth = pos[np.sum((pos - me) ** 2, axis=1) <= r * r]
             truth = truth[np.any(truth != me, axis=1)]
             e = est[row][mask[row]][:, :2]
-            e = e[np.sum((e - me) ** 2, axis=1) <= r * r]
-            values.append(ospa(truth, e, obs.ospa_cutoff, obs.ospa_order))
+            values.append(_disc_ospa(truth, e, me, r, obs))
         return float(np.mean(values))
+
+
+def expected_neighbours(config: SwarmConfig) -> float:
+    """Expected other agents within an agent's sensing range ``r``: the larger of an even
+    spread over the arena (``(N - 1) pi r^2 / area``) and the initial blobs (``N / K`` agents
+    each of position std ``s``; a fraction ``1 - exp(-r^2 / (4 s^2))`` of a blob lies within
+    ``r`` of one of its agents)."""
+    n, r2 = config.n_agents, config.sensing.sensing_range**2
+    x0, x1, y0, y1 = config.dynamics.arena
+    even = max(n - 1, 0) * min(1.0, np.pi * r2 / ((x1 - x0) * (y1 - y0)))
+    var = config.initial.position_std**2
+    frac = -np.expm1(-r2 / (4.0 * var)) if var > 0 else 1.0
+    blob = max(n / max(config.n_groups, 1) - 1.0, 0.0) * frac
+    return float(max(even, blob))
+
+
+def _warn_neighbours(config: SwarmConfig) -> None:
+    """``UserWarning`` when a per-agent filter cannot hold the agents it is expected to see."""
+    cap = config.observer.per_agent_max_components
+    seen = expected_neighbours(config) * config.sensing.detection_prob
+    if seen > cap:
+        warnings.warn(
+            f"about {seen:.0f} neighbours per agent are expected within sensing.sensing_range = "
+            f"{config.sensing.sensing_range:g} m (N = {config.n_agents}), more than the "
+            f"{cap} components a per-agent filter holds (observer.per_agent_max_components): "
+            "its intensity will miss most of them, and the per-agent step cost grows with "
+            "the neighbours (README, Performance). Raise per_agent_max_components, lower the "
+            "sensing range or enlarge the arena.",
+            UserWarning,
+            stacklevel=3,
+        )
+
+
+def _disc_ospa(truth: np.ndarray, est: np.ndarray, centre: np.ndarray, radius: float, obs) -> float:
+    """OSPA of ``truth`` and ``est`` restricted to the disc ``|x - centre| <= R``.
+
+    ``R = radius`` unless one of the restricted sets would then hold more than
+    ``obs.ospa_max_points`` points; ``R`` is then the largest radius that holds at most that
+    many points of either set (the ``K``-th smallest distance of each set bounds it).
+    With ``radius = inf`` and both sets within the limit this is the plain OSPA.
+    """
+    from rfs_swarm_env.metrics import ospa
+
+    cap = obs.ospa_max_points
+    r2 = radius * radius
+    dt = np.sum((truth - centre) ** 2, axis=1)
+    de = np.sum((est - centre) ** 2, axis=1)
+    if np.isfinite(r2):
+        truth, dt = truth[dt <= r2], dt[dt <= r2]
+        est, de = est[de <= r2], de[de <= r2]
+    if truth.shape[0] > cap or est.shape[0] > cap:
+        bound = np.inf
+        for d in (dt, de):
+            if d.size > cap:  # strictly inside the (cap + 1)-th nearest point of this set
+                bound = min(bound, float(np.partition(d, cap)[cap]))
+        truth, est = truth[dt < bound], est[de < bound]
+    return float(ospa(truth, est, obs.ospa_cutoff, obs.ospa_order))
