@@ -46,6 +46,7 @@ __all__ = [
     "SurvivalConfig",
     "SwarmConfig",
     "estimate_memory",
+    "expected_neighbours",
     "make_config",
     "register_preset",
 ]
@@ -1002,12 +1003,15 @@ def _poisson_bound(mean: float) -> float:
     return mean + 6.0 * math.sqrt(mean) + 8.0 if mean > 0 else 0.0
 
 
-def _neighbours(cfg: SwarmConfig, n: float) -> float:
-    """Expected agents within the sensing range ``r`` of an agent of a swarm of ``n``: the
-    largest of an even spread over the arena (``n pi r^2 / area``), the initial blobs (``n / K``
-    agents each, position std ``s``) and the formation (``n w_max / sum w`` agents around a
-    target of position variance ``v``); for a Gaussian blob of variance ``s^2`` the fraction of
-    its agents within ``r`` of one of them is ``1 - exp(-r^2 / (4 s^2))``."""
+def expected_neighbours(cfg: SwarmConfig, n: float | None = None) -> float:
+    """Expected agents within the sensing range ``r`` of an agent of a swarm of ``n`` (default
+    ``initial.n_agents``): the largest of an even spread over the arena (``n pi r^2 / area``),
+    the initial blobs (``n / K`` agents each, position std ``s``) and the formation
+    (``n w_max / sum w`` agents around a target of position variance ``v``); for a Gaussian blob
+    of variance ``s^2`` the fraction of its agents within ``r`` of one of them is
+    ``1 - exp(-r^2 / (4 s^2))``. Used by the memory estimate and the simulator's warning."""
+    if n is None:
+        n = cfg.n_agents
     r2 = cfg.sensing.sensing_range**2
     x0, x1, y0, y1 = cfg.dynamics.arena
     even = n * math.pi * r2 / ((x1 - x0) * (y1 - y0))
@@ -1062,7 +1066,7 @@ def estimate_memory(cfg: SwarmConfig, *, capacity: int | None = None) -> dict[st
         )
     if obs.per_agent:
         ja = float(obs.per_agent_max_components)
-        neighbours = min(max(cap - 1.0, 0.0), _neighbours(cfg, cap))
+        neighbours = min(max(cap - 1.0, 0.0), expected_neighbours(cfg, cap))
         ma = _poisson_bound(sen.detection_prob * neighbours + sen.clutter_rate)
         per_id = _AGENT_COPIES * _COMPONENT_BYTES * ja + ma * (
             _MEASUREMENT_BYTES + 3 * _COMPONENT_BYTES

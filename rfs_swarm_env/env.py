@@ -100,8 +100,10 @@ class RFSSwarmEnv(SceneRendering, gym.Env):
     reward.scale``, ``R = reward.control_cost``, ``u_j`` in m/s^2. ``info`` carries
     ``divergence_truth``, ``divergence_estimate``, ``n_alive``, ``births``, ``deaths``,
     ``born_ids``, ``dead_ids``, ``births_dropped``, ``expected_count``, ``ospa`` (observer vs
-    truth, cut-off ``observer.ospa_cutoff`` m, order ``observer.ospa_order``), ``ospa_agents``,
-    ``time``.
+    truth, cut-off ``observer.ospa_cutoff`` m, order ``observer.ospa_order``; computed every
+    ``observer.diagnostics_every`` steps on at most ``observer.ospa_max_points`` points, see
+    :class:`~rfs_swarm_env.config.ObserverConfig`), ``ospa_agents``, ``ospa_step`` (the step
+    the OSPA values were computed at), ``time``.
 
     ## Starting State
 

@@ -56,7 +56,7 @@ from rfs_swarm_env._sim_kernels import (
     phd_step,
     phd_step_serial,
 )
-from rfs_swarm_env.config import SwarmConfig
+from rfs_swarm_env.config import SwarmConfig, expected_neighbours
 from rfs_swarm_env.dynamics import DoubleIntegrator
 from rfs_swarm_env.formation import as_formation, make_formation
 from rfs_swarm_env.mixture import GaussianMixture, log_overlap
@@ -1412,20 +1412,6 @@ class SwarmSimulator:
             e = est[row][mask[row]][:, :2]
             values.append(_disc_ospa(truth, e, me, r, obs))
         return float(np.mean(values))
-
-
-def expected_neighbours(config: SwarmConfig) -> float:
-    """Expected other agents within an agent's sensing range ``r``: the larger of an even
-    spread over the arena (``(N - 1) pi r^2 / area``) and the initial blobs (``N / K`` agents
-    each of position std ``s``; a fraction ``1 - exp(-r^2 / (4 s^2))`` of a blob lies within
-    ``r`` of one of its agents)."""
-    n, r2 = config.n_agents, config.sensing.sensing_range**2
-    x0, x1, y0, y1 = config.dynamics.arena
-    even = max(n - 1, 0) * min(1.0, np.pi * r2 / ((x1 - x0) * (y1 - y0)))
-    var = config.initial.position_std**2
-    frac = -np.expm1(-r2 / (4.0 * var)) if var > 0 else 1.0
-    blob = max(n / max(config.n_groups, 1) - 1.0, 0.0) * frac
-    return float(max(even, blob))
 
 
 def _warn_neighbours(config: SwarmConfig) -> None:

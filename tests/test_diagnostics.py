@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from rfs_swarm_env import phd
-from rfs_swarm_env.config import ObserverConfig, SwarmConfig
+from rfs_swarm_env.config import ObserverConfig, SwarmConfig, expected_neighbours
 from rfs_swarm_env.metrics import ospa
 from rfs_swarm_env.mixture import GaussianMixture
-from rfs_swarm_env.simulator import SwarmSimulator, _disc_ospa, expected_neighbours, fused_phd_step
+from rfs_swarm_env.simulator import SwarmSimulator, _disc_ospa, fused_phd_step
 
 
 def _run(observer: dict, n: int = 60, steps: int = 8) -> tuple[SwarmSimulator, list[dict]]:
