@@ -40,6 +40,18 @@ def _limited(body: str, timeout: float = 120.0) -> list[dict]:
         resource.setrlimit(resource.RLIMIT_AS, (lim, lim))
         import numpy as np, gymnasium as gym, rfs_swarm_env
         out = []
+
+        def peak_rss():
+            # this process image's peak RSS in bytes (VmHWM is reset by exec; ru_maxrss keeps
+            # the forking parent's peak, e.g. pytest's)
+            try:
+                with open("/proc/self/status") as fh:
+                    for line in fh:
+                        if line.startswith("VmHWM:"):
+                            return int(line.split()[1]) * 1024
+            except OSError:
+                pass
+            return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
         """
     )
     code += textwrap.dedent(body) + "\nprint('RESULT' + json.dumps(out))\n"
@@ -110,7 +122,7 @@ def test_memory_rejected_at_construction_with_estimate_and_parameter():
                             isinstance(e, ValueError)}})
             """
         )
-    body += "out.append({'rss_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024})\n"
+    body += "out.append({'rss_mb': peak_rss() / 2**20})\n"
     results = _limited(body)
     rss = results.pop()["rss_mb"]
     assert rss < 1000, f"rejection allocated memory: peak RSS {rss:.0f} MB"
@@ -153,9 +165,7 @@ def test_memory_runs_within_estimate():
     ordered = sorted(RUNS, key=lambda r: estimate_memory(make_config(**_preset(r[1])))["total"])
     body = textwrap.dedent(
         """
-        import resource
-        def rss():
-            return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+        rss = peak_rss
         warm = gym.make("RFSSwarm-v0", n_agents=8)  # compile / load every kernel first
         warm.reset(seed=0)
         for _ in range(2):
