@@ -318,7 +318,7 @@ class RLlibPolicy(Policy):
         from ray.rllib.core.rl_module.rl_module import RLModule
 
         self.torch = torch
-        self.module = RLModule.from_checkpoint(str(module_dir))
+        self.module = RLModule.from_checkpoint(str(module_dir.resolve()))  # pyarrow needs a URI
         self.module.eval()
         self.repeat = int(self.config.get("action_repeat", 1) or 1)
         self._held: Any = None
