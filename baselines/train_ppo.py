@@ -98,10 +98,10 @@ VERSION_PACKAGES = (
 
 
 # ------------------------------------------------------------------------------------ helpers
-def versions() -> dict[str, str]:
-    """Versions of Python and of the packages the run used."""
+def versions(packages: Sequence[str] = VERSION_PACKAGES) -> dict[str, str]:
+    """Versions of Python and of ``packages`` (default: those of a PPO run)."""
     out = {"python": platform.python_version(), "platform": platform.platform()}
-    for name in VERSION_PACKAGES:
+    for name in packages:
         try:
             mod = importlib.import_module(name)
             out[name] = str(getattr(mod, "__version__", "unknown"))

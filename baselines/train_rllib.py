@@ -41,17 +41,18 @@ and table as the other policies. Needs the ``rllib`` extra.
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import os
-import platform
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 from typing import Any
 
 import numpy as np
+from train_ppo import versions as ppo_versions
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from train_ppo import _jsonable, parse_json_object
@@ -73,13 +74,8 @@ VERSION_PACKAGES = (
 
 
 def versions() -> dict[str, str]:
-    out = {"python": platform.python_version(), "platform": platform.platform()}
-    for name in VERSION_PACKAGES:
-        try:
-            out[name] = str(getattr(importlib.import_module(name), "__version__", "unknown"))
-        except ImportError:
-            out[name] = "not installed"
-    return out
+    """Versions of Python and of the packages an RLlib run used."""
+    return ppo_versions(VERSION_PACKAGES)
 
 
 def build_parser() -> argparse.ArgumentParser:

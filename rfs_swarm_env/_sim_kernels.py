@@ -261,6 +261,20 @@ def _inv4(P, out, L, Li):
     return True
 
 
+@njit(cache=True, inline="always")
+def _merge_candidate(e, best, alive, em, U, trace, ec, rank, cand, n_cand):
+    """Append ``rank[e]`` to ``cand`` if component ``e`` is alive and within the merge gate of
+    ``best`` (squared position distance ``<= U trace``); returns the new count."""
+    if not alive[e]:
+        return n_cand
+    d0 = em[e, 0] - em[best, 0]
+    d1 = em[e, 1] - em[best, 1]
+    if e != best and d0 * d0 + d1 * d1 > U * trace[ec[e]]:
+        return n_cand
+    cand[n_cand] = rank[e]
+    return n_cand + 1
+
+
 @njit(cache=True)
 def _merge_grid(em, ne, ec, trace, U):
     """Cell lists for the greedy merge: entry ``e`` (position ``em[e, :2]``) is listed in
@@ -512,25 +526,9 @@ def _observer_step(
         iy = min(max(math.floor((em[best, 1] - g_y0) / g_h), 0), g_ny - 1)
         cell = ix * g_ny + iy
         for t in range(g_start[cell], g_start[cell + 1]):
-            e = g_items[t]
-            if not alive[e]:
-                continue
-            d0 = em[e, 0] - em[best, 0]
-            d1 = em[e, 1] - em[best, 1]
-            if e != best and d0 * d0 + d1 * d1 > U * trace[ec[e]]:
-                continue
-            cand[n_cand] = rank[e]
-            n_cand += 1
+            n_cand = _merge_candidate(g_items[t], best, alive, em, U, trace, ec, rank, cand, n_cand)
         for t in range(n_big):
-            e = g_big[t]
-            if not alive[e]:
-                continue
-            d0 = em[e, 0] - em[best, 0]
-            d1 = em[e, 1] - em[best, 1]
-            if e != best and d0 * d0 + d1 * d1 > U * trace[ec[e]]:
-                continue
-            cand[n_cand] = rank[e]
-            n_cand += 1
+            n_cand = _merge_candidate(g_big[t], best, alive, em, U, trace, ec, rank, cand, n_cand)
         if n_cand > 32:
             cand[:n_cand].sort()
         else:  # insertion sort: the usual handful of candidates
