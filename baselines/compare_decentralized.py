@@ -1,20 +1,20 @@
 #!/usr/bin/env python
 """What decentralization costs: decentralized vs centralized vs ground-truth RFS-MPC.
 
-All controllers run in the same PettingZoo env (:func:`rfs_swarm_env.parallel_env`, default
+All controllers run in the same PettingZoo env (:func:`rfs_swarm_env.envs.pettingzoo_env`, default
 ``RFSSwarm-v0`` parameters: 100 agents in 4 groups, births 0.2/step, survival 0.998/step,
 noisy detection with clutter; observer ``"both"`` so that the central filter and every agent's
 filter run in every episode) and episode ``i`` uses seed ``--seed + i`` for every controller:
 
-* ``density gradient``: :class:`rfs_swarm_env.density_policy.DensityGradientPolicy`, every
+* ``density gradient``: :class:`rfs_swarm_env.control.density_policy.DensityGradientPolicy`, every
   agent descends the gradient of the divergence between its own GM-PHD estimate (plus itself)
   and the formation with respect to its own position (damped, speed-limited; no MPC);
-* ``decentralized``: :class:`rfs_swarm_env.decentralized.DecentralizedRFSMPCPolicy`, every agent
+* ``decentralized``: :class:`rfs_swarm_env.DecentralizedRFSMPCPolicy`, every agent
   solves the MPC on its own GM-PHD estimate (range-limited sensing) and applies the control of
   its Mahalanobis-nearest component;
 * ``decentralized (observed group)``: the same, but each agent applies the control of the group
   in its observation (the simulator's label);
-* ``centralized``: one :class:`rfs_swarm_env.mpc.RFSMPCPolicy` solve per step on the
+* ``centralized``: one :class:`rfs_swarm_env.RFSMPCPolicy` solve per step on the
   commander's group statistics estimated by the central GM-PHD filter (global sensor), every
   agent applying the control of its group (as in ``RFSSwarm-v0``);
 * ``ground truth``: the same solve on the true group statistics;
@@ -53,12 +53,12 @@ from typing import Any
 
 import numpy as np
 
-from rfs_swarm_env.decentralized import DecentralizedRFSMPCPolicy
-from rfs_swarm_env.density_policy import DensityGradientPolicy
-from rfs_swarm_env.metrics import fraction_within, group_spread
-from rfs_swarm_env.mpc import RFSMPCPolicy
-from rfs_swarm_env.observation import DecodedObservation
-from rfs_swarm_env.parallel_env import RFSSwarmParallelEnv
+from rfs_swarm_env.control.decentralized import DecentralizedRFSMPCPolicy
+from rfs_swarm_env.control.density_policy import DensityGradientPolicy
+from rfs_swarm_env.control.mpc import RFSMPCPolicy
+from rfs_swarm_env.envs.observation import DecodedObservation
+from rfs_swarm_env.envs.pettingzoo_env import RFSSwarmParallelEnv
+from rfs_swarm_env.gm.metrics import fraction_within, group_spread
 
 
 class _Direct:
@@ -94,7 +94,7 @@ class GroupMPC:
 
 
 def _reward_options(cfg: Any) -> dict[str, Any]:
-    from rfs_swarm_env.mpc import _env_defaults
+    from rfs_swarm_env.control.mpc import _env_defaults
 
     out = _env_defaults(cfg, steering=False)  # the commanders here send accelerations only
     out.pop("max_accel", None)

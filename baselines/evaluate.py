@@ -14,12 +14,12 @@ Policies (``--policy [LABEL=]KIND[:ARG]``, repeatable):
 ``ppo:RUN``     a model trained by ``train_ppo.py``: ``RUN`` is its output folder (reads
                 ``model.zip``, ``vecnormalize.pkl`` and ``config.json``; ``RUN/best`` works
                 too) or a ``.zip``; single- or multi-agent as trained
-``mpc[:JSON]``  ``rfs_swarm_env.mpc.RFSMPCPolicy(env, **JSON)`` (single agent)
+``mpc[:JSON]``  ``rfs_swarm_env.RFSMPCPolicy(env, **JSON)`` (single agent)
 ``rllib:DIR``   an RLlib module trained by ``train_rllib.py``: ``DIR`` is its
                 ``--checkpoint-dir`` (or the ``checkpoint`` folder in it); deterministic
                 actions (the Gaussian's mean, clipped), multi- or single-agent as trained
 ``dmpc[:JSON]`` ``DecentralizedRFSMPCPolicy(env, **JSON)`` (multi-agent, when it exists)
-``dgrad[:JSON]`` ``rfs_swarm_env.density_policy.DensityGradientPolicy(env, **JSON)``
+``dgrad[:JSON]`` ``rfs_swarm_env.control.density_policy.DensityGradientPolicy(env, **JSON)``
                 (multi-agent: every agent descends its own divergence gradient)
 ``zero``        zero control (both settings): ``env.unwrapped.zero_action()`` when the env
                 defines it (zero acceleration and zero gains in every action space), else
@@ -38,8 +38,8 @@ reaching the divergence threshold (``D_t <= threshold`` at some step; the thresh
 the control effort ``mean_t mean_k |u_k|^2`` in (m/s^2)^2 (``u`` the physical acceleration of
 each group, or each agent); the physical state, independent of how D weighs it, over the last 20
 steps: the share of alive agents within 1 m of their nearest target
-(:func:`rfs_swarm_env.metrics.fraction_within`) and the mean group spread, ``sqrt(trace)`` of
-each true group's position covariance (:func:`rfs_swarm_env.metrics.group_spread`); the
+(:func:`rfs_swarm_env.gm.metrics.fraction_within`) and the mean group spread, ``sqrt(trace)`` of
+each true group's position covariance (:func:`rfs_swarm_env.gm.metrics.group_spread`); the
 observer's OSPA (``info``, mean over steps); wall time per step of the policy and of the env,
 ms. ``--paired LABEL`` adds a table of the same-seed differences of LABEL against every other
 policy (mean difference and its CI, share of seeds where LABEL is
@@ -75,8 +75,8 @@ from train_ppo import (
 )
 
 from rfs_swarm_env.cli import zero_action
-from rfs_swarm_env.extras import missing_extra
-from rfs_swarm_env.metrics import fraction_within, group_spread
+from rfs_swarm_env.gm.metrics import fraction_within, group_spread
+from rfs_swarm_env.utils.extras import missing_extra
 
 POLICY_KINDS = ("ppo", "rllib", "mpc", "dmpc", "dgrad", "zero", "random")
 NEAR_RADIUS = 1.0  # m: "within 1 m of a target"
@@ -183,7 +183,7 @@ class MPCPolicy(Policy):
         self.policy: Any = None
 
     def reset(self, env: Any, seed: int) -> None:
-        from rfs_swarm_env.mpc import RFSMPCPolicy
+        from rfs_swarm_env.control.mpc import RFSMPCPolicy
 
         self.policy = RFSMPCPolicy(env, **self.options)
         self.first = True
@@ -204,7 +204,7 @@ class DecentralizedMPCPolicy(Policy):
 
     def reset(self, env: Any, seed: int) -> None:
         try:
-            from rfs_swarm_env.decentralized import DecentralizedRFSMPCPolicy
+            from rfs_swarm_env.control.decentralized import DecentralizedRFSMPCPolicy
         except ImportError:
             raise SystemExit("--policy dmpc: DecentralizedRFSMPCPolicy is not available") from None
         self.policy = DecentralizedRFSMPCPolicy(env, **self.options)
@@ -221,7 +221,7 @@ class DensityGradient(Policy):
         self.options = options
 
     def reset(self, env: Any, seed: int) -> None:
-        from rfs_swarm_env.density_policy import DensityGradientPolicy
+        from rfs_swarm_env.control.density_policy import DensityGradientPolicy
 
         self.policy = DensityGradientPolicy(env, **self.options)
 
@@ -829,7 +829,7 @@ def record_video(
     fps: int,
     frame_every: int,
 ) -> Path | None:
-    from rfs_swarm_env.rendering import VideoWriter
+    from rfs_swarm_env.render.renderer import VideoWriter
 
     try:
         env = task.make(render_mode="rgb_array", render_size=max_side)
@@ -857,7 +857,7 @@ policy kinds (--policy [LABEL=]KIND[:ARG], repeatable; default: mpc, zero, rando
                 config.json; RUN/best works too) or a .zip; single- or multi-agent as trained
   rllib:DIR     a train_rllib.py result: DIR is its --checkpoint-dir (checkpoint/ and
                 config.json) or the checkpoint folder; multi- or single-agent as trained
-  mpc[:JSON]    rfs_swarm_env.mpc.RFSMPCPolicy(env, **JSON) (single agent)
+  mpc[:JSON]    rfs_swarm_env.RFSMPCPolicy(env, **JSON) (single agent)
   dmpc[:JSON]   DecentralizedRFSMPCPolicy(env, **JSON) (multi-agent)
   dgrad[:JSON]  DensityGradientPolicy(env, **JSON) (multi-agent: each agent descends the
                 gradient of its own divergence)

@@ -17,7 +17,7 @@ observer task::
     python baselines/train_ppo.py --env RFSSwarm-v0 --env-kwargs '{}' --out runs/ppo_central
 
 Multi-agent (parameter-shared PPO: every agent is one slot of
-:class:`rfs_swarm_env.sb3_vec_env.ParallelSlotVecEnv` over ``rfs_swarm_env.parallel_env``)::
+:class:`rfs_swarm_env.envs.sb3.ParallelSlotVecEnv` over ``rfs_swarm_env.envs.pettingzoo_env``)::
 
     python baselines/train_ppo.py --multi-agent --env-kwargs '{"n_agents": 20}' --out runs/ppo_ma
 
@@ -134,7 +134,7 @@ def ensure_registered(env_id: str) -> None:
     if ":" in env_id:
         return
     try:
-        importlib.import_module("rfs_swarm_env.registration")
+        importlib.import_module("rfs_swarm_env.envs.registration")
     except ImportError:
         pass
 
@@ -347,7 +347,7 @@ def parallel_env_fn(args: argparse.Namespace) -> Callable[[], Any]:
 
 
 def make_multi_env(args: argparse.Namespace, n_copies: int, seed: int):
-    from rfs_swarm_env.sb3_vec_env import ParallelSlotVecEnv
+    from rfs_swarm_env.envs.sb3 import ParallelSlotVecEnv
 
     venv = ParallelSlotVecEnv([parallel_env_fn(args)] * n_copies, n_slots=args.n_slots)
     venv.seed(seed)
@@ -576,7 +576,7 @@ def make_callbacks(args: argparse.Namespace, out: Path, eval_env: Any, slots: in
 def main(argv: Sequence[str] | None = None) -> Path:
     """Train; returns the output folder."""
     args = build_parser().parse_args(argv)
-    from rfs_swarm_env.extras import missing_extra
+    from rfs_swarm_env.utils.extras import missing_extra
 
     message = missing_extra("train", "train_ppo.py")
     if message is not None:

@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Train PPO with Ray RLlib (new API stack): every agent with one shared policy, or the commander.
 
-Multi-agent (default): :class:`rfs_swarm_env.rllib_env.RFSSwarmMultiAgentEnv` over
+Multi-agent (default): :class:`rfs_swarm_env.envs.rllib.RFSSwarmMultiAgentEnv` over
 ``rfs_swarm_env.parallel_env`` (births and deaths mid-episode), one RLModule ``"shared"`` that
 every agent maps to (parameter sharing)::
 
@@ -148,7 +148,7 @@ def check_task(args: argparse.Namespace) -> tuple[str, dict[str, Any], Any]:
     The env is built once here in the driver (no reset: nothing compiles) so that a bad
     configuration is reported with the env's own message before any actor starts.
     """
-    from rfs_swarm_env import rllib_env
+    from rfs_swarm_env.envs import rllib as rllib_env
 
     cfg = parse_json_object(args.env_config, "--env-config")
     if args.env == MULTI:
@@ -176,7 +176,7 @@ def build_config(args: argparse.Namespace, setting: str, env_config: dict[str, A
     from ray.rllib.algorithms.ppo import PPOConfig
     from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
 
-    from rfs_swarm_env import rllib_env
+    from rfs_swarm_env.envs import rllib as rllib_env
 
     hidden = [int(v) for v in args.net_arch.split(",") if v.strip()]
     config = (
@@ -250,7 +250,7 @@ def progress_row(result: dict[str, Any], it: int, wall: float) -> dict[str, Any]
 def main(argv: Sequence[str] | None = None) -> Path:
     """Train; returns the checkpoint folder's parent (``--checkpoint-dir``)."""
     args = build_parser().parse_args(argv)
-    from rfs_swarm_env.extras import missing_extra
+    from rfs_swarm_env.utils.extras import missing_extra
 
     message = missing_extra("rllib", "train_rllib.py")
     if message is not None:
@@ -268,7 +268,7 @@ def main(argv: Sequence[str] | None = None) -> Path:
 
     import ray
 
-    from rfs_swarm_env import rllib_env
+    from rfs_swarm_env.envs import rllib as rllib_env
 
     config = build_config(args, setting, env_config)
     try:

@@ -11,8 +11,8 @@ import time
 
 import numpy as np
 
-from rfs_swarm_env.divergence import DIVERGENCES
-from rfs_swarm_env.mixture import GaussianMixture, log_overlap
+from rfs_swarm_env.gm.divergence import DIVERGENCES
+from rfs_swarm_env.gm.mixture import GaussianMixture, log_overlap
 
 
 def random_mixture(rng: np.random.Generator, J: int, d: int = 4) -> GaussianMixture:

@@ -25,8 +25,8 @@ import tracemalloc
 import numpy as np
 from scipy.spatial import cKDTree
 
-from rfs_swarm_env.config import SwarmConfig
-from rfs_swarm_env.env import RFSSwarmEnv
+from rfs_swarm_env.envs.gymnasium_env import RFSSwarmEnv
+from rfs_swarm_env.swarm.config import SwarmConfig
 
 MODES = ("none", "central", "per_agent")
 

@@ -40,9 +40,9 @@ import time
 
 import numpy as np
 
-from rfs_swarm_env.divergence import l2_quadratic
-from rfs_swarm_env.mixture import GaussianMixture
-from rfs_swarm_env.mpc import RFSMPC
+from rfs_swarm_env.control.mpc import RFSMPC
+from rfs_swarm_env.gm.divergence import l2_quadratic
+from rfs_swarm_env.gm.mixture import GaussianMixture
 
 
 def grid(k: int, spacing: float) -> np.ndarray:

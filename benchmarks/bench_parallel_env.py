@@ -32,8 +32,8 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from bench_env import neighbour_range, scaled_config
 
-from rfs_swarm_env.decentralized import DecentralizedRFSMPCPolicy
-from rfs_swarm_env.parallel_env import RFSSwarmParallelEnv
+from rfs_swarm_env.control.decentralized import DecentralizedRFSMPCPolicy
+from rfs_swarm_env.envs.pettingzoo_env import RFSSwarmParallelEnv
 
 
 class _Timed:

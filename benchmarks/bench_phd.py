@@ -24,8 +24,8 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from rfs_swarm_env import phd
-from rfs_swarm_env.mixture import GaussianMixture
+from rfs_swarm_env.gm import phd
+from rfs_swarm_env.gm.mixture import GaussianMixture
 
 
 def vo_ma_model() -> phd.PHDModel:
@@ -59,9 +59,9 @@ def scene(rng: np.random.Generator, B: int, J: int, M: int):
 
 
 def stonesoup_step(model: phd.PHDModel, prior: GaussianMixture, Z: np.ndarray):
-    """Stone Soup's predict + update + reduce on the same scan (``tests/stonesoup_reference``),
+    """Stone Soup's predict + update + reduce on the same scan (``tests/gm/stonesoup_reference``),
     or None without Stone Soup (the ``test`` extra installs it)."""
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "gm"))
     try:
         from stonesoup_reference import stonesoup_scan
 

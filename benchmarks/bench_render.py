@@ -1,4 +1,4 @@
-"""Frame time of :class:`rfs_swarm_env.rendering.SwarmRenderer` (and mp4 encoding).
+"""Frame time of :class:`rfs_swarm_env.render.renderer.SwarmRenderer` (and mp4 encoding).
 
 Scenes like the environment's: N agents in 4 groups (Gaussian clusters), 4 targets, the 4 group
 ellipses and an observer estimate of J components, in a 20 m x 20 m arena at 640 x 640 px.
@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from rfs_swarm_env.mixture import GaussianMixture
-from rfs_swarm_env.rendering import Scene, SwarmRenderer, VideoWriter
+from rfs_swarm_env.gm.mixture import GaussianMixture
+from rfs_swarm_env.render.renderer import Scene, SwarmRenderer, VideoWriter
 
 
 def make_scene(n_agents: int, n_estimate: int, rng: np.random.Generator) -> Scene:

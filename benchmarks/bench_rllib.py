@@ -25,7 +25,7 @@ def bench_rllib(runners: int, env_config: dict, steps: int) -> dict:
     import train_rllib
     from ray import cloudpickle
 
-    from rfs_swarm_env import rllib_env
+    from rfs_swarm_env.envs import rllib as rllib_env
 
     ray.init(
         num_cpus=max(2, runners + 1),
@@ -73,7 +73,7 @@ def bench_sb3(env_config: dict, steps: int) -> dict:
     from stable_baselines3 import PPO
 
     import rfs_swarm_env
-    from rfs_swarm_env.sb3_vec_env import ParallelSlotVecEnv
+    from rfs_swarm_env.envs.sb3 import ParallelSlotVecEnv
 
     torch.set_num_threads(1)
     cfg = {k: v for k, v in env_config.items() if k != "infos"}

@@ -22,8 +22,8 @@ import warnings
 
 import numpy as np
 
-from rfs_swarm_env.config import SwarmConfig
-from rfs_swarm_env.env import RFSSwarmEnv
+from rfs_swarm_env.envs.gymnasium_env import RFSSwarmEnv
+from rfs_swarm_env.swarm.config import SwarmConfig
 
 
 def config(n: int, mode: str) -> SwarmConfig:

@@ -8,7 +8,7 @@ the env. Rows:
 * ``solve, cold``: one solve from the zero guess (median over ``--repeats``);
 * ``receding horizon``: median time per step of a closed loop on the MPC's own model (each
   solve warm-started from the shifted previous one, the applied command propagated with
-  :func:`rfs_swarm_env._mpc_kernels.steered_rollout`), over ``--steps`` steps;
+  :func:`rfs_swarm_env._kernels.mpc.steered_rollout`), over ``--steps`` steps;
 * for comparison, the same with the mean-only command (accelerations only, the paper's
   controller) and with finite-difference gradients (what the paper's ``fminunc`` does), on the
   same compiled objective.
@@ -23,10 +23,10 @@ import time
 
 import numpy as np
 
-from rfs_swarm_env import _mpc_kernels as kern
-from rfs_swarm_env.config import SwarmConfig
-from rfs_swarm_env.mixture import GaussianMixture
-from rfs_swarm_env.mpc import RFSMPC, MPCConfig, _env_defaults
+from rfs_swarm_env._kernels import mpc as kern
+from rfs_swarm_env.control.mpc import RFSMPC, MPCConfig, _env_defaults
+from rfs_swarm_env.gm.mixture import GaussianMixture
+from rfs_swarm_env.swarm.config import SwarmConfig
 
 
 def problem() -> tuple[GaussianMixture, GaussianMixture]:

@@ -1,12 +1,28 @@
 """rfs_swarm_env: swarm density control via Random Finite Set theory.
 
 Doerr & Linares, "Control of Large Swarms via Random Finite Set Theory", ACC 2018.
+
+The package reads as the pipeline (``CONTRIBUTING.md`` has the layer diagram)::
+
+    _kernels  ->  gm  ->  swarm  ->  render  ->  envs, control  ->  experiments, cli
+                  (utils: memory limits, validation, optional extras; used by every layer)
+
+No attribute of the package shadows one of its modules: ``rfs_swarm_env.divergence`` is the
+function, and its module is :mod:`rfs_swarm_env.gm.divergence`; ``rfs_swarm_env.parallel_env``
+is the PettingZoo factory, and the module is :mod:`rfs_swarm_env.envs.pettingzoo_env`.
 """
 
-from rfs_swarm_env.config import PRESETS, SwarmConfig, make_config
-from rfs_swarm_env.decentralized import DecentralizedRFSMPCPolicy
-from rfs_swarm_env.density_policy import DensityGradientPolicy
-from rfs_swarm_env.divergence import (
+from rfs_swarm_env.control.decentralized import DecentralizedRFSMPCPolicy
+from rfs_swarm_env.control.density_policy import DensityGradientPolicy
+from rfs_swarm_env.control.mpc import RFSMPC, MPCConfig, RFSMPCPolicy
+from rfs_swarm_env.envs import rfs_swarm_v0  # PettingZoo module; registers with pettingzoo
+from rfs_swarm_env.envs.agent_observation import AgentObservationLayout
+from rfs_swarm_env.envs.gymnasium_env import RFSSwarmEnv
+from rfs_swarm_env.envs.observation import ObservationLayout
+from rfs_swarm_env.envs.pettingzoo_env import RFSSwarmParallelEnv
+from rfs_swarm_env.envs.registration import register_envs
+from rfs_swarm_env.envs.rfs_swarm_v0 import parallel_env
+from rfs_swarm_env.gm.divergence import (
     DIVERGENCES,
     Gradient,
     cauchy_schwarz,
@@ -16,19 +32,14 @@ from rfs_swarm_env.divergence import (
     l2_quadratic,
     l2_softmin,
 )
-from rfs_swarm_env.env import RFSSwarmEnv
-from rfs_swarm_env.metrics import gospa, ospa
-from rfs_swarm_env.mixture import GaussianMixture
-from rfs_swarm_env.mpc import RFSMPC, MPCConfig, RFSMPCPolicy
-from rfs_swarm_env.phd import PHDFilter, PHDModel
-from rfs_swarm_env.registration import register_envs
-from rfs_swarm_env.rendering import Scene, SwarmRenderer, VideoWriter  # pygame imported lazily
-
-# PettingZoo env; also registers it with pettingzoo.register. Bound after the submodule
-# rfs_swarm_env.parallel_env is imported, so the package attribute is the factory function
-# (about 15 ms on top of the gymnasium imports above).
-from rfs_swarm_env.rfs_swarm_v0 import parallel_env
-from rfs_swarm_env.simulator import SwarmSimulator
+from rfs_swarm_env.gm.metrics import gospa, ospa
+from rfs_swarm_env.gm.mixture import GaussianMixture
+from rfs_swarm_env.gm.phd import PHDFilter, PHDModel
+from rfs_swarm_env.render.renderer import Scene, SwarmRenderer, VideoWriter  # pygame: lazily
+from rfs_swarm_env.swarm.config import PRESETS, SwarmConfig, make_config
+from rfs_swarm_env.swarm.formation import Formation
+from rfs_swarm_env.swarm.simulator import SwarmSimulator
+from rfs_swarm_env.utils.memory import MemoryLimitError
 
 register_envs()
 
@@ -39,15 +50,20 @@ __all__ = [
     "DIVERGENCES",
     "PRESETS",
     "RFSMPC",
+    "AgentObservationLayout",
     "DecentralizedRFSMPCPolicy",
     "DensityGradientPolicy",
+    "Formation",
     "GaussianMixture",
     "Gradient",
     "MPCConfig",
+    "MemoryLimitError",
+    "ObservationLayout",
     "PHDFilter",
     "PHDModel",
     "RFSMPCPolicy",
     "RFSSwarmEnv",
+    "RFSSwarmParallelEnv",
     "Scene",
     "SwarmConfig",
     "SwarmRenderer",
@@ -65,4 +81,5 @@ __all__ = [
     "ospa",
     "parallel_env",
     "register_envs",
+    "rfs_swarm_v0",
 ]

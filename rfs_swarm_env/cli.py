@@ -10,10 +10,10 @@ Usage::
     rfs-swarm info RFSSwarm-v0                      # one environment's full configuration
 
 ``demo`` runs whole episodes (until termination, truncation or ``--steps``) with the best
-available policy: :class:`rfs_swarm_env.mpc.RFSMPCPolicy` (receding-horizon RFS control) if it
+available policy: :class:`rfs_swarm_env.RFSMPCPolicy` (receding-horizon RFS control) if it
 can be imported, else the zero action; ``--policy`` picks one explicitly. Frames are rendered
 with ``render_mode="rgb_array"`` and streamed to an mp4
-(:class:`~rfs_swarm_env.rendering.VideoWriter`, the ``video`` extra), so memory does not grow
+(:class:`~rfs_swarm_env.render.renderer.VideoWriter`, the ``video`` extra), so memory does not grow
 with the episode length; without a display this runs headless. The first run on a fresh install
 also compiles the package's numba kernels (cached on disk afterwards); the demo says so when
 that made the first step slow. Each episode prints one summary line; the exit status is 0 on
@@ -83,7 +83,7 @@ def _gymnasium() -> Any:
     """gymnasium, with this package's environments registered (idempotent)."""
     import gymnasium
 
-    from rfs_swarm_env.registration import register_envs
+    from rfs_swarm_env.envs.registration import register_envs
 
     register_envs()
     return gymnasium
@@ -140,7 +140,7 @@ def zero_action(env: Any, agent: str | None = None) -> np.ndarray:
 def make_policy(name: str, env: Any, seed: int | None = None) -> tuple[str, PolicyFn]:
     """The policy ``name`` for ``env`` as ``(resolved name, observation -> action)``.
 
-    ``"auto"`` resolves to ``"mpc"`` when :class:`rfs_swarm_env.mpc.RFSMPCPolicy` can be
+    ``"auto"`` resolves to ``"mpc"`` when :class:`rfs_swarm_env.RFSMPCPolicy` can be
     imported and built for this environment, else to ``"zero"`` (:func:`zero_action`).
     ``"random"`` samples the action space (seeded with ``seed``).
     """
@@ -149,7 +149,7 @@ def make_policy(name: str, env: Any, seed: int | None = None) -> tuple[str, Poli
     space = env.action_space
     if name in ("auto", "mpc"):
         try:
-            from rfs_swarm_env.mpc import RFSMPCPolicy
+            from rfs_swarm_env.control.mpc import RFSMPCPolicy
         except ImportError as exc:
             if name == "mpc":
                 raise RuntimeError(f"the MPC policy is not available: {exc}") from exc
@@ -225,7 +225,7 @@ def run_demo(
     policy : {"auto", "mpc", "zero", "random"}
     video : path or None
         Where to write the mp4 (None: no video, no rendering). Needs the ``video`` extra,
-        checked before anything runs (:class:`rfs_swarm_env.extras.MissingExtraError`).
+        checked before anything runs (:class:`rfs_swarm_env.utils.extras.MissingExtraError`).
     fps : float or None
         Video frame rate (None: the env's ``metadata["render_fps"]``, else 1 / dt, else 30).
     env_kwargs : dict or None
@@ -251,7 +251,7 @@ def run_demo(
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     if video is not None:
-        from rfs_swarm_env.extras import require_extra
+        from rfs_swarm_env.utils.extras import require_extra
 
         require_extra("video", f"rfs-swarm demo (writing {video}; --no-video skips it)")
     gym = _gymnasium()
@@ -266,7 +266,7 @@ def run_demo(
     try:
         name, act = make_policy(policy, env, seed)
         if render:
-            from rfs_swarm_env.rendering import VideoWriter
+            from rfs_swarm_env.render.renderer import VideoWriter
 
             if fps is None:
                 fps = env.metadata.get("render_fps")

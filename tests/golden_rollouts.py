@@ -120,7 +120,7 @@ def _parallel_record(out: dict[str, list], step: tuple, with_obs: bool) -> None:
 
 def parallel_rollout(policy: str) -> dict[str, np.ndarray]:
     """The PettingZoo env: seeded random actions (``"random"``), ``"dmpc"`` or ``"dgrad"``."""
-    from rfs_swarm_env import rfs_swarm_v0
+    from rfs_swarm_env.envs import rfs_swarm_v0
 
     env = rfs_swarm_v0.parallel_env(max_cycles=20 if policy == "random" else 15)
     obs, infos = env.reset(seed=SEED)
@@ -155,7 +155,7 @@ def parallel_rollout(policy: str) -> dict[str, np.ndarray]:
 
 
 def paper_rollout(case: str, distance: str, start: float, **kw: Any) -> dict[str, np.ndarray]:
-    from rfs_swarm_env import paper
+    from rfs_swarm_env.experiments import paper
 
     r = paper.reproduce(case, distance, start=start, **kw)
     return {
@@ -171,7 +171,7 @@ def paper_rollout(case: str, distance: str, start: float, **kw: Any) -> dict[str
 
 
 def paper_feedback_rollout() -> dict[str, np.ndarray]:
-    from rfs_swarm_env import paper
+    from rfs_swarm_env.experiments import paper
 
     r = paper.simulate_feedback(
         paper.PaperSetup(case="case2", distance="l2_quadratic", steps=12, n_agents=150)
@@ -187,7 +187,7 @@ def paper_feedback_rollout() -> dict[str, np.ndarray]:
 
 
 def _gym_ids() -> list[str]:
-    from rfs_swarm_env.registration import ENV_IDS
+    from rfs_swarm_env.envs.registration import ENV_IDS
 
     return list(ENV_IDS)
 

@@ -32,13 +32,13 @@ def _load(name: str):
 
 @pytest.fixture(scope="module")
 def train_ppo():
-    pytest.importorskip("rfs_swarm_env.env")
+    pytest.importorskip("rfs_swarm_env.envs.gymnasium_env")
     return _load("train_ppo")
 
 
 @pytest.fixture(scope="module")
 def evaluate():
-    pytest.importorskip("rfs_swarm_env.env")
+    pytest.importorskip("rfs_swarm_env.envs.gymnasium_env")
     return _load("evaluate")
 
 
@@ -145,7 +145,7 @@ def test_single_agent_train_evaluate(tmp_path, train_ppo, evaluate):
         assert 0.0 <= r["reach_rate"] <= 1.0
         assert math.isfinite(r["effort"][0]) and r["policy_ms"] > 0
     assert rows["zero"]["effort"][0] == 0.0 and rows["random"]["effort"][0] > 0.0
-    for r in rows.values():  # the physical measures (rfs_swarm_env.metrics)
+    for r in rows.values():  # the physical measures (rfs_swarm_env.gm.metrics)
         assert 0.0 <= r["near_target"][0] <= 1.0 and r["group_spread"][0] > 0.0
     table = (out / "results.md").read_text()
     assert "agents within 1 m of a target" in table and "group spread (m" in table
@@ -179,7 +179,7 @@ def test_seeded_training_is_deterministic(tmp_path, train_ppo):
 def test_multi_agent_train_evaluate(tmp_path, train_ppo, evaluate):
     rfs = pytest.importorskip("rfs_swarm_env")
     if not hasattr(rfs, "parallel_env"):
-        pytest.skip("rfs_swarm_env.parallel_env not available")
+        pytest.skip("rfs_swarm_env.envs.pettingzoo_env not available")
     small = {"n_agents": 8, "max_cycles": 10}
     run = tmp_path / "ppo_ma"
     args = _train_args(

@@ -81,7 +81,7 @@ def test_demo_auto_picks_the_mpc_policy_and_is_reproducible() -> None:
     first = run_demo(ENV_ID, steps=3, seed=7, video=None, out=sink)
     second = run_demo(ENV_ID, steps=3, seed=7, video=None, out=sink)
     try:
-        from rfs_swarm_env.mpc import RFSMPCPolicy  # noqa: F401
+        from rfs_swarm_env.control.mpc import RFSMPCPolicy  # noqa: F401
 
         expected = "mpc"
     except ImportError:
@@ -147,7 +147,7 @@ def test_console_script_runs_headless(tmp_path: Path) -> None:
 def test_auto_policy_falls_back_to_zero(monkeypatch: pytest.MonkeyPatch) -> None:
     import gymnasium as gym
 
-    import rfs_swarm_env.mpc as mpc
+    import rfs_swarm_env.control.mpc as mpc
 
     env = gym.make(ENV_ID)
 
@@ -162,7 +162,7 @@ def test_auto_policy_falls_back_to_zero(monkeypatch: pytest.MonkeyPatch) -> None
     np.testing.assert_array_equal(act(None), zero_action(env))
     with pytest.raises(ValueError, match="cannot drive"):
         make_policy("mpc", env)
-    monkeypatch.setitem(sys.modules, "rfs_swarm_env.mpc", None)  # not importable
+    monkeypatch.setitem(sys.modules, "rfs_swarm_env.control.mpc", None)  # not importable
     assert make_policy("auto", env)[0] == "zero"
     with pytest.raises(RuntimeError, match="not available"):
         make_policy("mpc", env)

@@ -239,7 +239,7 @@ def test_evaluate_no_plots_runs_without_matplotlib(monkeypatch, tmp_path: Path) 
 
 def test_sb3_vec_env_without_the_train_extra(monkeypatch) -> None:
     _hide(monkeypatch, "stable_baselines3")
-    monkeypatch.delitem(sys.modules, "rfs_swarm_env.sb3_vec_env", raising=False)
+    monkeypatch.delitem(sys.modules, "rfs_swarm_env.envs.sb3", raising=False)
     with pytest.raises(ImportError) as exc:
-        importlib.import_module("rfs_swarm_env.sb3_vec_env")
+        importlib.import_module("rfs_swarm_env.envs.sb3")
     _one_line(str(exc.value), "train")

@@ -21,7 +21,7 @@ def test_public_names_resolve() -> None:
             module = importlib.import_module(obj.__module__)
             assert obj.__module__.startswith("rfs_swarm_env."), (name, obj.__module__)
             assert getattr(module, obj.__name__) is obj, name
-    assert rfs_swarm_env.PHDFilter is importlib.import_module("rfs_swarm_env.phd").PHDFilter
+    assert rfs_swarm_env.PHDFilter is importlib.import_module("rfs_swarm_env.gm.phd").PHDFilter
     assert set(rfs_swarm_env.DIVERGENCES) == {"l2", "cauchy_schwarz", "l2_quadratic", "l2_softmin"}
 
 

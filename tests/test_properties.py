@@ -35,8 +35,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from rfs_swarm_env import phd
-from rfs_swarm_env.divergence import (
+from rfs_swarm_env.gm import phd
+from rfs_swarm_env.gm.divergence import (
     DIVERGENCES,
     DivergenceOverflowError,
     cauchy_schwarz,
@@ -46,8 +46,8 @@ from rfs_swarm_env.divergence import (
     quadratic_term,
     softmin_term,
 )
-from rfs_swarm_env.metrics import gospa, ospa
-from rfs_swarm_env.mixture import GaussianMixture
+from rfs_swarm_env.gm.metrics import gospa, ospa
+from rfs_swarm_env.gm.mixture import GaussianMixture
 
 SETTINGS = settings(
     max_examples=60,

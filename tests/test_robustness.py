@@ -19,13 +19,13 @@ import pytest
 
 import rfs_swarm_env  # noqa: F401  (registers the environments)
 from rfs_swarm_env import GaussianMixture
-from rfs_swarm_env.config import PLAUSIBLE, SwarmConfig, estimate_memory, make_config
-from rfs_swarm_env.divergence import DIVERGENCES, DivergenceOverflowError, divergence
-from rfs_swarm_env.env import RFSSwarmEnv
-from rfs_swarm_env.memory import DEFAULT_LIMIT_GB, MemoryLimitError, format_bytes
-from rfs_swarm_env.parallel_env import RFSSwarmParallelEnv
-from rfs_swarm_env.phd import extract
-from rfs_swarm_env.simulator import SwarmSimulator
+from rfs_swarm_env.envs.gymnasium_env import RFSSwarmEnv
+from rfs_swarm_env.envs.pettingzoo_env import RFSSwarmParallelEnv
+from rfs_swarm_env.gm.divergence import DIVERGENCES, DivergenceOverflowError, divergence
+from rfs_swarm_env.gm.phd import extract
+from rfs_swarm_env.swarm.config import PLAUSIBLE, SwarmConfig, estimate_memory, make_config
+from rfs_swarm_env.swarm.simulator import SwarmSimulator
+from rfs_swarm_env.utils.memory import DEFAULT_LIMIT_GB, MemoryLimitError, format_bytes
 
 LIMIT_AS_GB = 4.0  # address space of the memory subprocesses (a step of the default env: ~1 GB)
 
@@ -74,7 +74,7 @@ REJECTED = {
     ),
     "pettingzoo_pool": ("lambda: rfs_swarm_env.parallel_env(max_cycles=10**8)", ["max_cycles"]),
     "extract": (
-        "lambda: rfs_swarm_env.phd.extract(rfs_swarm_env.GaussianMixture("
+        "lambda: rfs_swarm_env.gm.phd.extract(rfs_swarm_env.GaussianMixture("
         "np.array([1e12]), np.zeros((1, 4)), np.eye(4)[None]))",
         ["phd.extract", "1e+12"],
     ),
@@ -98,7 +98,7 @@ REJECTED = {
         ["per_agent_max_components"],
     ),
     "extract_batch": (
-        "lambda: rfs_swarm_env.phd.extract(rfs_swarm_env.GaussianMixture("
+        "lambda: rfs_swarm_env.gm.phd.extract(rfs_swarm_env.GaussianMixture("
         "np.full((10**4, 2), 1e6), np.zeros((10**4, 2, 4)), np.broadcast_to(np.eye(4), "
         "(10**4, 2, 4, 4)).copy(), validate=False))",
         ["phd.extract"],
@@ -109,8 +109,8 @@ REJECTED = {
 def test_memory_rejected_at_construction_with_estimate_and_parameter():
     """Each configuration too big for the default limit raises a MemoryLimitError (a
     ValueError) naming the parameter and the estimate, before allocating (RSS stays small)."""
-    body = "import resource\nimport rfs_swarm_env.phd\n"
-    body += "from rfs_swarm_env.memory import MemoryLimitError\n"
+    body = "import resource\nimport rfs_swarm_env.gm.phd\n"
+    body += "from rfs_swarm_env.utils.memory import MemoryLimitError\n"
     for name, (make, _) in REJECTED.items():
         body += textwrap.dedent(
             f"""

@@ -1,0 +1,1 @@
+"""Controllers: RFS-MPC (central and decentralized) and reference policies."""

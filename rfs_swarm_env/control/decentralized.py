@@ -1,0 +1,593 @@
+"""Decentralized RFS-MPC: every agent solves the MPC on its own estimate of the swarm.
+
+For the PettingZoo env (:class:`rfs_swarm_env.RFSSwarmParallelEnv`). Each agent
+``a`` keeps a *belief* of the ``K`` group statistics ``(W_k, mu_k, Sigma_k)`` and, at every
+step, with nothing but its own observation:
+
+1. **Predict** its belief: each group mean moves under the control the agent computed for it
+   at the previous step, ``mu_k <- A mu_k + B u_k`` (MATH.md §5; covariances held); at the
+   first step (or for a newborn) the belief is the common prior, the configured initial swarm
+   (``config.initial``: ``n_agents / K`` agents around each initial mean).
+2. **Group its intensity the paper's way**: the observed components of its own GM-PHD
+   intensity plus a unit component at its own state are each assigned to the group of
+   smallest Mahalanobis distance of the belief (position block, groups of weight >= 0.5),
+
+   .. math::  k^*(m) = \\arg\\min_k (m - \\mu_k)^T \\Sigma_k^{-1} (m - \\mu_k),
+
+   and moment-matched per group (weight = expected agents, mean, covariance including the
+   spread of the means, plus ``groups.cov_floor``). A group that receives weight ``>= 0.5``
+   replaces its belief; the others keep the prediction (groups out of sensing range).
+3. **Solve the MPC** of :mod:`rfs_swarm_env.control.mpc` on its ``K`` belief components and the
+   formation, with the same cost as :class:`rfs_swarm_env.RFSMPCPolicy` (settings derived
+   from the env's reward and dynamics, target weights rescaled to the belief's mass in
+   ``"counts"`` mode).
+4. **Apply the control of the component it belongs to**: the group of smallest Mahalanobis
+   distance of its own position (``membership="mahalanobis"``, the paper's rule) or the group
+   in its observation (``membership="observed"``).
+
+Batching: all agents' problems have the same shape (``K`` components, ``T`` targets, horizon
+``H``), so the ``n`` problems of a step are solved **by one L-BFGS-B call** on the stacked
+controls ``(n, H, K, 2)``: the objective is the sum of the agents' objectives (separable, so its
+minimiser is every agent's own minimiser), evaluated by one compiled loop over agents that calls
+the MPC's own kernel (:func:`rfs_swarm_env._kernels.mpc.horizon_objective`) with the exact
+adjoint gradient, with each agent's diagonal preconditioner (as :class:`RFSMPC` uses with
+acceleration bounds). Per step: ``n`` MPC problems (one per agent), one optimiser call
+(:attr:`DecentralizedRFSMPCPolicy.last_stats`). An agent whose stacked solution is worse than
+its initial guess (warm start) keeps the initial guess.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+import warnings
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from numba import njit
+from scipy.optimize import Bounds, minimize
+
+from rfs_swarm_env._kernels import mpc as kern
+from rfs_swarm_env.control.mpc import RFSMPC, MPCConfig, _env_defaults
+
+try:  # scipy's OpenBLAS on one thread during the solve (as RFSMPC does), if available
+    from rfs_swarm_env.control.mpc import _SingleThreadedBLAS
+except ImportError:  # pragma: no cover - depends on the MPC module's internals
+    _SingleThreadedBLAS = None
+
+_KINDS = {
+    "l2": kern.KIND_L2,
+    "cauchy_schwarz": kern.KIND_CS,
+    "l2_quadratic": kern.KIND_L2_QUADRATIC,
+    "l2_softmin": kern.KIND_L2_SOFTMIN,
+}
+
+__all__ = ["DecentralizedRFSMPCPolicy", "batched_objective", "group_components"]
+
+
+# --------------------------------------------------------------------------- compiled kernels
+@njit(cache=True)
+def _stacked_objective(
+    u, m0, A, B, dims, r, logw, w, tx, logv, v, prec_ff, lnorm_ff, prec_fg, lnorm_fg, kind,
+    scale, attr, log_gg, want_grad, grad, values,
+):  # fmt: skip
+    """Sum over agents ``a`` of the MPC objective ``J_a(u_a)`` (+ every ``dJ_a/du_a``)."""
+    total = 0.0
+    for a in range(u.shape[0]):
+        val = kern.horizon_objective(
+            u[a], m0[a], A, B, dims, r, logw[a], w[a], tx[a], logv[a], v[a], prec_ff[a],
+            lnorm_ff[a], prec_fg[a], lnorm_fg[a], kind, scale, attr, log_gg[a], want_grad,
+            grad[a],
+        )  # fmt: skip
+        values[a] = val
+        total += val
+    return total
+
+
+@njit(cache=True)
+def _stacked_curvature(
+    u, m0, A, B, dims, logw, w, tx, logv, v, prec_fg, lnorm_fg, kind, scale, attr, out
+):  # fmt: skip
+    """Per agent and component attraction curvature ``c_{a,i}`` (see ``attraction_curvature``)."""
+    for a in range(u.shape[0]):
+        out[a] = kern.attraction_curvature(
+            u[a], m0[a], A, B, dims, logw[a], w[a], tx[a], logv[a], v[a], prec_fg[a],
+            lnorm_fg[a], kind, scale, attr,
+        )  # fmt: skip
+
+
+@njit(cache=True)
+def _stacked_log_gg(tx, logv, pg, lg, out):  # fmt: skip
+    """``ln <g_a, g_a>`` of every agent's targets."""
+    for a in range(tx.shape[0]):
+        out[a] = kern.log_self_inner(tx[a], logv[a], pg[a], lg[a])
+
+
+def _log(x: np.ndarray) -> np.ndarray:
+    with np.errstate(divide="ignore"):
+        return np.log(x)
+
+
+# --------------------------------------------------------------------------- problem data
+class _Stacked:
+    """The ``n`` agents' MPC problems, pair covariances factorised once (shapes ``(n, ...)``)."""
+
+    def __init__(
+        self,
+        mpc: RFSMPC,
+        weights: np.ndarray,
+        means: np.ndarray,
+        covs: np.ndarray,
+        t_weights: np.ndarray,
+        t_means: np.ndarray,
+        t_covs: np.ndarray,
+    ) -> None:
+        cfg = mpc.config
+        n, k = weights.shape
+        t = t_weights.shape[1]
+        dims = np.arange(4) if cfg.dims is None else np.asarray(cfg.dims, dtype=np.intp)
+        dd = dims.size
+        sel = np.ix_(dims, dims)
+        Pm = np.ascontiguousarray(covs[:, :, sel[0], sel[1]])  # (n, K, dd, dd)
+        Sm = np.ascontiguousarray(t_covs[:, :, sel[0], sel[1]])  # (n, T, dd, dd)
+        self.prec_ff = np.empty((n, k, k, dd, dd))
+        self.lnorm_ff = np.empty((n, k, k))
+        self.prec_fg = np.empty((n, k, t, dd, dd))
+        self.lnorm_fg = np.empty((n, k, t))
+        if not kern.pair_precisions(Pm, Pm, self.prec_ff, self.lnorm_ff):
+            raise ValueError("a component pair covariance P_i + P_l is not positive definite")
+        if not kern.pair_precisions(Pm, Sm, self.prec_fg, self.lnorm_fg):
+            raise ValueError("a pair covariance P_i + S_j is not positive definite")
+        # one horizon slot per agent (covariances held over the horizon)
+        self.prec_ff = self.prec_ff[:, None]
+        self.lnorm_ff = self.lnorm_ff[:, None]
+        self.prec_fg = self.prec_fg[:, None]
+        self.lnorm_fg = self.lnorm_fg[:, None]
+        pg = np.empty((n, t, t, dd, dd))
+        lg = np.empty((n, t, t))
+        if not kern.pair_precisions(Sm, Sm, pg, lg):
+            raise ValueError("a target pair covariance S_j + S_l is not positive definite")
+        tx = np.ascontiguousarray(t_means[:, :, dims])
+        logv = _log(t_weights)
+        # <g, g> only shifts the objective; computed per agent (its own target weights)
+        self.log_gg = np.empty(n)
+        _stacked_log_gg(tx, logv, pg[:, None], lg[:, None], self.log_gg)
+        self.m0 = np.ascontiguousarray(means)
+        self.A, self.B = mpc.A, mpc.B
+        self.dims = np.ascontiguousarray(dims)
+        self.r = cfg.control_weight
+        self.logw = _log(weights)
+        self.w = np.ascontiguousarray(weights)
+        self.tx = tx
+        self.logv = logv
+        self.v = np.ascontiguousarray(t_weights)
+        self.kind = _KINDS[cfg.divergence]
+        self.scale = cfg.cost_scale
+        self.attr = cfg.attraction_weight
+        self.shape = (n, cfg.horizon, k, 2)
+
+    def evaluate(self, u: np.ndarray, want_grad: bool) -> tuple[float, np.ndarray, np.ndarray]:
+        grad = np.empty(self.shape) if want_grad else np.empty((self.shape[0], 1, 1, 2))
+        values = np.empty(self.shape[0])
+        total = _stacked_objective(
+            u, self.m0, self.A, self.B, self.dims, self.r, self.logw, self.w, self.tx, self.logv,
+            self.v, self.prec_ff, self.lnorm_ff, self.prec_fg, self.lnorm_fg, self.kind,
+            self.scale, self.attr, self.log_gg, want_grad, grad, values,
+        )  # fmt: skip
+        return float(total), values, grad
+
+    def curvature(self, u: np.ndarray) -> np.ndarray:
+        """Attraction curvature of every agent, ``(n, H, K)`` (per step and component)."""
+        n, h, k, _ = self.shape
+        one = kern.attraction_curvature(
+            u[0], self.m0[0], self.A, self.B, self.dims, self.logw[0], self.w[0], self.tx[0],
+            self.logv[0], self.v[0], self.prec_fg[0], self.lnorm_fg[0], self.kind, self.scale,
+            self.attr,
+        )  # fmt: skip
+        out = np.empty((n,) + np.shape(one))  # (n, H, K), or (n, K) from older kernels
+        _stacked_curvature(
+            u, self.m0, self.A, self.B, self.dims, self.logw, self.w, self.tx, self.logv, self.v,
+            self.prec_fg, self.lnorm_fg, self.kind, self.scale, self.attr, out,
+        )  # fmt: skip
+        out = np.where(np.isfinite(out), np.maximum(out, 0.0), 0.0)
+        return out if out.ndim == 3 else np.broadcast_to(out[:, None, :] / h, (n, h, k))
+
+
+def _response_diag(A: np.ndarray, B: np.ndarray, horizon: int, dims: np.ndarray) -> np.ndarray:
+    """Diagonals of ``Psi_k = G_k^T G_k``, shape ``(H, 2H)``.
+
+    ``G_k (dd, 2H)`` maps the stacked controls ``[u_0, .., u_{H-1}]`` to the cost dimensions of
+    the mean at step ``k``: blocks ``(A^{k-1-j} B)[dims]`` for ``j < k``, zero after.
+    """
+    n_u = B.shape[1]
+    out = np.zeros((horizon, horizon * n_u))
+    power = [np.eye(A.shape[0])]
+    for _ in range(horizon):
+        power.append(A @ power[-1])
+    for k in range(1, horizon + 1):
+        for j in range(k):
+            G = (power[k - 1 - j] @ B)[dims]  # (dd, 2)
+            out[k - 1, j * n_u : (j + 1) * n_u] = np.sum(G * G, axis=0)
+    return out
+
+
+def batched_objective(
+    mpc: RFSMPC,
+    controls: np.ndarray,
+    weights: np.ndarray,
+    means: np.ndarray,
+    covs: np.ndarray,
+    t_weights: np.ndarray,
+    t_means: np.ndarray,
+    t_covs: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Objectives ``J_a`` and gradients ``dJ_a/du_a`` of ``n`` MPC problems at once.
+
+    Parameters
+    ----------
+    mpc : RFSMPC
+        Supplies the settings (horizon ``H``, divergence, weights, dynamics).
+    controls : array, shape (n, H, K, 2)
+    weights, means, covs : arrays, shapes (n, K), (n, K, 4), (n, K, 4, 4)
+        Each agent's components.
+    t_weights, t_means, t_covs : arrays, shapes (n, T), (n, T, 4), (n, T, 4, 4)
+        Each agent's targets.
+
+    Returns
+    -------
+    values : array, shape (n,)
+        Equal to ``mpc.objective(controls[a], components_a, targets_a)``.
+    grads : array, shape (n, H, K, 2)
+    """
+    prob = _Stacked(mpc, weights, means, covs, t_weights, t_means, t_covs)
+    u = np.ascontiguousarray(controls, dtype=np.float64)
+    if u.shape != prob.shape:
+        raise ValueError(f"controls must have shape {prob.shape}, got {u.shape}")
+    _, values, grad = prob.evaluate(u, True)
+    return values, grad
+
+
+# --------------------------------------------------------------------------- grouping
+def group_components(
+    weights: np.ndarray,
+    means: np.ndarray,
+    covs: np.ndarray,
+    group_means: np.ndarray,
+    group_covs: np.ndarray,
+    eligible: np.ndarray,
+    *,
+    floor: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Assign every component to its nearest group (Mahalanobis) and moment-match per group.
+
+    Batched over ``n`` agents: ``weights (n, J)``, ``means (n, J, 4)``, ``covs (n, J, 4, 4)``
+    (zero weight = unused slot), ``group_means (n, K, 4)``, ``group_covs (n, K, 4, 4)`` (the
+    position blocks define the distance), ``eligible (n, K)`` bool (all groups if none is).
+
+    .. math::  W_k = \\sum_{i \\in k} w_i,\\; \\mu_k = \\frac{1}{W_k}\\sum_{i\\in k} w_i m_i,\\;
+               \\Sigma_k = \\frac{1}{W_k}\\sum_{i \\in k} w_i (P_i + (m_i-\\mu_k)(m_i-\\mu_k)^T)
+               + \\epsilon I
+
+    Returns ``W (n, K)``, ``mu (n, K, 4)``, ``Sigma (n, K, 4, 4)``; a group with ``W = 0``
+    returns its input ``group_means`` / ``group_covs``.
+    """
+    P = group_covs[..., :2, :2]
+    a, b, c = P[..., 0, 0], P[..., 0, 1], P[..., 1, 1]
+    det = a * c - b * b
+    diff = means[:, :, None, :2] - group_means[:, None, :, :2]  # (n, J, K, 2)
+    dx, dy = diff[..., 0], diff[..., 1]
+    d2 = (c[:, None] * dx * dx - 2.0 * b[:, None] * dx * dy + a[:, None] * dy * dy) / det[:, None]
+    el = np.asarray(eligible, dtype=bool)
+    el = np.where(el.any(axis=1, keepdims=True), el, True)
+    d2 = np.where(el[:, None, :], d2, np.inf)
+    k = group_means.shape[1]
+    label = np.argmin(d2, axis=2)  # (n, J)
+    onehot = (label[..., None] == np.arange(k)) * weights[..., None]  # (n, J, K)
+    W = onehot.sum(axis=1)
+    safe = np.where(W > 0, W, 1.0)
+    mu = np.einsum("njk,njd->nkd", onehot, means) / safe[..., None]
+    dev = means[:, :, None, :] - mu[:, None, :, :]  # (n, J, K, 4)
+    spread = np.einsum("njk,njkd,njke->nkde", onehot, dev, dev)
+    cov = (np.einsum("njk,njde->nkde", onehot, covs) + spread) / safe[..., None, None]
+    cov = 0.5 * (cov + np.swapaxes(cov, -1, -2)) + floor * np.eye(4)
+    empty = W <= 0
+    mu = np.where(empty[..., None], group_means, mu)
+    cov = np.where(empty[..., None, None], group_covs, cov)
+    return W, mu, cov
+
+
+def _mahalanobis_labels(
+    positions: np.ndarray, group_means: np.ndarray, group_covs: np.ndarray, eligible: np.ndarray
+) -> np.ndarray:
+    """Group of smallest Mahalanobis distance of each agent's own position, shape (n,)."""
+    W, _, _ = group_components(
+        np.ones((positions.shape[0], 1)),
+        np.concatenate([positions, np.zeros_like(positions)], axis=1)[:, None, :],
+        np.broadcast_to(np.eye(4), (positions.shape[0], 1, 4, 4)),
+        group_means,
+        group_covs,
+        eligible,
+        floor=0.0,
+    )
+    return np.argmax(W, axis=1)
+
+
+# --------------------------------------------------------------------------- policy
+def parallel_env_parts(env: Any) -> tuple[Any, Any, Any, Any]:
+    """``(unwrapped env, observation_layout, config, possible_agents)`` of a PettingZoo
+    :class:`~rfs_swarm_env.RFSSwarmParallelEnv` (``TypeError`` for anything else)."""
+    base = getattr(env, "unwrapped", env)
+    layout = getattr(base, "observation_layout", None)
+    config = getattr(base, "config", None)
+    names = getattr(base, "possible_agents", None)
+    if layout is None or config is None or names is None or not hasattr(layout, "unpack"):
+        raise TypeError("env must be an RFSSwarmParallelEnv (observation_layout, config)")
+    return base, layout, config, names
+
+
+def stack_agent_observations(
+    observations: Mapping[str, np.ndarray], index: Mapping[str, int], env: Any
+) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """The alive agents' names, pool indices ``(n,)`` and stacked observations ``(n, D)``.
+
+    Observations of agents the env no longer lists in ``env.agents`` (reported dead this step)
+    are dropped; an agent outside the name pool raises ``KeyError``.
+    """
+    names = list(observations)
+    unknown = [a for a in names if a not in index]
+    if unknown:
+        raise KeyError(f"unknown agents {unknown[:10]}")
+    alive = getattr(env, "agents", None)
+    if alive:
+        live = set(alive)
+        names = [a for a in names if a in live]
+    if not names:
+        return [], np.zeros(0, dtype=np.int64), np.zeros((0, 0))
+    ids = np.array([index[a] for a in names], dtype=np.int64)
+    obs = np.stack([np.asarray(observations[a], dtype=np.float64) for a in names])
+    return names, ids, obs
+
+
+def agent_actions(names: list[str], accel: np.ndarray, max_accel: float) -> dict[str, np.ndarray]:
+    """``{agent: action (2,)}``: accelerations ``(n, 2)`` (m/s^2) scaled to ``[-1, 1]``."""
+    act = np.clip(accel / max_accel, -1.0, 1.0).astype(np.float32)
+    return dict(zip(names, act, strict=True))
+
+
+class DecentralizedRFSMPCPolicy:
+    """Decentralized RFS-MPC with the stable-baselines3 calling convention (dict in, dict out).
+
+    ``predict(observations)`` takes ``{agent: observation}`` of the PettingZoo env and returns
+    ``({agent: action (2,) float32 in [-1, 1]}, state)`` (see the module doc for the steps).
+    Observations of agents that are not in ``env.agents`` any more (an agent reported once with
+    ``terminations[a] = True``) are ignored, so the whole observation dict of ``env.step`` can
+    be passed.
+    The policy keeps each agent's belief and warm start between calls (one call per env step);
+    ``reset()`` (or ``episode_start=True``) forgets them.
+
+    Parameters
+    ----------
+    env
+        A :class:`~rfs_swarm_env.RFSSwarmParallelEnv` (wrappers allowed:
+        ``env.unwrapped``); its ``observation_layout``, ``config`` and ``possible_agents`` are
+        read.
+    membership : {"mahalanobis", "observed"}
+        How an agent picks the component whose control it applies.
+    **mpc_options
+        :class:`~rfs_swarm_env.MPCConfig` fields (override the env-derived defaults), plus
+        ``component_var`` and ``weight_mode`` as in :class:`~rfs_swarm_env.RFSMPCPolicy`.
+        ``propagate_covariance`` is not supported (the covariances are held over the horizon).
+
+    Attributes
+    ----------
+    last_stats : dict
+        Of the last call: ``problems`` (MPC problems solved = agents), ``optimizer_calls`` (1),
+        ``iterations``, ``evaluations``, ``solve_time`` (s), ``kept_initial`` (agents whose
+        initial guess was kept).
+    """
+
+    def __init__(self, env: Any, *, membership: str = "mahalanobis", **mpc_options: Any) -> None:
+        base, layout, config, names = parallel_env_parts(env)
+        if membership not in ("mahalanobis", "observed"):
+            raise ValueError(f"membership must be 'mahalanobis' or 'observed', got {membership!r}")
+        self.layout = layout
+        self._env = base
+        self.env_config = config
+        self.membership = membership
+        reward = config.reward
+        self.component_var = mpc_options.pop("component_var", reward.component_var)
+        self.weight_mode = mpc_options.pop("weight_mode", reward.weight_mode)
+        if self.weight_mode not in ("counts", "unit"):
+            raise ValueError(f"weight_mode must be 'counts' or 'unit', got {self.weight_mode!r}")
+        options = _env_defaults(config, steering=False)  # per-agent accelerations
+        options.update(mpc_options)
+        self.config = MPCConfig(**options)
+        if self.config.propagate_covariance:
+            raise ValueError("propagate_covariance is not supported by the decentralized policy")
+        if self.config.max_accel is None:
+            raise ValueError("max_accel (m/s^2) is needed to scale actions to [-1, 1]")
+        self.max_accel = float(self.config.max_accel)
+        self.mpc = RFSMPC(self.config)
+        dims = np.arange(4) if self.config.dims is None else np.asarray(self.config.dims)
+        self._psi_diag = _response_diag(self.mpc.A, self.mpc.B, self.config.horizon, dims)
+        self._index = {a: i for i, a in enumerate(names)}
+        cap, k, h = len(names), config.n_groups, self.config.horizon
+        ini = config.initial
+        self._prior_w = np.full(k, max(ini.n_agents, 1) / k)
+        self._prior_m = np.asarray(ini.means, dtype=np.float64)
+        var = [max(ini.position_std**2, 1e-6)] * 2 + [max(ini.velocity_std**2, 1e-6)] * 2
+        self._prior_P = np.broadcast_to(
+            np.diag(var) + config.groups.cov_floor * np.eye(4), (k, 4, 4)
+        )
+        self._belief_w = np.zeros((cap, k))
+        self._belief_m = np.zeros((cap, k, 4))
+        self._belief_P = np.zeros((cap, k, 4, 4))
+        self._controls = np.zeros((cap, h, k, 2))
+        self._known = np.zeros(cap, dtype=bool)
+        self._own_cov = config.groups.cov_floor * np.eye(4)
+        self.last_stats: dict[str, Any] = {}
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Forget every belief and warm start (start of an episode)."""
+        self._known[:] = False
+        self._controls[:] = 0.0
+
+    def beliefs(self, agent: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Agent's current belief of the groups: weights (K,), means (K, 4), covs (K, 4, 4)."""
+        i = self._index[agent]
+        if not self._known[i]:
+            raise KeyError(f"no belief for {agent!r} yet")
+        return self._belief_w[i].copy(), self._belief_m[i].copy(), self._belief_P[i].copy()
+
+    # ------------------------------------------------------------------ predict
+    def predict(
+        self,
+        observations: Mapping[str, np.ndarray],
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+    ) -> tuple[dict[str, np.ndarray], Any]:
+        """``({agent: action (2,)}, state)`` for ``{agent: observation}``; state passed through.
+
+        ``episode_start`` (truthy) resets the beliefs first.
+        """
+        if not isinstance(observations, Mapping):
+            raise TypeError("observations must be a dict {agent: observation}")
+        if episode_start is not None and bool(np.any(episode_start)):
+            self.reset()
+        names, ids, obs = stack_agent_observations(observations, self._index, self._env)
+        if not names:
+            return {}, state
+        return agent_actions(names, self.controls(ids, obs), self.max_accel), state
+
+    def controls(self, ids: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        """Accelerations ``(n, 2)`` (m/s^2) of agents ``ids`` (pool indices) from ``obs (n, D)``."""
+        est, tgt, x, g, _ = self.layout.unpack(obs)
+        cfg = self.env_config
+        n, k = ids.size, cfg.n_groups
+        A, B = self.mpc.A, self.mpc.B
+
+        # 1. belief prediction (dead reckoning under the agent's own last controls) or prior
+        known = self._known[ids]
+        bm = np.where(
+            known[:, None, None],
+            self._belief_m[ids] @ A.T + self._controls[ids, 0] @ B.T,
+            self._prior_m[None],
+        )
+        bP = np.where(known[:, None, None, None], self._belief_P[ids], self._prior_P[None])
+        bw = np.where(known[:, None], self._belief_w[ids], self._prior_w[None])
+
+        # 2. own intensity (+ itself) grouped the paper's way
+        w = np.concatenate([np.ones((n, 1)), est.weights], axis=1)
+        m = np.concatenate([x[:, None, :], est.means], axis=1)
+        P = np.concatenate([np.broadcast_to(self._own_cov, (n, 1, 4, 4)), est.covs], axis=1)
+        W, mu, cov = group_components(w, m, P, bm, bP, bw >= 0.5, floor=cfg.groups.cov_floor)
+        seen = W >= 0.5
+        bw = np.where(seen, W, bw)
+        bm = np.where(seen[..., None], mu, bm)
+        bP = np.where(seen[..., None, None], cov, bP)
+
+        # 3. one stacked solve of the n problems
+        fw, fP, tv, tS = self._cost_weights(bw, bP, tgt.weights, tgt.covs)
+        h = self.config.horizon
+        u0 = (
+            np.where(
+                known[:, None, None, None],
+                np.concatenate([self._controls[ids, 1:], self._controls[ids, -1:]], axis=1),
+                0.0,
+            )
+            if self.config.warm_start
+            else np.zeros((n, h, k, 2))
+        )
+        u0 = np.clip(u0, -self.max_accel, self.max_accel)
+        sol = self._solve(fw, bm, fP, tv, tgt.means, tS, u0)
+
+        # 4. membership and the applied control
+        if self.membership == "observed":
+            own = np.where(g >= 0, g, _mahalanobis_labels(x[:, :2], bm, bP, bw >= 0.5))
+        else:
+            own = _mahalanobis_labels(x[:, :2], bm, bP, bw >= 0.5)
+        self._belief_w[ids], self._belief_m[ids], self._belief_P[ids] = bw, bm, bP
+        self._controls[ids] = sol
+        self._known[ids] = True
+        return sol[np.arange(n), 0, own]
+
+    def _cost_weights(
+        self, w: np.ndarray, P: np.ndarray, v: np.ndarray, S: np.ndarray
+    ) -> tuple[np.ndarray, ...]:
+        P, S = P.copy(), S.copy()
+        if self.component_var is not None:
+            P[..., :2, :2] = self.component_var * np.eye(2)
+            S[..., :2, :2] = self.component_var * np.eye(2)
+        if self.weight_mode == "unit":
+            w = (w >= 0.5).astype(np.float64)
+        else:
+            tot = v.sum(axis=1, keepdims=True)
+            v = np.where(tot > 0, v * (w.sum(axis=1, keepdims=True) / np.where(tot > 0, tot, 1)), v)
+        return w, P, v, S
+
+    def _solve(self, w, m, P, v, n_means, S, u0) -> np.ndarray:
+        t0 = time.perf_counter()
+        cfg = self.config
+        prob = _Stacked(self.mpc, w, m, P, v, n_means, S)
+        n, h, k, _ = prob.shape
+        # diagonal preconditioner per agent and component: sqrt(diag(2 r I + sum_k c_k Psi_k))
+        curv = prob.curvature(np.ascontiguousarray(u0))  # (n, H, K)
+        diag = 2.0 * prob.r + np.einsum("nhk,hc->nkc", curv, self._psi_diag)  # (n, K, 2H)
+        s = np.sqrt(diag).reshape(n, k, h, 2).transpose(0, 2, 1, 3)  # (n, H, K, 2), as u
+        f0, v0, _ = prob.evaluate(np.ascontiguousarray(u0), False)
+        count = [0]
+
+        def fun(z: np.ndarray) -> tuple[float, np.ndarray]:
+            count[0] += 1
+            uu = np.ascontiguousarray(z.reshape(prob.shape) / s)
+            val, _, grad = prob.evaluate(uu, True)
+            return val, (grad / s).ravel()
+
+        zb = (self.max_accel * s).ravel()
+        x, nit, msg = None, 0, ""
+        try:
+            blas = (
+                _SingleThreadedBLAS(cfg.single_thread_blas)
+                if _SingleThreadedBLAS is not None
+                else contextlib.nullcontext()
+            )
+            with warnings.catch_warnings(), blas:
+                warnings.simplefilter("ignore", RuntimeWarning)
+                res = minimize(
+                    fun,
+                    (u0 * s).ravel(),
+                    jac=True,
+                    method="L-BFGS-B",
+                    bounds=Bounds(-zb, zb),
+                    options={
+                        "maxiter": cfg.max_iterations,
+                        "gtol": cfg.gtol,
+                        "ftol": cfg.ftol,
+                        "maxfun": max(15000, 20 * cfg.max_iterations),
+                    },
+                )
+            x, nit, msg = res.x, int(res.nit), str(res.message)
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            msg = f"optimiser raised {type(exc).__name__}: {exc}"
+        u = u0
+        kept = np.ones(n, dtype=bool)
+        if x is not None and np.all(np.isfinite(x)):
+            cand = np.clip(x.reshape(prob.shape) / s, -self.max_accel, self.max_accel)
+            _, vc, _ = prob.evaluate(np.ascontiguousarray(cand), False)
+            better = np.isfinite(vc) & ((vc <= v0) | ~np.isfinite(v0))
+            u = np.where(better[:, None, None, None], cand, u0)
+            kept = ~better
+        self.last_stats = {
+            "problems": n,
+            "optimizer_calls": 1,
+            "iterations": nit,
+            "evaluations": count[0],
+            "solve_time": time.perf_counter() - t0,
+            "kept_initial": int(kept.sum()),
+            "initial_objective": f0,
+            "message": msg,
+        }
+        return u

@@ -1,0 +1,1 @@
+"""Adapters over the one simulator: Gymnasium, PettingZoo, SB3 and RLlib."""

@@ -1,0 +1,673 @@
+"""PettingZoo ``ParallelEnv``: decentralized agents, each with its own GM-PHD observer."""
+
+from __future__ import annotations
+
+import difflib
+import warnings
+from collections.abc import Mapping
+from typing import Any, ClassVar
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from pettingzoo import ParallelEnv
+
+from rfs_swarm_env.envs.agent_observation import AgentObservationLayout
+from rfs_swarm_env.gm.mixture import GaussianMixture
+from rfs_swarm_env.render.renderer import SceneRendering
+from rfs_swarm_env.swarm.config import SwarmConfig, make_config
+from rfs_swarm_env.swarm.simulator import SwarmSimulator, real_array, reward_divergence_batch
+from rfs_swarm_env.utils.memory import MemoryLimitError
+
+__all__ = ["RFSSwarmParallelEnv", "agent_name"]
+
+_RESET_OPTIONS = ("targets", "initial_states", "initial_swarm", "n_agents")
+
+
+def _check_reset_options(options: Mapping[str, Any]) -> None:
+    """Raise for a key that looks like a misspelt reset option; ignore other unknown keys.
+
+    PettingZoo's API leaves ``options`` to the environment and its own API tests pass arbitrary
+    keys (``{"options": 1}``), so unknown keys are ignored, silently; a key within a typo of one
+    of :data:`_RESET_OPTIONS` (``"target"``, ``"n_agent"``) is a mistake and raises.
+    """
+    for key in options:
+        if key in _RESET_OPTIONS or not isinstance(key, str):
+            continue
+        close = difflib.get_close_matches(key, _RESET_OPTIONS, n=1, cutoff=0.8)
+        if close:
+            raise ValueError(
+                f"unknown reset option {key!r}; did you mean {close[0]!r}? "
+                f"(reset options: {list(_RESET_OPTIONS)})"
+            )
+
+
+_AGENT_BYTES = 2048
+"""Per agent name, beyond :func:`rfs_swarm_env.swarm.config.estimate_memory`: its observation-dict
+entry, info dict, reward / termination / truncation entries and spaces (about 2 kB)."""
+
+
+def _check_env_memory(cfg: SwarmConfig, n_observed_components: int) -> None:
+    """The configuration's memory estimate plus the env's per-agent dicts and observations
+    (``C (2048 + 8 size)`` bytes for ``C`` names and observations of ``size`` entries) within
+    ``cfg.memory_limit_gb``; checked before the name pool is built."""
+    from rfs_swarm_env.envs.gymnasium_env import _n_targets
+    from rfs_swarm_env.utils.memory import check_limit
+
+    cap = cfg.max_agents
+    size = 5 + cfg.n_groups + 15 * n_observed_components + 15 * _n_targets(cfg)
+    total = cfg.memory_estimate()["total"] + cap * (_AGENT_BYTES + 8 * size)
+    check_limit(
+        total,
+        cfg.memory_limit_gb,
+        f"the PettingZoo env's {cap:,} agent names (capacity: initial.n_agents + the births of "
+        f"max_cycles = {cfg.max_steps:,} steps x birth.rate = {cfg.birth.active_rate:g}) with "
+        f"observations of {size} entries",
+        "lower max_cycles, birth.rate or n_observed_components, or set capacity, or raise "
+        "memory_limit_gb (None: no limit)",
+    )
+
+
+def agent_name(agent_id: int) -> str:
+    """The PettingZoo name of simulator id ``agent_id`` (``"agent_<id>"``)."""
+    return f"agent_{int(agent_id)}"
+
+
+class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
+    """
+    ## Description
+
+    The multi-agent face of swarm density control with Random Finite Sets (Doerr & Linares,
+    ACC 2018). Every agent of the swarm is a PettingZoo agent: a planar double integrator that
+    chooses its own acceleration and estimates the swarm around it with its **own GM-PHD
+    filter** on its own noisy detections (range-limited, missed detections, position noise,
+    Poisson clutter, measurement-driven birth). The team's goal is to make the swarm's
+    intensity match a desired Gaussian-mixture formation. Agents are born and die during an
+    episode, so the set of agents really changes. The core is
+    :class:`rfs_swarm_env.SwarmSimulator` (the same one as ``RFSSwarm-v0``), run with
+    per-agent observers (``observer.mode`` ``"per_agent"``; ``"both"`` also runs the
+    commander's central filter; ``"none"`` and ``"central"`` are promoted to ``"per_agent"`` and
+    ``"both"``). All agents' filters run in one batched update per step.
+
+    ## Agents
+
+    ``possible_agents`` is a fixed pool of names ``"agent_0" .. "agent_{C-1}"``, one per
+    simulator id, with ``C = config.max_agents``: the initial swarm plus room for the births of
+    an episode of ``max_cycles`` steps (``n_agents + ceil(m + 6 sqrt(m) + 8)``, ``m = birth rate
+    * max_cycles`` the expected number of births, unless ``capacity`` is given). The initial
+    agents are ``agent_0 .. agent_{n-1}``. A newborn takes the next never-used name and appears
+    in the dicts of the step in which it is born (with reward 0: it has not acted yet); an agent
+    born in the final, truncating step is not reported (it would never act; its name is used
+    up all the same). When the
+    pool is exhausted further births are dropped and counted in
+    ``infos[a]["births_dropped"]``. An agent that dies is reported once, with
+    ``terminations[a] = True`` (and its last observation), and then leaves ``agents``; a name is
+    never revived. ``agents`` is always the set of alive agents, in increasing id order.
+
+    ## Action Space
+
+    ``Box(-1, 1, (2,), float32)`` per agent: its own acceleration in units of
+    ``config.max_accel`` (m/s^2, per axis). Out-of-box values are clipped. ``step`` needs an
+    action for every agent in ``agents`` and nothing else; a missing agent, an unknown or dead
+    name, a wrong shape or NaN / inf raises ``ValueError`` naming the agent, a non-real dtype
+    (complex, string, non-numeric object) ``TypeError`` naming the agent.
+
+    Spaces: one ``Box`` object per name of ``possible_agents``, created on first use and the
+    same object ever after (``action_space(a) is action_space(a)``); ``reset(seed=s)`` gives
+    every name's action and observation space its own seed derived from ``s`` (applied when the
+    space is next asked for), so ``action_space(a).sample()`` is reproducible, for agents born
+    later in the episode too; seeding a space yourself after ``reset`` overrides it.
+
+    ## Observation Space
+
+    ``Box(low, high, (5 + K + 15 J + 15 T,), float32)`` per agent, finite bounds
+    (:class:`rfs_swarm_env.envs.agent_observation.AgentObservationLayout`,
+    ``env.observation_layout``; decode with ``env.observation_layout.decode(obs)``):
+
+    | entries | content |
+    | --- | --- |
+    | ``[0, 4)`` | own state ``[p_x, p_y, v_x, v_y]`` (m, m/s) |
+    | ``[4, 4+K)`` | own group, one-hot |
+    | next ``J`` | weights of the top-``J`` components of the agent's own GM-PHD intensity |
+    | next ``4J`` | their means relative to the agent (m, m/s) |
+    | next ``10J`` | their covariance Cholesky factors, lower triangle row by row |
+    | next ``T`` | target weights (the formation's own weights) |
+    | next ``4T`` | target means relative to the agent |
+    | next ``10T`` | target covariance Cholesky factors |
+    | last | time (s) |
+
+    Top-``J``: the ``J`` heaviest components sorted by decreasing weight, ties by increasing
+    distance to the agent; missing slots are zero-weight padding with all entries 0.
+    ``J = n_observed_components`` (default 8), ``T`` the formation's number of targets.
+
+    ``state()`` (``state_space``, a flat ``Box``) is the global, privileged state for
+    centralized critics: the true group mixture, the formation and the time, in the layout of
+    ``RFSSwarm-v0``'s observation (``env.state_layout``).
+
+    ## Rewards
+
+    With ``f`` the true group mixture (weights = agent counts; ``reward.source="estimate"``:
+    the commander's estimate), ``g`` the formation (weights rescaled to the number of alive
+    agents in ``"counts"`` mode), ``u_a`` the agent's acceleration (m/s^2) and ``D`` the
+    configured divergence (``reward.divergence``, see ``RFSSwarm-v0``):
+
+    ``r_a = -c_D D(f, g) - R ||u_a||^2 - lambda_loc c_D D(hat f_a, g_a)``
+
+    The first (team) term is shared by every agent, the second is the agent's own control cost
+    (``R = reward.control_cost``), the third (``lambda_loc = local_reward_weight``, default 0)
+    is local: ``hat f_a`` is the agent's own PHD intensity plus a unit component at its own
+    state (covariance ``diag(s, s, 0.01, 0.01)``, ``s = reward.component_var`` or 0.01 m^2),
+    and ``g_a`` the formation rescaled to ``hat f_a``'s mass (``reward.component_var``, when
+    set, replaces every position covariance as in the team term). A newborn gets 0 in
+    its birth step. ``infos[a]`` carries ``id``, ``group``, ``control_cost``,
+    ``divergence_truth``, ``divergence_estimate``, ``n_alive``, ``births``, ``deaths``,
+    ``births_dropped``, ``ospa_agents`` and (if enabled) ``local_divergence`` and
+    ``difference_divergence``.
+
+    ``team_reward="difference"`` (default ``"shared"``) replaces the shared team term by the
+    agent's *difference reward* (Wolpert & Tumer's wonderful-life utility), for credit
+    assignment in learning: ``-c_D [D(f, g) - D(f_{-a}, g_{-a})]``, where ``f_{-a}`` is the
+    true group mixture moment-matched without agent ``a`` and ``g_{-a}`` the formation with
+    the weights of ``n_alive - 1`` agents (``"counts"`` mode). ``D(f_{-a}, g_{-a})`` does not
+    depend on what ``a`` does, so the gradient of the term with respect to ``a``'s own motion is
+    the team term's, but the part of the team's divergence that the other agents cause is
+    removed (``infos[a]["difference_divergence"]`` is ``D(f, g) - D(f_{-a}, g_{-a})``). It
+    needs ``reward.source="truth"``; with a single agent alive the term is ``-c_D D(f, g)``.
+    The evaluation metric (``divergence_truth``) is the same in both modes.
+
+    ## Starting State
+
+    ``n_agents`` agents split evenly over the ``K`` initial Gaussian blobs of
+    ``config.initial``; each joins the group of smallest Mahalanobis distance; each agent's
+    filter is initialised from its first scan. ``reset(options=...)`` accepts the simulator's
+    options (``"targets"``, ``"initial_states"``, ``"initial_swarm"``, ``"n_agents"``). Other
+    keys are ignored without a warning, as PettingZoo's API expects (its ``api_test`` passes
+    ``{"options": 1}``), except a near-miss of a known key (``"target"``), which raises
+    ``ValueError``. (The Gymnasium env raises for every unknown key.)
+
+    ## Episode End
+
+    An agent terminates when it dies. Every alive agent is truncated after ``max_cycles``
+    steps. When the swarm is extinct every agent has terminated and ``agents`` is empty.
+
+    ## Arguments
+
+    ``RFSSwarmParallelEnv(config=None, *, preset=None, max_cycles=None, render_mode=None,
+    n_observed_components=8, local_reward_weight=0.0, team_reward="shared",
+    render_agent=None, render_width=640,
+    render_height=640, show_heatmap=False, **overrides)``: ``config`` a
+    :class:`~rfs_swarm_env.SwarmConfig` or nested dict, ``preset`` a name of
+    :data:`rfs_swarm_env.swarm.config.PRESETS`, ``overrides`` any key of :meth:`SwarmConfig.replace`
+    (``n_agents=50``, ``sensing={"sensing_range": 3.0}``, ...); ``max_cycles`` the episode
+    length in steps (default ``config.max_steps``; ``max_steps=`` is the same setting, and
+    both with different values raise; it also sizes the name pool);
+    ``render_agent`` the name of the agent whose own PHD estimate is drawn (default: none, or
+    the central filter's estimate with observer ``"both"``).
+
+    ## Version History
+
+    * v0: initial version.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {
+        "render_modes": ["human", "rgb_array"],
+        "name": "rfs_swarm_v0",
+        "render_fps": 30,
+        "is_parallelizable": True,
+    }
+
+    def __init__(
+        self,
+        config: SwarmConfig | dict[str, Any] | None = None,
+        *,
+        preset: str | None = None,
+        max_cycles: int | None = None,
+        render_mode: str | None = None,
+        n_observed_components: int = 8,
+        local_reward_weight: float = 0.0,
+        team_reward: str = "shared",
+        render_agent: str | None = None,
+        render_width: int = 640,
+        render_height: int = 640,
+        show_heatmap: bool = False,
+        **overrides: Any,
+    ) -> None:
+        if config is None:
+            cfg = make_config(preset)
+        elif isinstance(config, SwarmConfig):
+            if preset is not None:
+                raise ValueError("give either config or preset, not both")
+            cfg = config
+        elif isinstance(config, Mapping):
+            cfg = SwarmConfig.from_dict(dict(config), **({"preset": preset} if preset else {}))
+        else:
+            raise TypeError(f"config must be a SwarmConfig or dict, got {type(config).__name__}")
+        if overrides:
+            cfg = cfg.replace(**overrides)
+        if max_cycles is not None:
+            if isinstance(max_cycles, bool) or not isinstance(max_cycles, (int, np.integer)):
+                raise TypeError(f"max_cycles must be an int, got {type(max_cycles).__name__}")
+            if max_cycles < 1:
+                raise ValueError(f"max_cycles must be >= 1, got {max_cycles}")
+            if "max_steps" in overrides and overrides["max_steps"] != max_cycles:
+                raise ValueError(
+                    f"max_cycles = {max_cycles} and max_steps = {overrides['max_steps']} are the "
+                    "same setting (the episode length); give one of them"
+                )
+            try:
+                cfg = cfg.replace(max_steps=int(max_cycles))
+            except MemoryLimitError as err:  # name the setting as it was given here
+                msg = str(err).replace("max_steps", "max_cycles (max_steps)")
+                raise MemoryLimitError(msg) from None
+        mode = {"none": "per_agent", "central": "both"}.get(cfg.observer.mode, cfg.observer.mode)
+        if mode != cfg.observer.mode:
+            cfg = cfg.replace(**{"observer.mode": mode})
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be one of {self.metadata['render_modes']} or None, "
+                f"got {render_mode!r}"
+            )
+        if isinstance(n_observed_components, bool) or not isinstance(
+            n_observed_components, (int, np.integer)
+        ):
+            raise TypeError("n_observed_components must be an int")
+        if n_observed_components < 1:
+            raise ValueError(f"n_observed_components must be >= 1, got {n_observed_components}")
+        lam = float(local_reward_weight)
+        if not (np.isfinite(lam) and lam >= 0):
+            raise ValueError(
+                f"local_reward_weight must be finite and >= 0, got {local_reward_weight}"
+            )
+        if team_reward not in ("shared", "difference"):
+            raise ValueError(f"team_reward must be 'shared' or 'difference', got {team_reward!r}")
+        if team_reward == "difference" and cfg.reward.source != "truth":
+            raise ValueError("team_reward='difference' needs reward.source='truth'")
+
+        self.config = cfg
+        self.max_cycles = cfg.max_steps
+        self.render_mode = render_mode
+        self.local_reward_weight = lam
+        self.team_reward = team_reward
+        _check_env_memory(cfg, int(n_observed_components))
+        self.simulator = SwarmSimulator(cfg)
+        self.possible_agents = [agent_name(i) for i in range(self.simulator.capacity)]
+        self._index = {a: i for i, a in enumerate(self.possible_agents)}
+        if render_agent is not None and render_agent not in self._index:
+            raise ValueError(f"render_agent {render_agent!r} is not one of possible_agents")
+        self.render_agent = render_agent
+        from rfs_swarm_env.envs.gymnasium_env import _n_targets
+
+        self.observation_layout = AgentObservationLayout(
+            n_groups=cfg.n_groups,
+            n_components=int(n_observed_components),
+            n_targets=_n_targets(cfg),
+            arena=cfg.dynamics.arena,
+            max_speed=cfg.dynamics.max_speed,
+            max_weight=float(max(self.simulator.capacity, 1)),
+            t_max=cfg.max_steps * cfg.dt,
+        )
+        from rfs_swarm_env.envs.observation import ObservationLayout
+
+        self.state_layout = ObservationLayout(
+            n_groups=cfg.n_groups,
+            n_targets=self.observation_layout.n_targets,
+            arena=cfg.dynamics.arena,
+            max_speed=cfg.dynamics.max_speed,
+            max_weight=float(max(self.simulator.capacity, 1)),
+            t_max=cfg.max_steps * cfg.dt,
+        )
+        self.state_space = spaces.Box(
+            self.state_layout.low, self.state_layout.high, dtype=np.float32
+        )
+        self._render_size = (int(render_width), int(render_height))
+        self._show_heatmap = bool(show_heatmap)
+        self._np_random: np.random.Generator | None = None
+        self._np_random_seed: int | None = None
+        # one space object per name, created on first use and then always the same object;
+        # reset(seed) marks every name's spaces to be seeded (from its own stream) on next use
+        self._obs_spaces: dict[str, spaces.Box] = {}
+        self._act_spaces: dict[str, spaces.Box] = {}
+        self._space_seeds: np.ndarray | None = None  # (2, C) uint32
+        self._space_pending = np.zeros((2, len(self.possible_agents)), dtype=bool)
+        self._last_info: dict[str, Any] = {}
+        self.agents: list[str] = []
+
+    # ------------------------------------------------------------------ spaces
+    def observation_space(self, agent: str) -> spaces.Box:
+        """The agent's observation ``Box`` (created once per name, then the same object).
+
+        After ``reset(seed=s)`` a name's space is seeded from its own stream derived from ``s``
+        when it is next asked for (sampling is then reproducible, newborns' included).
+        """
+        space = self._obs_spaces.get(agent) if isinstance(agent, str) else None
+        if space is None:
+            lay = self.observation_layout
+            self._name_index(agent)
+            space = self._obs_spaces[agent] = spaces.Box(lay.low, lay.high, dtype=np.float32)
+        return self._seeded(space, 1, agent)
+
+    def action_space(self, agent: str) -> spaces.Box:
+        """The agent's action ``Box(-1, 1, (2,))`` (created once per name; seeded by ``reset``)."""
+        space = self._act_spaces.get(agent) if isinstance(agent, str) else None
+        if space is None:
+            self._name_index(agent)
+            space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+            self._act_spaces[agent] = space
+        return self._seeded(space, 0, agent)
+
+    def _name_index(self, agent: str) -> int:
+        try:
+            return self._index[agent]
+        except (KeyError, TypeError):
+            raise KeyError(f"unknown agent {agent!r} (not in possible_agents)") from None
+
+    def _seeded(self, space: spaces.Box, kind: int, agent: str) -> spaces.Box:
+        """Seed ``space`` if a ``reset(seed)`` since its last use asked for it."""
+        if self._space_seeds is not None:
+            i = self._index[agent]
+            if self._space_pending[kind, i]:
+                space.seed(int(self._space_seeds[kind, i]))
+                self._space_pending[kind, i] = False
+        return space
+
+    def _seed_spaces(self, seed: int) -> None:
+        """Give every name's action and observation space its own seed derived from ``seed``.
+
+        Applied lazily (on the next ``action_space(a)`` / ``observation_space(a)``), which is
+        the same as seeding all of them now but costs nothing for names never asked for.
+        """
+        n = len(self.possible_agents)
+        state = np.random.SeedSequence(int(seed)).generate_state(2 * n, dtype=np.uint32)
+        self._space_seeds = state.reshape(2, n)
+        self._space_pending[:] = True
+
+    @property
+    def np_random(self) -> np.random.Generator:
+        """The episode's generator (seeded by ``reset(seed=...)``)."""
+        if self._np_random is None:
+            self._np_random, self._np_random_seed = seeding.np_random()
+        return self._np_random
+
+    # ------------------------------------------------------------------ reset / step
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
+        """Start an episode; the same ``seed`` gives the same rollout bit for bit."""
+        if seed is not None:
+            self._np_random, self._np_random_seed = seeding.np_random(seed)
+            self._seed_spaces(seed)
+        sim_options = None
+        if options:
+            _check_reset_options(options)
+            sim_options = {k: v for k, v in options.items() if k in _RESET_OPTIONS}
+            if sim_options.get("targets") is not None:
+                from rfs_swarm_env.swarm.formation import as_formation
+
+                tgt = as_formation(sim_options["targets"], config=self.config.formation)
+                if tgt.n_targets > self.observation_layout.n_targets:
+                    raise ValueError(
+                        f"options['targets'] has {tgt.n_targets} targets but the observation "
+                        f"has {self.observation_layout.n_targets} target slots"
+                    )
+                sim_options["targets"] = tgt
+        info = self.simulator.reset(self.np_random, sim_options)
+        ids = self.simulator.alive_ids()
+        self.agents = [self.possible_agents[i] for i in ids]
+        self._last_info = info
+        obs = self._observations(ids)
+        zero = np.zeros(ids.size)
+        infos = self._infos(ids, info, zero, None, None)
+        return obs, infos
+
+    def step(
+        self, actions: Mapping[str, np.ndarray]
+    ) -> tuple[
+        dict[str, np.ndarray],
+        dict[str, float],
+        dict[str, bool],
+        dict[str, bool],
+        dict[str, dict[str, Any]],
+    ]:
+        """Apply every alive agent's acceleration ``actions[a] (2,)`` in ``[-1, 1]``."""
+        sim = self.simulator
+        if sim._rng is None:
+            raise RuntimeError("call reset() before step()")
+        if not self.agents:
+            raise RuntimeError("the episode is over (no agent alive or truncated): call reset()")
+        ids = sim.alive_ids()
+        u = self._actions(actions, ids)
+        accel = u * self.config.max_accel
+        result = sim.step(agent_accel=accel)
+        info = result.info
+        self._last_info = info
+        cost = self.config.reward.control_cost * np.sum(accel * accel, axis=1)
+        truncate = sim.step_count >= self.max_cycles
+        # a birth in the final (truncating) step is not reported: it would never act, and
+        # PettingZoo's parallel_to_aec cannot handle an agent that appears already truncated
+        born = np.zeros(0, np.int64) if truncate else np.asarray(info["born_ids"], np.int64)
+        report = np.concatenate([ids, born])  # acted this step (dead ones included) + newborns
+        team = -self.config.reward.scale * float(info["divergence"])
+        diff = None
+        if self.team_reward == "difference":
+            diff = self._difference_divergence(ids)
+            rew = np.concatenate([-self.config.reward.scale * diff - cost, np.zeros(born.size)])
+        else:
+            rew = np.concatenate([team - cost, np.zeros(born.size)])
+        local = None
+        if self.local_reward_weight > 0:
+            local = self._local_divergence(report)
+            rew = rew - self.local_reward_weight * self.config.reward.scale * local
+            rew[ids.size :] = 0.0
+        obs = self._observations(report)
+        alive = sim.alive[report]
+        names = [self.possible_agents[i] for i in report]
+        terminations = dict(zip(names, (~alive).tolist(), strict=True))
+        truncations = dict(zip(names, (alive & truncate).tolist(), strict=True))
+        rewards = dict(zip(names, rew.tolist(), strict=True))
+        if diff is not None:
+            diff = np.concatenate([diff, np.zeros(born.size)])
+        infos = self._infos(report, info, np.concatenate([cost, np.zeros(born.size)]), local, diff)
+        if truncate:
+            self.agents = []
+        else:
+            self.agents = [self.possible_agents[i] for i in sim.alive_ids()]
+        if self.render_mode == "human":
+            self.render()
+        return obs, rewards, terminations, truncations, infos
+
+    def _actions(self, actions: Mapping[str, np.ndarray], ids: np.ndarray) -> np.ndarray:
+        """Validated actions of the alive ``ids`` as an ``(n, 2)`` array in ``[-1, 1]``."""
+        if not isinstance(actions, Mapping):
+            raise TypeError(
+                f"actions must be a dict agent -> (2,) array, got {type(actions).__name__}"
+            )
+        if len(actions) != len(self.agents) or any(a not in actions for a in self.agents):
+            alive = set(self.agents)
+            missing = [a for a in self.agents if a not in actions]
+            extra = [a for a in actions if a not in alive]
+            parts = []
+            if missing:
+                parts.append(f"missing actions for agents {missing[:10]}")
+            unknown = [a for a in extra if a not in self._index]
+            gone = [a for a in extra if a in self._index]
+            if unknown:
+                parts.append(f"unknown agents {unknown[:10]} (not in possible_agents)")
+            if gone:
+                parts.append(f"actions for agents that are not alive {gone[:10]}")
+            raise ValueError("; ".join(parts))
+        raw = []
+        for a in self.agents:
+            r = np.asarray(actions[a])
+            if r.dtype.kind not in "biuf":  # complex, strings, objects: TypeError naming a
+                r = real_array(f"action of {a}", r)
+            raw.append(r)
+        try:
+            u = np.array(raw, dtype=np.float64)
+        except (ValueError, TypeError):
+            u = None
+        if u is None or u.shape != (ids.size, 2):
+            for a in self.agents:
+                shape = np.shape(actions[a])
+                if shape != (2,):
+                    raise ValueError(f"action of {a} must have shape (2,), got {shape}")
+            raise ValueError("actions must be numeric arrays of shape (2,)")  # pragma: no cover
+        bad = ~np.all(np.isfinite(u), axis=1)
+        if np.any(bad):
+            names = [self.agents[i] for i in np.flatnonzero(bad)[:10]]
+            raise ValueError(f"actions of {names} contain NaN or inf")
+        return np.clip(u, -1.0, 1.0)
+
+    # ------------------------------------------------------------------ observations, infos
+    def observations_array(self, ids: np.ndarray | None = None) -> np.ndarray:
+        """Observations of simulator ids (default: the alive agents) as an ``(n, size)`` array."""
+        sim = self.simulator
+        ids = sim.alive_ids() if ids is None else np.asarray(ids, dtype=np.int64)
+        return self.observation_layout.encode_batch(
+            sim.states[ids], sim.groups[ids], sim.agent_intensity, sim.targets, sim.time, rows=ids
+        )
+
+    def _observations(self, ids: np.ndarray) -> dict[str, np.ndarray]:
+        arr = self.observations_array(ids)
+        return {self.possible_agents[i]: arr[r] for r, i in enumerate(ids)}
+
+    def _infos(
+        self,
+        ids: np.ndarray,
+        info: dict[str, Any],
+        cost: np.ndarray,
+        local: np.ndarray | None,
+        diff: np.ndarray | None,
+    ) -> dict[str, dict[str, Any]]:
+        shared = {
+            "divergence_truth": float(info["divergence_truth"]),
+            "divergence_estimate": float(info["divergence_estimate"]),
+            "n_alive": int(info["n_alive"]),
+            "births": int(info["births"]),
+            "deaths": int(info["deaths"]),
+            "births_dropped": int(info["births_dropped"]),
+            "ospa_agents": float(info["ospa_agents"]),
+        }
+        groups = self.simulator.groups[ids].tolist()
+        out = {}
+        for r, i in enumerate(ids.tolist()):
+            d = {"id": i, "group": groups[r], "control_cost": float(cost[r]), **shared}
+            if local is not None:
+                d["local_divergence"] = float(local[r])
+            if diff is not None:
+                d["difference_divergence"] = float(diff[r])
+            out[self.possible_agents[i]] = d
+        return out
+
+    def _difference_divergence(self, acted: np.ndarray) -> np.ndarray:
+        """``D(f, g) - D(f_{-a}, g_{-a})`` for each agent ``a`` of ``acted`` (after the step).
+
+        ``f_{-a}``: the true groups moment-matched without ``a`` (alive agents only; an agent
+        that died in the step is already out of ``f``, its difference is 0).
+        """
+        from rfs_swarm_env.swarm.simulator import leave_one_out_groups
+
+        sim, cfg = self.simulator, self.config
+        d_full = float(self._last_info["divergence_truth"])
+        out = np.zeros(acted.size)
+        ids = sim.alive_ids()
+        n = ids.size
+        if n < 2:
+            out[sim.alive[acted]] = d_full
+            return out
+        g = sim.targets
+        if cfg.reward.weight_mode == "counts":
+            g = GaussianMixture(
+                g.weights * ((n - 1) / float(g.weights.sum())), g.means, g.covs, validate=False
+            )
+        rows = np.flatnonzero(sim.alive[acted])
+        if rows.size:
+            members = acted[rows]
+            f_minus = leave_one_out_groups(
+                sim.group_truth, sim.groups[members], sim.states[members], cfg.groups.cov_floor
+            )
+            out[rows] = d_full - sim._divergence_batch(f_minus, g)
+        return out
+
+    def _local_divergence(self, ids: np.ndarray) -> np.ndarray:
+        """``D(hat f_a, g_a)`` of each agent: own PHD intensity plus itself vs the formation."""
+        sim, rc = self.simulator, self.config.reward
+        est = sim.agent_intensity[ids]
+        n = ids.size
+        var = rc.component_var if rc.component_var is not None else 0.01
+        own_cov = np.broadcast_to(np.diag([var, var, 0.01, 0.01]), (n, 1, 4, 4))
+        f = GaussianMixture.concatenate(
+            [
+                est,
+                GaussianMixture(
+                    np.ones((n, 1)), sim.states[ids][:, None, :], own_cov, validate=False
+                ),
+            ]
+        )
+        g = sim.targets
+        mass = f.weights.sum(axis=1)
+        v = g.weights[None] * (mass / float(g.weights.sum()))[:, None]
+        gb = GaussianMixture(
+            v,
+            np.broadcast_to(g.means, (n,) + g.means.shape),
+            np.broadcast_to(g.covs, (n,) + g.covs.shape),
+            validate=False,
+        )
+        return reward_divergence_batch(f, gb, self.config)
+
+    def state(self) -> np.ndarray:
+        """Global (privileged) state for centralized critics, in ``state_space``.
+
+        The true group mixture (weights = agent counts, means, covariance Cholesky factors),
+        the formation with the reward's weights and the time, packed as the observation of
+        ``RFSSwarm-v0`` (:class:`rfs_swarm_env.ObservationLayout`,
+        ``env.state_layout``; decode with ``env.state_layout.decode``).
+        """
+        sim = self.simulator
+        if sim._rng is None:
+            raise RuntimeError("call reset() before state()")
+        return self.state_layout.encode(sim.group_truth, sim.reward_targets(), sim.time)
+
+    # ------------------------------------------------------------------ rendering
+    def scene(self) -> Any:
+        """The current frame's :class:`rfs_swarm_env.render.renderer.Scene`."""
+        from rfs_swarm_env.render.renderer import Scene
+
+        sim = self.simulator
+        sim.require_reset("render()")
+        ids = sim.alive_ids()
+        est = None
+        caption = f"N={ids.size}"
+        agent = self.render_agent
+        if agent is not None and sim.alive[self._index[agent]]:
+            est = sim.agent_estimate(self._index[agent])
+            caption += f" estimate of {agent}"
+        elif sim.central_intensity is not None:
+            est = sim.central_intensity
+            caption += " central estimate"
+        if est is not None:
+            keep = est.weights > 0
+            est = GaussianMixture(
+                est.weights[keep], est.means[keep], est.covs[keep], validate=False
+            ).marginal((0, 1))
+        div = self._last_info.get("divergence")
+        return Scene(
+            bounds=self.config.dynamics.arena,
+            agent_positions=sim.states[ids, :2],
+            agent_groups=sim.groups[ids],
+            n_groups=self.config.n_groups,
+            targets=sim.reward_targets().marginal((0, 1)),
+            estimate=est,
+            groups=sim.group_truth.marginal((0, 1)),
+            time=sim.time,
+            divergence=None if div is None else float(div),
+            caption=caption,
+        )
+
+    def render(self) -> np.ndarray | None:
+        """``"rgb_array"``: an ``(H, W, 3)`` uint8 frame; ``"human"``: draw the window."""
+        if self.render_mode is None:
+            warnings.warn("render() called without a render_mode", stacklevel=2)
+            return None
+        if self.simulator._rng is None:
+            raise RuntimeError("call reset() before render()")
+        return self._draw()

@@ -1,0 +1,1 @@
+"""Experiments: the paper's runs on the library's components."""

@@ -1,0 +1,1 @@
+"""Gaussian-mixture mathematics: mixtures, divergences, the GM-PHD filter, metrics."""

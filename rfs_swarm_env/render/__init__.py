@@ -1,0 +1,1 @@
+"""Rendering: frames (pygame-ce) and video."""

@@ -1,0 +1,1 @@
+"""The swarm world: config, dynamics, sensing, formation, steering, groups, reward, simulator."""

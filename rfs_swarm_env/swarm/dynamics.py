@@ -1,0 +1,113 @@
+"""Planar double-integrator agents in a bounded arena (MATH.md §5).
+
+State ``x = [p_x, p_y, v_x, v_y]`` (m, m/s), input ``u = [a_x, a_y]`` (m/s^2), zero-order hold
+over a step ``dt``:
+
+.. math::  x_{k+1} = A x_k + B u_k, \\qquad
+           A = \\begin{bmatrix} I_2 & dt\\, I_2 \\\\ 0 & I_2 \\end{bmatrix}, \\quad
+           B = \\begin{bmatrix} \\tfrac{dt^2}{2} I_2 \\\\ dt\\, I_2 \\end{bmatrix}.
+
+One step of :meth:`DoubleIntegrator.step`, in order:
+
+1. the commanded acceleration is clipped per axis to ``[-max_accel, max_accel]``;
+2. actuation noise ``N(0, actuation_noise_std^2 I)`` is added (a disturbance, not clipped);
+3. the exact zero-order-hold update above;
+4. the speed is scaled back to ``max_speed`` if it exceeds it;
+5. walls: ``"reflect"`` mirrors a position that left the arena back inside and negates that
+   velocity component (elastic); ``"clip"`` puts it on the wall and zeroes that velocity
+   component (inelastic). Agents therefore never leave the arena.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from rfs_swarm_env._kernels.world import integrate
+from rfs_swarm_env.swarm.config import DynamicsConfig
+
+__all__ = ["DoubleIntegrator", "transition_matrices"]
+
+
+def transition_matrices(dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order-hold matrices of the planar double integrator.
+
+    Returns
+    -------
+    A : array, shape (4, 4)
+    B : array, shape (4, 2)
+    """
+    if not dt > 0 or not np.isfinite(dt):
+        raise ValueError(f"dt must be finite and > 0, got {dt}")
+    I2 = np.eye(2)
+    A = np.block([[I2, dt * I2], [np.zeros((2, 2)), I2]])
+    B = np.vstack([0.5 * dt * dt * I2, dt * I2])
+    return A, B
+
+
+@dataclass(frozen=True)
+class DoubleIntegrator:
+    """Batched double-integrator dynamics with bounds and walls (see the module docstring).
+
+    Attributes
+    ----------
+    config : DynamicsConfig
+    """
+
+    config: DynamicsConfig
+
+    @property
+    def matrices(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(A (4, 4), B (4, 2))``."""
+        return transition_matrices(self.config.dt)
+
+    def step(
+        self,
+        states: np.ndarray,
+        accel: np.ndarray,
+        rng: np.random.Generator | None = None,
+    ) -> np.ndarray:
+        """Advance ``states (N, 4)`` by one step under ``accel (N, 2)`` (m/s^2).
+
+        ``rng`` is required when ``actuation_noise_std > 0``. Returns a new ``(N, 4)`` array.
+
+        Raises
+        ------
+        ValueError
+            For mismatched shapes or non-finite accelerations.
+        """
+        x = np.asarray(states, dtype=np.float64)
+        u = np.asarray(accel, dtype=np.float64)
+        if x.ndim != 2 or x.shape[1] != 4:
+            raise ValueError(f"states must have shape (N, 4), got {x.shape}")
+        if u.shape != (x.shape[0], 2):
+            raise ValueError(f"accel must have shape ({x.shape[0]}, 2), got {u.shape}")
+        if not np.all(np.isfinite(u)):
+            raise ValueError("accel must be finite (found NaN or inf)")
+        cfg = self.config
+        u = np.clip(u, -cfg.max_accel, cfg.max_accel)
+        if cfg.actuation_noise_std > 0:
+            if rng is None:
+                raise ValueError("an rng is required when actuation_noise_std > 0")
+            u = u + cfg.actuation_noise_std * rng.standard_normal(u.shape)
+        out = np.array(x, dtype=np.float64, order="C", copy=True)
+        x_min, x_max, y_min, y_max = cfg.arena
+        integrate(
+            out,
+            np.ascontiguousarray(u),
+            cfg.dt,
+            cfg.max_speed,
+            np.array([x_min, y_min]),
+            np.array([x_max, y_max]),
+            cfg.boundary == "reflect",
+        )
+        return out
+
+    def limit_speed(self, x: np.ndarray) -> None:
+        """Scale velocities of ``x (n, 4)`` with speed above ``max_speed`` back to it (in place)."""
+        vmax = self.config.max_speed
+        speed2 = x[:, 2] * x[:, 2] + x[:, 3] * x[:, 3]
+        fast = speed2 > vmax * vmax
+        if np.any(fast):
+            x[fast, 2:] *= (vmax / np.sqrt(speed2[fast]))[:, None]

@@ -1,0 +1,259 @@
+"""Desired formations (targets) as Gaussian mixtures over the 4-D state ``[p_x, p_y, v_x, v_y]``.
+
+A :class:`Formation` is a base mixture ``g_0 = sum_j v_j N(n_j, S_j)`` that may rotate rigidly
+about a centre ``c`` with angular rate ``omega`` (rad/s). At time ``t`` with rotation
+``R = R(omega t)`` and ``J = [[0, -1], [1, 0]]`` each target becomes
+
+.. math::  p_j(t) = c + R (p_j - c), \\qquad v_j(t) = R v_j + \\omega J (p_j(t) - c),
+           \\qquad S_j(t) = \\mathrm{diag}(R, R) \\, S_j \\, \\mathrm{diag}(R, R)^T,
+
+i.e. the targets move with the rotating formation (their velocity is the rigid-body velocity).
+``omega = 0`` gives a static formation.
+
+Presets (:data:`FORMATION_SHAPES`, scale ``s``, centre ``c``):
+
+=================  =================================================================
+``square``         the four corners ``c + (+-s, +-s)`` (the paper's Case 2 with s = 1)
+``triangle``       ``c + (s, s), (-s, s), (-s, -s)`` (the paper's Case 3)
+``square_center``  the four corners and the centre (the paper's Case 4)
+``ring``           ``n_targets`` points evenly on the circle of radius ``s``
+``line``           ``n_targets`` points evenly on ``[-s, s]`` along x
+``random``         ``n_targets`` points uniform in the square ``c + [-s, s]^2`` (needs ``rng``)
+``custom``         explicit means
+=================  =================================================================
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from rfs_swarm_env.gm.mixture import GaussianMixture
+from rfs_swarm_env.swarm.config import FormationConfig
+
+__all__ = ["FORMATION_SHAPES", "Formation", "as_formation", "formation_means", "make_formation"]
+
+FORMATION_SHAPES = ("square", "triangle", "square_center", "ring", "line", "random", "custom")
+
+
+def formation_means(
+    shape: str,
+    *,
+    n_targets: int = 4,
+    scale: float = 1.0,
+    center: Sequence[float] = (0.0, 0.0),
+    rng: np.random.Generator | None = None,
+) -> np.ndarray:
+    """Target positions of a preset shape.
+
+    Parameters
+    ----------
+    shape : str
+        One of :data:`FORMATION_SHAPES` except ``"custom"``.
+    n_targets : int
+        Number of targets for ``"ring"``, ``"line"``, ``"random"``.
+    scale : float
+        Size ``s`` in m (see the module table).
+    center : (2,)
+        Centre, m.
+    rng : numpy.random.Generator
+        Required for ``"random"``.
+
+    Returns
+    -------
+    positions : array, shape (n, 2)
+    """
+    c = np.asarray(center, dtype=np.float64)
+    s = float(scale)
+    if shape == "square":
+        p = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]]) * s
+    elif shape == "triangle":
+        p = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0]]) * s
+    elif shape == "square_center":
+        p = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0], [0.0, 0.0]]) * s
+    elif shape == "ring":
+        a = np.pi / 4 + 2.0 * np.pi * np.arange(n_targets) / n_targets
+        p = s * np.stack([np.cos(a), np.sin(a)], axis=-1)
+    elif shape == "line":
+        x = np.linspace(-s, s, n_targets) if n_targets > 1 else np.zeros(1)
+        p = np.stack([x, np.zeros_like(x)], axis=-1)
+    elif shape == "random":
+        if rng is None:
+            raise ValueError("the 'random' formation needs an rng (numpy.random.Generator)")
+        p = rng.uniform(-s, s, size=(n_targets, 2))
+    else:
+        raise ValueError(f"unknown formation shape {shape!r}; choose one of {FORMATION_SHAPES}")
+    return p + c
+
+
+def _rotation(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s], [s, c]])
+
+
+@dataclass(frozen=True, eq=False)
+class Formation:
+    """A (possibly rotating) desired formation.
+
+    Attributes
+    ----------
+    base : GaussianMixture
+        Unbatched 4-D target mixture at ``t = 0``: weights (J,), means (J, 4), covs (J, 4, 4).
+    center : array, shape (2,)
+        Rotation centre, m.
+    rotation_rate : float
+        omega, rad/s (0: static).
+    """
+
+    base: GaussianMixture
+    center: np.ndarray
+    rotation_rate: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.base, GaussianMixture):
+            raise TypeError("Formation.base must be a GaussianMixture")
+        if self.base.batch_shape or self.base.dim != 4:
+            raise ValueError(
+                "Formation.base must be an unbatched 4-D mixture, got batch "
+                f"{self.base.batch_shape} and dimension {self.base.dim}"
+            )
+        if self.base.n_components == 0 or not float(self.base.mass) > 0:
+            raise ValueError("a formation needs at least one target with positive weight")
+        c = np.asarray(self.center, dtype=np.float64)
+        if c.shape != (2,) or not np.all(np.isfinite(c)):
+            raise ValueError("Formation.center must be a finite (2,) array")
+        object.__setattr__(self, "center", c)
+        if not np.isfinite(self.rotation_rate):
+            raise ValueError("Formation.rotation_rate must be finite")
+        object.__setattr__(self, "rotation_rate", float(self.rotation_rate))
+
+    @property
+    def n_targets(self) -> int:
+        """Number of targets J."""
+        return self.base.n_components
+
+    @property
+    def is_static(self) -> bool:
+        """Whether the formation does not move."""
+        return self.rotation_rate == 0.0
+
+    def at(self, t: float) -> GaussianMixture:
+        """The 4-D target mixture at time ``t`` (s); see the module docstring."""
+        if self.is_static:
+            return self.base
+        omega = self.rotation_rate
+        R = _rotation(omega * float(t))
+        rel = self.base.means[:, :2] - self.center
+        pos = rel @ R.T
+        vel = self.base.means[:, 2:] @ R.T + omega * np.stack([-pos[:, 1], pos[:, 0]], axis=-1)
+        T = np.zeros((4, 4))
+        T[:2, :2] = R
+        T[2:, 2:] = R
+        covs = T @ self.base.covs @ T.T
+        covs = 0.5 * (covs + np.swapaxes(covs, -1, -2))
+        means = np.concatenate([pos + self.center, vel], axis=-1)
+        return GaussianMixture(self.base.weights, means, covs, validate=False)
+
+    @classmethod
+    def from_positions(
+        cls,
+        positions: np.ndarray,
+        *,
+        weights: Sequence[float] | np.ndarray | None = None,
+        position_var: float = 0.25,
+        velocity_var: float = 1.0,
+        center: Sequence[float] | None = None,
+        rotation_rate: float = 0.0,
+    ) -> Formation:
+        """Targets at ``positions (J, 2)`` or states ``(J, 4)`` with isotropic covariances.
+
+        ``center`` defaults to the weighted centroid of the targets.
+        """
+        pts = np.asarray(positions, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] not in (2, 4) or pts.shape[0] == 0:
+            raise ValueError(f"target positions must have shape (J, 2) or (J, 4), got {pts.shape}")
+        if not np.all(np.isfinite(pts)):
+            raise ValueError("target positions must be finite")
+        if pts.shape[1] == 2:
+            pts = np.concatenate([pts, np.zeros_like(pts)], axis=1)
+        n = pts.shape[0]
+        w = np.ones(n) if weights is None else np.asarray(weights, dtype=np.float64)
+        if w.shape != (n,):
+            raise ValueError(f"target weights must have shape ({n},), got {w.shape}")
+        if not position_var > 0 or not velocity_var > 0:
+            raise ValueError("position_var and velocity_var must be > 0")
+        cov = np.diag([position_var, position_var, velocity_var, velocity_var])
+        base = GaussianMixture(w, pts, np.broadcast_to(cov, (n, 4, 4)).copy())
+        if center is None:
+            center = (w @ pts[:, :2]) / w.sum() if w.sum() > 0 else np.zeros(2)
+        return cls(base, np.asarray(center, dtype=np.float64), rotation_rate)
+
+
+def make_formation(config: FormationConfig, rng: np.random.Generator | None = None) -> Formation:
+    """The formation described by ``config`` (``rng`` is needed by the ``"random"`` preset)."""
+    if not isinstance(config, FormationConfig):
+        raise TypeError("config must be a FormationConfig")
+    if config.means is not None:
+        pts = np.asarray(config.means, dtype=np.float64)
+    else:
+        pts = formation_means(
+            config.preset,
+            n_targets=config.n_targets,
+            scale=config.scale,
+            center=config.center,
+            rng=rng,
+        )
+    weights = None if config.weights is None else np.asarray(config.weights)
+    return Formation.from_positions(
+        pts,
+        weights=weights,
+        position_var=config.position_var,
+        velocity_var=config.velocity_var,
+        center=config.center,
+        rotation_rate=config.rotation_rate,
+    )
+
+
+def as_formation(
+    obj: object,
+    *,
+    config: FormationConfig | None = None,
+    rng: np.random.Generator | None = None,
+) -> Formation:
+    """Coerce ``obj`` into a :class:`Formation` (for ``reset(options={"targets": ...})``).
+
+    Accepts a :class:`Formation`, a 4-D :class:`GaussianMixture` (a 2-D one is lifted with the
+    config's velocity variance), an array of positions ``(J, 2)`` / states ``(J, 4)``, a preset
+    name (with the other settings of ``config``) or a :class:`FormationConfig` / dict.
+    """
+    cfg = config if config is not None else FormationConfig()
+    if isinstance(obj, Formation):
+        return obj
+    if isinstance(obj, FormationConfig):
+        return make_formation(obj, rng)
+    if isinstance(obj, dict):
+        return make_formation(cfg.replace(**obj), rng)
+    if isinstance(obj, str):
+        return make_formation(cfg.replace(preset=obj, weights=None), rng)
+    if isinstance(obj, GaussianMixture):
+        if obj.batch_shape:
+            raise ValueError("targets must be an unbatched mixture")
+        if obj.dim == 2:
+            n = obj.n_components
+            means = np.concatenate([obj.means, np.zeros((n, 2))], axis=1)
+            covs = np.zeros((n, 4, 4))
+            covs[:, :2, :2] = obj.covs
+            covs[:, 2:, 2:] = cfg.velocity_var * np.eye(2)
+            obj = GaussianMixture(obj.weights, means, covs)
+        elif obj.dim != 4:
+            raise ValueError(f"targets must be a 2-D or 4-D mixture, got dimension {obj.dim}")
+        return Formation(obj, np.asarray(cfg.center, dtype=np.float64), cfg.rotation_rate)
+    arr = np.asarray(obj, dtype=np.float64)
+    return Formation.from_positions(
+        arr,
+        position_var=cfg.position_var,
+        velocity_var=cfg.velocity_var,
+        rotation_rate=cfg.rotation_rate,
+    )

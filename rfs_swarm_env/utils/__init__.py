@@ -1,0 +1,1 @@
+"""Shared utilities: memory estimates and limits, input validation, optional extras."""

@@ -1,0 +1,124 @@
+"""Tests of rfs_swarm_env.swarm.dynamics: exact ZOH double integrator, bounds, walls, noise."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rfs_swarm_env.swarm.config import DynamicsConfig
+from rfs_swarm_env.swarm.dynamics import DoubleIntegrator, transition_matrices
+
+FREE = {
+    "max_accel": 100.0,
+    "max_speed": 1e6,
+    "actuation_noise_std": 0.0,
+    "arena": (-1e6, 1e6, -1e6, 1e6),
+}
+
+
+def test_matrices_by_hand() -> None:
+    A, B = transition_matrices(0.5)
+    np.testing.assert_array_equal(A, [[1, 0, 0.5, 0], [0, 1, 0, 0.5], [0, 0, 1, 0], [0, 0, 0, 1]])
+    np.testing.assert_array_equal(B, [[0.125, 0], [0, 0.125], [0.5, 0], [0, 0.5]])
+    with pytest.raises(ValueError, match="dt"):
+        transition_matrices(0.0)
+
+
+def test_step_equals_state_space_form() -> None:
+    dyn = DoubleIntegrator(DynamicsConfig(dt=0.1, **FREE))
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(7, 4))
+    u = rng.normal(size=(7, 2))
+    A, B = dyn.matrices
+    np.testing.assert_allclose(dyn.step(x, u), x @ A.T + u @ B.T, atol=1e-14)
+
+
+def test_hand_integrated_trajectory() -> None:
+    """Piecewise-constant acceleration: p(t) = p0 + v0 t + a t^2 / 2 on each piece (exact)."""
+    dt = 0.05
+    dyn = DoubleIntegrator(DynamicsConfig(dt=dt, **FREE))
+    x = np.array([[1.0, -2.0, 0.5, 0.0]])
+    accel = [np.array([[2.0, -1.0]])] * 20 + [np.array([[-3.0, 0.5]])] * 10
+    for u in accel:
+        x = dyn.step(x, u)
+    t1, t2 = 20 * dt, 10 * dt
+    p1 = np.array([1.0, -2.0]) + np.array([0.5, 0.0]) * t1 + 0.5 * np.array([2.0, -1.0]) * t1**2
+    v1 = np.array([0.5, 0.0]) + np.array([2.0, -1.0]) * t1
+    p2 = p1 + v1 * t2 + 0.5 * np.array([-3.0, 0.5]) * t2**2
+    v2 = v1 + np.array([-3.0, 0.5]) * t2
+    np.testing.assert_allclose(x[0], np.concatenate([p2, v2]), atol=1e-12)
+
+
+def test_acceleration_and_speed_bounds() -> None:
+    dyn = DoubleIntegrator(
+        DynamicsConfig(
+            dt=1.0,
+            max_accel=2.0,
+            max_speed=1e6,
+            actuation_noise_std=0.0,
+            arena=(-1e3, 1e3, -1e3, 1e3),
+        )
+    )
+    x = dyn.step(np.zeros((1, 4)), np.array([[10.0, -10.0]]))
+    np.testing.assert_allclose(x[0, 2:], [2.0, -2.0])  # clipped per axis
+    slow = DoubleIntegrator(
+        DynamicsConfig(
+            dt=1.0,
+            max_accel=10.0,
+            max_speed=1.0,
+            actuation_noise_std=0.0,
+            arena=(-1e3, 1e3, -1e3, 1e3),
+        )
+    )
+    x = slow.step(np.zeros((1, 4)), np.array([[3.0, 4.0]]))
+    np.testing.assert_allclose(x[0, 2:], [0.6, 0.8])  # scaled back to |v| = 1
+    np.testing.assert_allclose(x[0, :2], [1.5, 2.0])  # position integrated before the clamp
+
+
+def test_reflecting_and_clipping_walls() -> None:
+    base = {
+        "dt": 1.0,
+        "max_accel": 1.0,
+        "max_speed": 10.0,
+        "actuation_noise_std": 0.0,
+        "arena": (-1.0, 1.0, -1.0, 1.0),
+    }
+    x0 = np.array([[0.5, 0.0, 1.0, -0.2]])
+    x = DoubleIntegrator(DynamicsConfig(**base, boundary="reflect")).step(x0, np.zeros((1, 2)))
+    np.testing.assert_allclose(x[0], [0.5, -0.2, -1.0, -0.2])  # 1.5 mirrored to 0.5
+    x = DoubleIntegrator(DynamicsConfig(**base, boundary="clip")).step(x0, np.zeros((1, 2)))
+    np.testing.assert_allclose(x[0], [1.0, -0.2, 0.0, -0.2])
+    # a very long step never leaves the arena
+    far = np.array([[0.0, 0.0, 9.0, -9.0]])
+    x = DoubleIntegrator(DynamicsConfig(**base)).step(far, np.zeros((1, 2)))
+    assert np.all(np.abs(x[:, :2]) <= 1.0)
+
+
+def test_actuation_noise_statistics() -> None:
+    sigma, dt, n = 0.4, 0.1, 20000
+    dyn = DoubleIntegrator(
+        DynamicsConfig(
+            dt=dt,
+            max_accel=1.0,
+            max_speed=1e6,
+            actuation_noise_std=sigma,
+            arena=(-1e6, 1e6, -1e6, 1e6),
+        )
+    )
+    x = dyn.step(np.zeros((n, 4)), np.zeros((n, 2)), np.random.default_rng(1))
+    dv = x[:, 2:] / dt  # realised acceleration
+    assert abs(dv.mean()) < 5 * sigma / np.sqrt(2 * n)
+    assert dv.std() == pytest.approx(sigma, rel=0.03)
+    with pytest.raises(ValueError, match="rng"):
+        dyn.step(np.zeros((1, 4)), np.zeros((1, 2)))
+
+
+def test_bad_inputs() -> None:
+    dyn = DoubleIntegrator(DynamicsConfig(actuation_noise_std=0.0))
+    with pytest.raises(ValueError, match="states"):
+        dyn.step(np.zeros((3, 3)), np.zeros((3, 2)))
+    with pytest.raises(ValueError, match="accel"):
+        dyn.step(np.zeros((3, 4)), np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="finite"):
+        dyn.step(np.zeros((1, 4)), np.array([[np.nan, 0.0]]))
+    assert dyn.step(np.zeros((0, 4)), np.zeros((0, 2))).shape == (0, 4)
