@@ -829,7 +829,7 @@ def record_video(
     fps: int,
     frame_every: int,
 ) -> Path | None:
-    from rfs_swarm_env.render.renderer import VideoWriter
+    from rfs_swarm_env.render.video import VideoWriter
 
     try:
         env = task.make(render_mode="rgb_array", render_size=max_side)

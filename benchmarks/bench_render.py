@@ -18,7 +18,9 @@ from pathlib import Path
 import numpy as np
 
 from rfs_swarm_env.gm.mixture import GaussianMixture
-from rfs_swarm_env.render.renderer import Scene, SwarmRenderer, VideoWriter
+from rfs_swarm_env.render.renderer import SwarmRenderer
+from rfs_swarm_env.render.scene import Scene
+from rfs_swarm_env.render.video import VideoWriter
 
 
 def make_scene(n_agents: int, n_estimate: int, rng: np.random.Generator) -> Scene:

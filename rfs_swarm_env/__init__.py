@@ -35,7 +35,9 @@ from rfs_swarm_env.gm.divergence import (
 from rfs_swarm_env.gm.metrics import gospa, ospa
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.gm.phd import PHDFilter, PHDModel
-from rfs_swarm_env.render.renderer import Scene, SwarmRenderer, VideoWriter  # pygame: lazily
+from rfs_swarm_env.render.renderer import SwarmRenderer  # pygame: lazily
+from rfs_swarm_env.render.scene import Scene
+from rfs_swarm_env.render.video import VideoWriter
 from rfs_swarm_env.swarm.config import PRESETS, SwarmConfig, make_config
 from rfs_swarm_env.swarm.formation import Formation
 from rfs_swarm_env.swarm.simulator import SwarmSimulator

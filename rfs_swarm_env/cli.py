@@ -266,7 +266,7 @@ def run_demo(
     try:
         name, act = make_policy(policy, env, seed)
         if render:
-            from rfs_swarm_env.render.renderer import VideoWriter
+            from rfs_swarm_env.render.video import VideoWriter
 
             if fps is None:
                 fps = env.metadata.get("render_fps")

@@ -2,33 +2,23 @@
 
 from __future__ import annotations
 
-import gc
 import os
 import subprocess
 import sys
-import warnings
 
 import numpy as np
 import pytest
 
 from rfs_swarm_env.gm.mixture import GaussianMixture
-from rfs_swarm_env.render.renderer import (
+from rfs_swarm_env.render.renderer import SwarmRenderer
+from rfs_swarm_env.render.scene import Scene
+from rfs_swarm_env.render.style import (
     BACKGROUND_COLOUR,
     ESTIMATE_COLOUR,
     GROUP_PALETTE,
     TARGET_COLOUR,
     UNASSIGNED_COLOUR,
-    Scene,
-    ScreenTransform,
-    SwarmRenderer,
-    VideoWriter,
-    _blend_packed,
-    _ellipse_outlines,
-    _pack,
-    _unpack,
-    grid_intensity,
     group_colours,
-    write_video,
 )
 
 BOUNDS = (0.0, 10.0, 0.0, 10.0)
@@ -163,26 +153,6 @@ def test_targets_cross_and_ellipse() -> None:
     assert on_ellipse.sum() > 2 * np.pi * radius * 0.9  # a closed outline
 
 
-def test_ellipse_outline_points_are_at_n_sigma() -> None:
-    rng = np.random.default_rng(3)
-    A = rng.normal(size=(5, 2, 2))
-    covs = A @ A.transpose(0, 2, 1) + 0.1 * np.eye(2)
-    mix = GaussianMixture(np.ones(5), rng.uniform(3, 7, (5, 2)), covs)
-    tr = ScreenTransform(BOUNDS, 400, 300, 20)
-    pts, owner, k, count = _ellipse_outlines(mix, tr, 1.5)
-    world = tr.to_world(pts)
-    d = world - mix.means[owner]
-    maha = np.sqrt(np.einsum("pi,pij,pj->p", d, np.linalg.inv(covs)[owner], d))
-    np.testing.assert_allclose(maha, 1.5, rtol=1e-9)
-    assert set(owner.tolist()) == set(range(5))
-    assert np.all((k >= 0) & (k < count))
-    # about one sample per pixel of perimeter (Ramanujan's approximation)
-    for j in range(5):
-        ring = pts[owner == j]
-        length = np.sum(np.hypot(*np.diff(np.vstack([ring, ring[:1]]), axis=0).T))
-        assert abs(ring.shape[0] - length) <= 0.02 * length + 1
-
-
 def test_estimate_ellipses_opacity_by_weight_and_toggle() -> None:
     covs = np.eye(2)[None].repeat(2, 0) * 0.3
     est = GaussianMixture(np.array([4.0, 0.4]), np.array([[3.0, 5.0], [7.0, 5.0]]), covs)
@@ -231,38 +201,6 @@ def test_heatmap_on_and_off() -> None:
     arena = on[top:].astype(int).sum(axis=-1)
     r_min, c_min = np.unravel_index(np.argmin(arena), arena.shape)
     assert abs(r_min + top - row) <= 10 and abs(c_min - col) <= 10  # within one grid cell
-
-
-@pytest.mark.parametrize("n_components", [1, 7, 60])
-def test_grid_intensity_matches_gaussian_mixture_pdf(n_components: int) -> None:
-    rng = np.random.default_rng(n_components)
-    a = rng.normal(0.0, 0.6, (n_components, 2, 2))
-    covs = a @ a.transpose(0, 2, 1) + 0.02 * np.eye(2)
-    mix = GaussianMixture(
-        rng.uniform(0.0, 3.0, n_components), rng.normal(0, 4, (n_components, 2)), covs
-    )
-    xs, ys = np.linspace(-9.0, 9.0, 47), np.linspace(8.0, -8.0, 39)  # y decreasing, as on screen
-    X, Y = np.meshgrid(xs, ys, indexing="ij")
-    ref = mix.pdf(np.stack([X, Y], axis=-1).reshape(-1, 2)).reshape(47, 39)
-    got = grid_intensity(mix, xs, ys)
-    assert got.shape == (47, 39)
-    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-5 * ref.max())  # cutoff 5 sigma
-    exact = grid_intensity(mix, xs, ys, cutoff=40.0)
-    np.testing.assert_allclose(exact, ref, rtol=1e-10, atol=1e-14 * ref.max())
-
-
-def test_grid_intensity_far_huge_and_empty_components() -> None:
-    xs, ys = np.linspace(0, 1, 5), np.linspace(0, 1, 4)
-    far = GaussianMixture(
-        np.ones(2), np.array([[1e300, 0.0], [0.5, 0.5]]), np.eye(2)[None].repeat(2, 0)
-    )
-    ref = GaussianMixture(np.ones(1), np.array([[0.5, 0.5]]), np.eye(2)[None])
-    np.testing.assert_allclose(grid_intensity(far, xs, ys), grid_intensity(ref, xs, ys))
-    huge = GaussianMixture(np.ones(1), np.zeros((1, 2)), np.eye(2)[None] * 1e200)
-    assert np.all(np.isfinite(grid_intensity(huge, xs, ys)))
-    assert not grid_intensity(GaussianMixture.empty(2), xs, ys).any()
-    with pytest.raises(ValueError, match="2-D"):
-        grid_intensity(GaussianMixture.empty(3), xs, ys)
 
 
 def test_heatmap_shows_components_narrower_than_a_cell() -> None:
@@ -335,43 +273,6 @@ def test_pygame_is_not_imported_by_the_module() -> None:
     assert out.stdout.strip() == "False"
 
 
-# ----------------------------------------------------------------------------- bad input
-@pytest.mark.parametrize(
-    ("kwargs", "match"),
-    [
-        ({"bounds": (0, 0, 0, 1)}, "bounds"),
-        ({"bounds": (0, 1, 0, float("nan"))}, "bounds"),
-        ({"agent_positions": np.array([[np.nan, 0.0]])}, "agent_positions"),
-        ({"agent_positions": np.zeros((2, 3))}, "agent_positions"),
-        ({"agent_groups": np.zeros(3, dtype=int)}, "agent_groups"),
-        ({"n_groups": -1}, "n_groups"),
-        ({"time": float("inf")}, "time"),
-        ({"divergence": float("nan")}, "divergence"),
-        ({"targets": GaussianMixture.empty(2, (3,))}, "targets"),
-        ({"estimate": GaussianMixture.empty(1)}, "estimate"),
-    ],
-)
-def test_scene_rejects_bad_input(kwargs: dict[str, object], match: str) -> None:
-    base: dict[str, object] = {
-        "bounds": BOUNDS,
-        "agent_positions": np.zeros((1, 2)),
-        "agent_groups": np.zeros(1, dtype=int),
-        "n_groups": 1,
-    }
-    base.update(kwargs)
-    with pytest.raises(ValueError, match=match):
-        Scene(**base)  # type: ignore[arg-type]
-
-
-def test_scene_type_errors() -> None:
-    with pytest.raises(TypeError, match="agent_groups"):
-        Scene(BOUNDS, np.zeros((1, 2)), np.zeros(1), 1)
-    with pytest.raises(TypeError, match="groups"):
-        Scene(BOUNDS, np.zeros((0, 2)), np.zeros(0, int), 1, groups=np.zeros(3))  # type: ignore[arg-type]
-    with pytest.raises(TypeError, match="Scene"):
-        SwarmRenderer("rgb_array").render("not a scene")  # type: ignore[arg-type]
-
-
 @pytest.mark.parametrize(
     ("args", "kwargs", "match"),
     [
@@ -392,70 +293,6 @@ def test_renderer_rejects_bad_arguments(
         SwarmRenderer("rgb_array", 640.0)  # type: ignore[arg-type]
 
 
-def test_packed_blend_matches_float_reference() -> None:
-    rng = np.random.default_rng(0)
-    dst = rng.integers(0, 256, (2000, 3)).astype(np.uint8)
-    src = rng.integers(0, 256, (2000, 3)).astype(np.uint8)
-    a = rng.integers(0, 257, 2000).astype(np.uint32)
-    out = _unpack(_blend_packed(_pack(dst), _pack(src), a))
-    ref = dst + (a[:, None] / 256.0) * (src.astype(float) - dst)
-    assert np.max(np.abs(out - ref)) < 1.0
-    np.testing.assert_array_equal(_unpack(_pack(dst)), dst)
-
-
-# ----------------------------------------------------------------------------- video
-def read_video(path: object) -> np.ndarray:
-    """Decode an mp4 with imageio (whose ffmpeg reader leaves its pipes to the collector)."""
-    import imageio.v3 as iio
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ResourceWarning)
-        video = iio.imread(path, plugin="FFMPEG")
-        gc.collect()
-    return video
-
-
-def test_write_video_round_trip(tmp_path: object) -> None:
-    r = SwarmRenderer("rgb_array", 96, 64)
-    frames = [r.render(scene([[1.0 + i, 5.0]], [0])) for i in range(7)]
-    path = write_video(frames, tmp_path / "sub" / "swarm.mp4", fps=10)  # type: ignore[operator]
-    assert path.stat().st_size > 0
-    video = read_video(path)
-    assert video.shape == (7, 64, 96, 3)
-    # lossy, but the agent's blue must be where it was drawn
-    err = np.abs(video.astype(int) - np.stack(frames).astype(int)).mean()
-    assert err < 8
-
-
-def test_write_video_streams_a_generator_and_pads_odd_sizes(tmp_path: object) -> None:
-    frames = (np.full((33, 51, 3), 10 * i, np.uint8) for i in range(4))
-    path = write_video(frames, tmp_path / "odd.mp4", fps=5)  # type: ignore[operator]
-    video = read_video(path)
-    assert video.shape == (4, 34, 52, 3)
-
-
-def test_video_writer_errors(tmp_path: object) -> None:
-    with pytest.raises(ValueError, match="no frames"):
-        write_video([], tmp_path / "none.mp4")  # type: ignore[operator]
-    with pytest.raises(ValueError, match="uint8"):
-        write_video([np.zeros((8, 8, 3))], tmp_path / "f.mp4")  # type: ignore[operator]
-    with pytest.raises(ValueError, match="same size"):
-        write_video(
-            [np.zeros((8, 8, 3), np.uint8), np.zeros((10, 8, 3), np.uint8)],
-            tmp_path / "g.mp4",  # type: ignore[operator]
-        )
-    with pytest.raises(ValueError, match="fps"):
-        VideoWriter(tmp_path / "h.mp4", fps=0)  # type: ignore[operator]
-
-
-def test_missing_imageio_ffmpeg_names_the_video_extra(
-    tmp_path: object, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)
-    with pytest.raises(ImportError, match=r"the 'video' extra .*pip install -e \"\.\[video\]\""):
-        write_video([np.zeros((8, 8, 3), np.uint8)], tmp_path / "x.mp4")  # type: ignore[operator]
-
-
 def test_legend_describes_what_is_drawn() -> None:
     est = GaussianMixture(
         np.ones(2), np.array([[3.0, 3.0], [6.0, 6.0]]), np.eye(2)[None].repeat(2, 0)
@@ -466,9 +303,10 @@ def test_legend_describes_what_is_drawn() -> None:
 
 
 def test_heatmap_colour_map_and_scale() -> None:
-    from rfs_swarm_env.render.renderer import HEATMAP_COLOURS, _heatmap_lut
+    from rfs_swarm_env.render.raster import heatmap_lut
+    from rfs_swarm_env.render.style import HEATMAP_COLOURS
 
-    lut = _heatmap_lut()
+    lut = heatmap_lut()
     assert tuple(lut[0]) == BACKGROUND_COLOUR and tuple(lut[-1]) == HEATMAP_COLOURS[-1]
     assert len({tuple(c) for c in lut}) > 200  # a colour map, not a grey ramp
     assert np.ptp(lut[128].astype(int)) > 60  # mid-scale is coloured (not grey)
