@@ -81,6 +81,7 @@ import numpy as np
 
 from rfs_swarm_env._kernels import phd as _k
 from rfs_swarm_env.gm.mixture import GaussianMixture
+from rfs_swarm_env.gm.motion import process_noise, transition_matrices
 from rfs_swarm_env.utils.memory import DEFAULT_LIMIT_GB, check_limit
 
 __all__ = [
@@ -305,9 +306,9 @@ class PHDModel:
     ) -> PHDModel:
         """Planar constant-velocity model, state ``[p_x, p_y, v_x, v_y]``, position measured.
 
-        ``F = [[I, dt I], [0, I]]``,
-        ``Q = sigma_accel^2 [[dt^4/4 I, dt^3/2 I], [dt^3/2 I, dt^2 I]]`` (piecewise-constant
-        white acceleration, as in Vo & Ma 2006), ``H = [I 0]``, ``R = sigma_meas^2 I``.
+        ``F`` and ``Q = sigma_accel^2 B B^T`` from :mod:`rfs_swarm_env.gm.motion`
+        (piecewise-constant white acceleration, as in Vo & Ma 2006), ``H = [I 0]``,
+        ``R = sigma_meas^2 I``.
 
         Parameters
         ----------
@@ -324,17 +325,12 @@ class PHDModel:
         **options
             Any other :class:`PHDModel` field (thresholds, spawn, adaptive birth).
         """
-        dt = _real("dt", dt)
-        if not dt > 0.0:
-            raise ValueError(f"dt must be > 0, got {dt}")
-        sa = _nonneg("sigma_accel", sigma_accel)
+        F, _ = transition_matrices(dt)
+        Q = process_noise(dt, sigma_accel)
         sm = _real("sigma_meas", sigma_meas)
         if not sm > 0.0:
             raise ValueError(f"sigma_meas must be > 0, got {sm}")
         I2 = np.eye(2)
-        F = np.block([[I2, dt * I2], [np.zeros((2, 2)), I2]])
-        G = np.vstack([0.5 * dt**2 * I2, dt * I2])
-        Q = sa**2 * (G @ G.T)
         H = np.hstack([I2, np.zeros((2, 2))])
         R = sm**2 * I2
         if birth is None:
