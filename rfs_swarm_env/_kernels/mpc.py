@@ -31,6 +31,14 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from rfs_swarm_env._kernels.linalg import (
+    cholesky,
+    cholesky_inverse,
+    half_logdet,
+    inverse2,
+    log_sum_exp_sum,
+)
+
 _LOG_2PI = math.log(2.0 * math.pi)
 _NJIT = {"cache": True, "error_model": "numpy"}
 
@@ -52,41 +60,20 @@ def pair_precisions(Pa, Pb, prec, lnorm):
     """
     n_s, n_i, d = Pa.shape[0], Pa.shape[1], Pa.shape[2]
     n_j = Pb.shape[1]
+    C = np.empty((d, d))
     L = np.empty((d, d))
     Linv = np.empty((d, d))
+    inv = np.empty(d)
     for s in range(n_s):
         for i in range(n_i):
             for j in range(n_j):
-                logdet = 0.0
                 for r in range(d):
                     for c in range(r + 1):
-                        acc = Pa[s, i, r, c] + Pb[s, j, r, c]
-                        for k in range(c):
-                            acc -= L[r, k] * L[c, k]
-                        if r == c:
-                            if not acc > 0.0:
-                                return False
-                            L[r, r] = math.sqrt(acc)
-                            logdet += 2.0 * math.log(L[r, r])
-                        else:
-                            L[r, c] = acc / L[c, c]
-                # Linv = L^{-1} (lower triangular), then C^{-1} = Linv^T Linv.
-                for c in range(d):
-                    for r in range(d):
-                        Linv[r, c] = 0.0
-                    Linv[c, c] = 1.0 / L[c, c]
-                    for r in range(c + 1, d):
-                        acc = 0.0
-                        for k in range(c, r):
-                            acc -= L[r, k] * Linv[k, c]
-                        Linv[r, c] = acc / L[r, r]
-                for r in range(d):
-                    for c in range(d):
-                        acc = 0.0
-                        for k in range(max(r, c), d):
-                            acc += Linv[k, r] * Linv[k, c]
-                        prec[s, i, j, r, c] = acc
-                lnorm[s, i, j] = -0.5 * (d * _LOG_2PI + logdet)
+                        C[r, c] = Pa[s, i, r, c] + Pb[s, j, r, c]
+                if not cholesky(C, L, inv, False):
+                    return False
+                cholesky_inverse(L, Linv, prec[s, i, j])
+                lnorm[s, i, j] = -0.5 * (d * _LOG_2PI + 2.0 * half_logdet(L))
     return True
 
 
@@ -161,24 +148,6 @@ def log_self_inner(x, logw, prec, lnorm):
 
 
 @njit(**_NJIT)
-def _log_cross(logw, rows):
-    """``ln sum_i exp(logw_i + rows_i)`` (``ln <f, g>`` from the per-row ``rows_i``), stable;
-    ``-inf`` when every term is."""
-    n_k = logw.shape[0]
-    mx = -np.inf
-    for i in range(n_k):
-        t = logw[i] + rows[i]
-        if t > mx:
-            mx = t
-    acc = 0.0
-    for i in range(n_k):
-        t = logw[i] + rows[i]
-        if t > -np.inf:
-            acc += math.exp(t - mx)
-    return mx + math.log(acc) if acc > 0.0 else -np.inf
-
-
-@njit(**_NJIT)
 def step_divergence(
     x, logw, w, tx, logv, v, prec_ff, lnorm_ff, prec_fg, lnorm_fg, slot, kind, scale, attr,
     log_gg, want_grad, grad,
@@ -242,7 +211,7 @@ def step_divergence(
     # ---- assemble
     if kind == KIND_CS:
         log_ff = shift + math.log(sum_ff)
-        log_fg = _log_cross(logw, rows)
+        log_fg = log_sum_exp_sum(logw, rows)
         cost = scale * (0.5 * (log_ff + log_gg) - log_fg)
         if want_grad:
             for i in range(n_k):
@@ -434,7 +403,7 @@ def attraction_curvature(
             elif kind == KIND_L2_SOFTMIN:
                 out[k - 1, i] += attr * w[i] * tr_resp[i]
         if kind == KIND_CS:
-            log_fg = _log_cross(logw, rows)
+            log_fg = log_sum_exp_sum(logw, rows)
             for i in range(n_k):
                 if rows[i] > -np.inf and log_fg > -np.inf:
                     out[k - 1, i] += scale * math.exp(logw[i] + rows[i] - log_fg) * tr_resp[i]
@@ -580,13 +549,9 @@ def _pair2(d0, d1, c00, c01, c11):
     ``d lphi / d d = -s``) and ``g = (s s^T - C^{-1}) / 2 = d lphi / dC`` (symmetric);
     ``ok`` is ``False`` when ``C`` is not positive definite.
     """
-    det = c00 * c11 - c01 * c01
-    if not (det > 0.0 and c00 > 0.0):
+    ok, det, i00, i01, i11 = inverse2(c00, c01, c11, True)
+    if not ok:
         return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-    inv = 1.0 / det
-    i00 = c11 * inv
-    i01 = -c01 * inv
-    i11 = c00 * inv
     s0 = i00 * d0 + i01 * d1
     s1 = i01 * d0 + i11 * d1
     lphi = -_LOG_2PI - 0.5 * math.log(det) - 0.5 * (s0 * d0 + s1 * d1)
@@ -725,7 +690,7 @@ def _steered_step(
     # ---- assemble: dD/d ln phi_ij = a_i r_ij + b_i v_j, dD/d<f,f> terms scaled by c_ff
     if kind == KIND_CS:
         log_ff = shift + math.log(sum_ff)
-        log_fg = _log_cross(logw, rows)
+        log_fg = log_sum_exp_sum(logw, rows)
         cost = scale * (0.5 * (log_ff + log_gg) - log_fg)
         c_ff = 0.5 * scale / sum_ff
     else:

@@ -2,11 +2,12 @@
 
 Every closed form of this package reduces to one primitive evaluated over pairs of components:
 ``l_ij = ln N(a_i; b_j, A_i + B_j)`` and, for gradients, ``s_ij = (A_i + B_j)^{-1}(a_i - b_j)``.
-numpy's batched ``cholesky``/``solve`` loop over one LAPACK call per 4x4 matrix (about 0.6 us
-per pair here), far too slow for the 10^6 pairs of two 1000-component mixtures. These kernels
-factorise each pair covariance inline (Cholesky with reciprocal pivots, unrolled for d = 2 and
-d = 4, generic otherwise), parallel over rows, and the row kernel reduces over ``j`` on the fly
-so that no ``(I, J)`` array is ever stored. See ``benchmarks/bench_divergence.py``.
+numpy's batched ``cholesky``/``solve`` loop over one LAPACK call per 4x4 matrix, far too slow
+for the 10^6 pairs of two 1000-component mixtures. These kernels factorise each pair
+covariance inline (Cholesky with reciprocal pivots: unrolled and vectorised over ``j`` for
+d = 2 and d = 4, :mod:`rfs_swarm_env._kernels.linalg` otherwise), parallel over rows, and the
+row kernel reduces over ``j`` on the fly so that no ``(I, J)`` array is ever stored.
+Timings: ``benchmarks/bench_divergence.py``.
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ import types
 
 import numpy as np
 from numba import njit, prange
+
+from rfs_swarm_env._kernels.linalg import back_solve, cholesky, forward_solve, half_logdet
 
 _LOG_2PI = math.log(2.0 * math.pi)
 _NJIT = {"cache": True, "error_model": "numpy"}
@@ -30,91 +33,18 @@ _TINY = 1e-300
 
 
 @njit(inline="always", **_NJIT)
-def _pair(A, B, a, b, n, i, j, d, L, inv, y, x):
+def _pair(A, B, a, b, n, i, j, C, L, inv, diff, y, x):
     """Cholesky of ``C = A[n,i] + B[n,j]``, solve ``C x = a_i - b_j``; returns ``(ok, l_ij)``."""
-    if d == 4:
-        c00 = A[n, i, 0, 0] + B[n, j, 0, 0]
-        if not c00 > 0.0:
-            return False, 0.0
-        l00 = math.sqrt(c00)
-        i0 = 1.0 / l00
-        l10 = (A[n, i, 1, 0] + B[n, j, 1, 0]) * i0
-        l20 = (A[n, i, 2, 0] + B[n, j, 2, 0]) * i0
-        l30 = (A[n, i, 3, 0] + B[n, j, 3, 0]) * i0
-        c11 = A[n, i, 1, 1] + B[n, j, 1, 1] - l10 * l10
-        if not c11 > 0.0:
-            return False, 0.0
-        l11 = math.sqrt(c11)
-        i1 = 1.0 / l11
-        l21 = (A[n, i, 2, 1] + B[n, j, 2, 1] - l20 * l10) * i1
-        l31 = (A[n, i, 3, 1] + B[n, j, 3, 1] - l30 * l10) * i1
-        c22 = A[n, i, 2, 2] + B[n, j, 2, 2] - l20 * l20 - l21 * l21
-        if not c22 > 0.0:
-            return False, 0.0
-        l22 = math.sqrt(c22)
-        i2 = 1.0 / l22
-        l32 = (A[n, i, 3, 2] + B[n, j, 3, 2] - l30 * l20 - l31 * l21) * i2
-        c33 = A[n, i, 3, 3] + B[n, j, 3, 3] - l30 * l30 - l31 * l31 - l32 * l32
-        if not c33 > 0.0:
-            return False, 0.0
-        l33 = math.sqrt(c33)
-        i3 = 1.0 / l33
-        y0 = (a[n, i, 0] - b[n, j, 0]) * i0
-        y1 = (a[n, i, 1] - b[n, j, 1] - l10 * y0) * i1
-        y2 = (a[n, i, 2] - b[n, j, 2] - l20 * y0 - l21 * y1) * i2
-        y3 = (a[n, i, 3] - b[n, j, 3] - l30 * y0 - l31 * y1 - l32 * y2) * i3
-        x3 = y3 * i3
-        x2 = (y2 - l32 * x3) * i2
-        x1 = (y1 - l21 * x2 - l31 * x3) * i1
-        x0 = (y0 - l10 * x1 - l20 * x2 - l30 * x3) * i0
-        x[0], x[1], x[2], x[3] = x0, x1, x2, x3
-        maha = y0 * y0 + y1 * y1 + y2 * y2 + y3 * y3
-        return True, -0.5 * (maha + 4.0 * _LOG_2PI) - math.log(l00 * l11 * l22 * l33)
-    if d == 2:
-        c00 = A[n, i, 0, 0] + B[n, j, 0, 0]
-        if not c00 > 0.0:
-            return False, 0.0
-        l00 = math.sqrt(c00)
-        i0 = 1.0 / l00
-        l10 = (A[n, i, 1, 0] + B[n, j, 1, 0]) * i0
-        c11 = A[n, i, 1, 1] + B[n, j, 1, 1] - l10 * l10
-        if not c11 > 0.0:
-            return False, 0.0
-        l11 = math.sqrt(c11)
-        i1 = 1.0 / l11
-        y0 = (a[n, i, 0] - b[n, j, 0]) * i0
-        y1 = (a[n, i, 1] - b[n, j, 1] - l10 * y0) * i1
-        x1 = y1 * i1
-        x[1] = x1
-        x[0] = (y0 - l10 * x1) * i0
-        return True, -0.5 * (y0 * y0 + y1 * y1 + 2.0 * _LOG_2PI) - math.log(l00 * l11)
-    diag_prod = 1.0
+    d = C.shape[0]
     for r in range(d):
         for c in range(r + 1):
-            s = A[n, i, r, c] + B[n, j, r, c]
-            for k in range(c):
-                s -= L[r, k] * L[c, k]
-            if r == c:
-                if not s > 0.0:
-                    return False, 0.0
-                L[r, r] = math.sqrt(s)
-                inv[r] = 1.0 / L[r, r]
-                diag_prod *= L[r, r]
-            else:
-                L[r, c] = s * inv[c]
-    maha = 0.0
-    for r in range(d):
-        s = a[n, i, r] - b[n, j, r]
-        for k in range(r):
-            s -= L[r, k] * y[k]
-        y[r] = s * inv[r]
-        maha += y[r] * y[r]
-    for r in range(d - 1, -1, -1):
-        s = y[r]
-        for k in range(r + 1, d):
-            s -= L[k, r] * x[k]
-        x[r] = s * inv[r]
-    return True, -0.5 * (maha + d * _LOG_2PI) - math.log(diag_prod)
+            C[r, c] = A[n, i, r, c] + B[n, j, r, c]
+        diff[r] = a[n, i, r] - b[n, j, r]
+    if not cholesky(C, L, inv, True):
+        return False, 0.0
+    maha = forward_solve(L, inv, diff, y, True)
+    back_solve(L, inv, y, x, True)
+    return True, -0.5 * (maha + d * _LOG_2PI) - half_logdet(L)
 
 
 def _pair_log_overlap(a, A, b, B, out_log, out_sol, want_sol):
@@ -131,12 +61,14 @@ def _pair_log_overlap(a, A, b, B, out_log, out_sol, want_sol):
     for flat in prange(total):
         n = flat // n_i
         i = flat % n_i
+        C = np.empty((d, d))
         L = np.empty((d, d))
         inv = np.empty(d)
+        diff = np.empty(d)
         y = np.empty(d)
         x = np.empty(d)
         for j in range(n_j):
-            good, l_ij = _pair(A, B, a, b, n, i, j, d, L, inv, y, x)
+            good, l_ij = _pair(A, B, a, b, n, i, j, C, L, inv, diff, y, x)
             if not good:
                 ok[flat] = False
                 out_log[n, i, j] = -np.inf
@@ -169,8 +101,10 @@ def _pair_row_stats(a, A, b, B, log_v, lse, gbar, qsum, hsum, want_grad, want_qu
     for flat in prange(total):
         n = flat // n_i
         i = flat % n_i
+        C = np.empty((d, d))
         L = np.empty((d, d))
         inv = np.empty(d)
+        diff = np.empty(d)
         y = np.empty(d)
         x = np.empty(d)
         g_acc = np.zeros(d)
@@ -182,7 +116,7 @@ def _pair_row_stats(a, A, b, B, log_v, lse, gbar, qsum, hsum, want_grad, want_qu
             lv = log_v[n, j]
             if lv == -np.inf:
                 continue
-            good, l_ij = _pair(A, B, a, b, n, i, j, d, L, inv, y, x)
+            good, l_ij = _pair(A, B, a, b, n, i, j, C, L, inv, diff, y, x)
             if not good:
                 ok[flat] = False
                 continue
@@ -214,7 +148,7 @@ def _pair_row_stats(a, A, b, B, log_v, lse, gbar, qsum, hsum, want_grad, want_qu
 
 
 # ----------------------------------------------------------------------------------------------
-# Structure-of-arrays kernels for d = 2 and d = 4 (about 7x faster than the generic ones): the
+# Structure-of-arrays kernels for d = 2 and d = 4 (vectorised over j, unlike the generic ones): the
 # second set is passed transposed, means ``bT (n, d, J)`` and lower-triangle covariance entries
 # ``BT (n, T, J)`` in the order (0,0), (1,0), (1,1), (2,0), (2,1), (2,2), (3,0), ..., so that the
 # inner loop over ``j`` is branch-free, reads contiguous memory and vectorises.
@@ -385,9 +319,8 @@ _TRI = {
 }
 
 
-# Each kernel in a threaded and a serial build: numba's thread pool costs tens of microseconds
-# per call, and far more on a loaded machine (8 ms for 800 pairs was measured at load 4), so
-# small problems run serially.
+# Each kernel in a threaded and a serial build: numba's thread pool has a fixed cost per call,
+# far larger on a loaded machine, so small problems run serially.
 _PARALLEL_MIN_PAIRS = 50_000
 
 

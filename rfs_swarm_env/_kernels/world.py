@@ -1,14 +1,10 @@
 """Compiled kernels of the simulator's hot path (numba, cached on disk).
 
-- :func:`divergence_terms`: in one pass over the few (group, target) pairs of an unbatched pair
-  of mixtures, every quantity the reward needs (MATH.md §2–§3), with
-  ``phi(a, A; b, B) = N(a; b, A + B)``: ``ln <f, f>``, ``ln <f, g>``, ``ln <g, g>`` (log-sum-exp,
-  ``-inf`` when empty), the quadratic term ``Q = -sum_ij w_i v_j ln phi_ij`` and the soft-min
-  term ``A = -sum_i w_i ln sum_j v_j phi_ij``. Equivalent to :mod:`rfs_swarm_env.gm.divergence`
-  (tested against it) without that module's general batched machinery, which dominates the cost
-  for K = 4 groups.
+- :func:`divergence_terms` (re-exported from :mod:`rfs_swarm_env._kernels.divergence`): every
+  quantity the reward needs in one pass over an unbatched pair of mixtures.
 - :func:`group_moments`: moment matching per group (agents or PHD components).
-- :func:`cholesky_lower`: Cholesky factors for the observation encoding.
+- :func:`cholesky_lower` (:func:`rfs_swarm_env._kernels.linalg.cholesky_batch`): Cholesky
+  factors for the observation encoding.
 - :func:`integrate`: the double-integrator step with speed bound and walls.
 - :func:`phd_step` / :func:`phd_step_serial`: one fused GM-PHD scan (Vo & Ma 2006: predict,
   update with range-limited detection probability, prune, merge, cap) for a batch of observers
@@ -23,108 +19,11 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from rfs_swarm_env._kernels.divergence import divergence_terms  # noqa: F401 (re-export)
+from rfs_swarm_env._kernels.linalg import cholesky_batch as cholesky_lower  # noqa: F401
+from rfs_swarm_env._kernels.linalg import lse_add as _lse_add
+from rfs_swarm_env._kernels.linalg import spd_inverse as _inv4
 from rfs_swarm_env._kernels.overlaps import compile_parallel_and_serial
-
-_LOG_2PI = math.log(2.0 * math.pi)
-
-
-@njit(cache=True)
-def _log_phi(a, A, b, B, d, L, y):
-    """``ln N(a; b, A + B)`` by an inline Cholesky of ``A + B`` (returns NaN if not PD)."""
-    for r in range(d):
-        for c in range(r + 1):
-            s = A[r, c] + B[r, c]
-            for k in range(c):
-                s -= L[r, k] * L[c, k]
-            if r == c:
-                if not s > 0.0:
-                    return np.nan
-                L[r, r] = math.sqrt(s)
-            else:
-                L[r, c] = s / L[c, c]
-    logdet = 0.0
-    quad = 0.0
-    for r in range(d):
-        s = a[r] - b[r]
-        for k in range(r):
-            s -= L[r, k] * y[k]
-        y[r] = s / L[r, r]
-        quad += y[r] * y[r]
-        logdet += math.log(L[r, r])
-    return -0.5 * quad - logdet - 0.5 * d * _LOG_2PI
-
-
-@njit(cache=True)
-def _lse_add(acc, x):
-    if x == -np.inf:
-        return acc
-    if acc == -np.inf:
-        return x
-    if acc > x:
-        return acc + math.log1p(math.exp(x - acc))
-    return x + math.log1p(math.exp(acc - x))
-
-
-@njit(cache=True)
-def divergence_terms(wf, mf, Pf, wg, mg, Pg):
-    """``(ln<f,f>, ln<f,g>, ln<g,g>, Q, A, ok)`` for unbatched mixtures.
-
-    Parameters
-    ----------
-    wf : (I,), mf : (I, d), Pf : (I, d, d)
-        Swarm mixture ``f`` (zero weights allowed).
-    wg : (J,), mg : (J, d), Pg : (J, d, d)
-        Formation ``g``.
-
-    Returns
-    -------
-    lff, lfg, lgg, quad, softmin : float
-    ok : bool
-        False if some pair covariance is not positive definite.
-    """
-    n_i, d = mf.shape
-    n_j = mg.shape[0]
-    L = np.zeros((d, d))
-    y = np.zeros(d)
-    lff = -np.inf
-    lfg = -np.inf
-    lgg = -np.inf
-    quad = 0.0
-    soft = 0.0
-    for i in range(n_i):
-        if wf[i] <= 0.0:
-            continue
-        lw = math.log(wf[i])
-        for k in range(n_i):
-            if wf[k] <= 0.0:
-                continue
-            lp = _log_phi(mf[i], Pf[i], mf[k], Pf[k], d, L, y)
-            if lp != lp:
-                return 0.0, 0.0, 0.0, 0.0, 0.0, False
-            lff = _lse_add(lff, lw + math.log(wf[k]) + lp)
-        row = -np.inf
-        for j in range(n_j):
-            if wg[j] <= 0.0:
-                continue
-            lp = _log_phi(mf[i], Pf[i], mg[j], Pg[j], d, L, y)
-            if lp != lp:
-                return 0.0, 0.0, 0.0, 0.0, 0.0, False
-            lv = math.log(wg[j])
-            row = _lse_add(row, lv + lp)
-            quad -= wf[i] * wg[j] * lp
-        lfg = _lse_add(lfg, lw + row)
-        soft -= wf[i] * row
-    for j in range(n_j):
-        if wg[j] <= 0.0:
-            continue
-        for k in range(n_j):
-            if wg[k] <= 0.0:
-                continue
-            lp = _log_phi(mg[j], Pg[j], mg[k], Pg[k], d, L, y)
-            if lp != lp:
-                return 0.0, 0.0, 0.0, 0.0, 0.0, False
-            lgg = _lse_add(lgg, math.log(wg[j]) + math.log(wg[k]) + lp)
-    return lff, lfg, lgg, quad, soft, True
 
 
 @njit(cache=True)
@@ -180,28 +79,6 @@ def group_moments(labels, x, n_groups, w, covs, use_covs, floor, fb_means, fb_co
 
 
 @njit(cache=True)
-def cholesky_lower(P, out):
-    """Lower Cholesky factors of ``P (n, d, d)`` into ``out``; returns False if not PD."""
-    n, d, _ = P.shape
-    for i in range(n):
-        for r in range(d):
-            for c in range(d):
-                out[i, r, c] = 0.0
-        for r in range(d):
-            for c in range(r + 1):
-                s = P[i, r, c]
-                for k in range(c):
-                    s -= out[i, r, k] * out[i, c, k]
-                if r == c:
-                    if not s > 0.0:
-                        return False
-                    out[i, r, r] = math.sqrt(s)
-                else:
-                    out[i, r, c] = s / out[i, c, c]
-    return True
-
-
-@njit(cache=True)
 def integrate(x, u, dt, vmax, lo, hi, reflect):
     """In-place double-integrator step of ``x (n, 4)`` under ``u (n, 2)`` (already clipped and
     noisy): exact zero-order hold, speed clamp to ``vmax``, then walls on ``[lo, hi]``
@@ -229,38 +106,6 @@ def integrate(x, u, dt, vmax, lo, hi, reflect):
 
 
 # --------------------------------------------------------------------------- fused GM-PHD step
-@njit(cache=True)
-def _inv4(P, out, L, Li):
-    """Inverse of a 4x4 SPD matrix by Cholesky; returns False if not PD."""
-    for r in range(4):
-        for c in range(r + 1):
-            s = P[r, c]
-            for k in range(c):
-                s -= L[r, k] * L[c, k]
-            if r == c:
-                if not s > 0.0:
-                    return False
-                L[r, r] = math.sqrt(s)
-            else:
-                L[r, c] = s / L[c, c]
-    # inverse of L (lower), then L^-T L^-1
-    for c in range(4):
-        Li[c, c] = 1.0 / L[c, c]
-        for r in range(c + 1, 4):
-            s = 0.0
-            for k in range(c, r):
-                s -= L[r, k] * Li[k, c]
-            Li[r, c] = s / L[r, r]
-    for r in range(4):
-        for c in range(r + 1):
-            s = 0.0
-            for k in range(r, 4):
-                s += Li[k, r] * Li[k, c]
-            out[r, c] = s
-            out[c, r] = s
-    return True
-
-
 @njit(cache=True, inline="always")
 def _merge_candidate(e, best, alive, em, U, trace, ec, rank, cand, n_cand):
     """Append ``rank[e]`` to ``cand`` if component ``e`` is alive and within the merge gate of

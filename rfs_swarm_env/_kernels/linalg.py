@@ -1,0 +1,205 @@
+"""The one set of small dense linear-algebra helpers of the compiled kernels (numba, cached).
+
+Every kernel of this package that factorises, solves, inverts or accumulates a log-sum-exp
+calls these (numba inlines them), so each formula has one home:
+
+- :func:`cholesky`: lower factor ``A = L L^T`` of a symmetric positive-definite ``A (d, d)``,
+  any ``d``, with the reciprocal pivots ``inv[r] = 1 / L[r, r]``;
+- :func:`forward_solve`, :func:`back_solve`: ``y = L^{-1} b`` (returns ``|y|^2``, the
+  Mahalanobis form ``b^T A^{-1} b``) and ``x = L^{-T} y``;
+- :func:`half_logdet`: ``sum_r ln L[r, r] = ln det(A) / 2``;
+- :func:`cholesky_inverse` / :func:`spd_inverse`: ``A^{-1} = L^{-T} L^{-1}`` (symmetric);
+- :func:`cholesky_batch`: the factors of a batch ``P (n, d, d)``;
+- :func:`inverse2`: the closed-form inverse of a 2 x 2 SPD matrix (the measurement and
+  position-marginal case), with its determinant;
+- :func:`lse_add`, :func:`log_sum_exp_sum`, :func:`lse_push`: log-sum-exp accumulation.
+
+Two pivot forms exist in the kernels and are kept bit for bit by the flag ``recip``:
+``recip=False`` divides by the pivot (``L[r, c] = s / L[c, c]``), ``recip=True`` multiplies by
+its reciprocal (``L[r, c] = s * inv[c]``, one division per row instead of one per entry).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+_NJIT = {"cache": True, "error_model": "numpy"}
+
+
+@njit(inline="always", **_NJIT)
+def cholesky(A, L, inv, recip):
+    """Lower Cholesky factor of a symmetric positive-definite ``A (d, d)``.
+
+    Writes the factor into the lower triangle of ``L (d, d)`` (strict upper triangle zeroed)
+    and the reciprocal pivots ``1 / L[r, r]`` into ``inv (d,)``. Only the lower triangle of
+    ``A`` is read. Returns ``False`` on a non-positive pivot (``A`` not positive definite; ``L``
+    is then partly written).
+
+    .. math::  L_{rr} = \\sqrt{A_{rr} - \\sum_{k<r} L_{rk}^2}, \\quad
+               L_{rc} = (A_{rc} - \\sum_{k<c} L_{rk} L_{ck}) / L_{cc} \\; (r > c)
+    """
+    d = A.shape[0]
+    for r in range(d):
+        for c in range(r + 1):
+            s = A[r, c]
+            for k in range(c):
+                s -= L[r, k] * L[c, k]
+            if r == c:
+                if not s > 0.0:
+                    return False
+                L[r, r] = math.sqrt(s)
+                inv[r] = 1.0 / L[r, r]
+            elif recip:
+                L[r, c] = s * inv[c]
+            else:
+                L[r, c] = s / L[c, c]
+        for c in range(r + 1, d):
+            L[r, c] = 0.0
+    return True
+
+
+@njit(inline="always", **_NJIT)
+def forward_solve(L, inv, b, y, recip):
+    """``y = L^{-1} b`` by forward substitution; returns ``|y|^2 = b^T A^{-1} b``.
+
+    ``L, inv`` from :func:`cholesky` (same ``recip``), ``b, y (d,)``.
+    """
+    d = b.shape[0]
+    total = 0.0
+    for r in range(d):
+        s = b[r]
+        for k in range(r):
+            s -= L[r, k] * y[k]
+        y[r] = s * inv[r] if recip else s / L[r, r]
+        total += y[r] * y[r]
+    return total
+
+
+@njit(inline="always", **_NJIT)
+def back_solve(L, inv, y, x, recip):
+    """``x = L^{-T} y`` by back substitution (so ``x = A^{-1} b`` after :func:`forward_solve`)."""
+    d = y.shape[0]
+    for r in range(d - 1, -1, -1):
+        s = y[r]
+        for k in range(r + 1, d):
+            s -= L[k, r] * x[k]
+        x[r] = s * inv[r] if recip else s / L[r, r]
+
+
+@njit(inline="always", **_NJIT)
+def half_logdet(L):
+    """``sum_r ln L[r, r] = ln det(A) / 2`` for the factor ``L`` of ``A``."""
+    total = 0.0
+    for r in range(L.shape[0]):
+        total += math.log(L[r, r])
+    return total
+
+
+@njit(inline="always", **_NJIT)
+def cholesky_inverse(L, Linv, out):
+    """``out = A^{-1} = L^{-T} L^{-1}`` (exactly symmetric) from the factor ``L`` of ``A``.
+
+    ``Linv (d, d)`` is scratch (receives ``L^{-1}`` in its lower triangle).
+    """
+    d = L.shape[0]
+    for c in range(d):
+        Linv[c, c] = 1.0 / L[c, c]
+        for r in range(c + 1, d):
+            s = 0.0
+            for k in range(c, r):
+                s -= L[r, k] * Linv[k, c]
+            Linv[r, c] = s / L[r, r]
+    for r in range(d):
+        for c in range(r + 1):
+            s = 0.0
+            for k in range(r, d):
+                s += Linv[k, r] * Linv[k, c]
+            out[r, c] = s
+            out[c, r] = s
+
+
+@njit(inline="always", **_NJIT)
+def spd_inverse(A, out, L, Linv):
+    """``out = A^{-1}`` for a symmetric positive-definite ``A (d, d)``; returns ``False`` if
+    ``A`` is not positive definite. ``L, Linv (d, d)`` are scratch (``L`` receives the factor)."""
+    if not cholesky(A, L, Linv[0], False):  # Linv's first row: pivot scratch until inverted
+        return False
+    cholesky_inverse(L, Linv, out)
+    return True
+
+
+@njit(**_NJIT)
+def cholesky_batch(P, out):
+    """Lower Cholesky factors of ``P (n, d, d)`` into ``out (n, d, d)`` (upper triangles zero);
+    returns ``False`` if some ``P[i]`` is not positive definite."""
+    inv = np.empty(P.shape[1])
+    for i in range(P.shape[0]):
+        if not cholesky(P[i], out[i], inv, False):
+            return False
+    return True
+
+
+@njit(inline="always", **_NJIT)
+def inverse2(c00, c01, c11, recip):
+    """Closed-form inverse of the 2 x 2 symmetric ``C = [[c00, c01], [c01, c11]]``.
+
+    Returns ``(ok, det, i00, i01, i11)``: ``ok`` is ``c00 > 0 and det > 0`` (``C`` positive
+    definite); the entries are those of ``C^{-1}`` (``recip``: multiplied by ``1 / det``, else
+    divided by ``det``). The entries are computed whatever ``ok``.
+    """
+    det = c00 * c11 - c01 * c01
+    ok = det > 0.0 and c00 > 0.0
+    if recip:
+        inv = 1.0 / det
+        return ok, det, c11 * inv, -c01 * inv, c00 * inv
+    return ok, det, c11 / det, -c01 / det, c00 / det
+
+
+@njit(inline="always", **_NJIT)
+def lse_add(acc, x):
+    """``ln(exp(acc) + exp(x))``, stable; either may be ``-inf``."""
+    if x == -np.inf:
+        return acc
+    if acc == -np.inf:
+        return x
+    if acc > x:
+        return acc + math.log1p(math.exp(x - acc))
+    return x + math.log1p(math.exp(acc - x))
+
+
+@njit(inline="always", **_NJIT)
+def log_sum_exp_sum(a, b):
+    """``ln sum_i exp(a_i + b_i)`` for ``a, b (n,)``, stable (one max, one pass of ``exp``);
+    ``-inf`` when every term is."""
+    n = a.shape[0]
+    mx = -np.inf
+    for i in range(n):
+        t = a[i] + b[i]
+        if t > mx:
+            mx = t
+    acc = 0.0
+    for i in range(n):
+        t = a[i] + b[i]
+        if t > -np.inf:
+            acc += math.exp(t - mx)
+    return mx + math.log(acc) if acc > 0.0 else -np.inf
+
+
+@njit(inline="always", **_NJIT)
+def lse_push(run_max, run_sum, e, negligible):
+    """One step of an online log-sum-exp ``ln sum exp(e)`` kept as ``run_max + ln run_sum``.
+
+    Returns ``(run_max, run_sum, scale, weight)``: every running sum ``S`` weighted by the
+    same terms (``S = sum exp(e - run_max) x``) is updated as ``S = S * scale + weight * x``.
+    A term below ``exp(negligible)`` of the running sum (``>= 1``) is dropped (``weight = 0``).
+    """
+    if e > run_max:
+        sc = math.exp(run_max - e)
+        return e, run_sum * sc + 1.0, sc, 1.0
+    if e - run_max > negligible:
+        wt = math.exp(e - run_max)
+        return run_max, run_sum + wt, 1.0, wt
+    return run_max, run_sum, 1.0, 0.0
