@@ -239,11 +239,8 @@ def run_demo(
     Returns
     -------
     list of dict
-        One summary per episode: ``episode, policy, steps, return, divergence,
-        zero_divergence`` (zero control on the same seed; None when not compared), ``n_alive,
-        terminated, truncated, wall_s, first_step_s`` (reset + first step, s: includes numba's
-        compilation on a fresh install), ``steps_per_s`` (the steps after the first, so
-        without the compilation), ``video`` (path or None).
+        One summary per episode (:func:`_run_episode`'s keys, plus ``episode, policy`` and
+        ``zero_divergence``: zero control on the same seed, None when not compared).
     """
     out = sys.stdout if out is None else out
     if steps is not None and steps < 1:
@@ -257,66 +254,22 @@ def run_demo(
     gym = _gymnasium()
     kwargs = dict(env_kwargs or {})
     plain_kwargs = {k: v for k, v in kwargs.items() if k != "show_heatmap"}
-    render = video is not None
-    if render:
+    if video is not None:
         kwargs["render_mode"] = "rgb_array"
     env = gym.make(env_id, **kwargs)
     writer = None
     summaries: list[dict[str, Any]] = []
     try:
         name, act = make_policy(policy, env, seed)
-        if render:
+        if video is not None:
             from rfs_swarm_env.render.video import VideoWriter
 
-            if fps is None:
-                fps = env.metadata.get("render_fps")
-            if fps is None:
-                dt = getattr(getattr(env.unwrapped, "config", None), "dt", None)
-                fps = 1.0 / dt if dt else 30.0
-            writer = VideoWriter(video, fps=float(fps))  # type: ignore[arg-type]
+            writer = VideoWriter(video, fps=_video_fps(env, fps))
+        zero_kw = plain_kwargs if compare_zero and name != "zero" else None
         for episode in range(episodes):
-            episode_seed = None if seed is None else seed + episode
-            start = time.perf_counter()
-            obs, info = env.reset(seed=episode_seed)
-            if writer is not None:
-                writer.append(env.render())
-            total, n, terminated, truncated = 0.0, 0, False, False
-            first_step = 0.0
-            while not (terminated or truncated) and (steps is None or n < steps):
-                obs, reward, terminated, truncated, info = env.step(act(obs))
-                total += float(reward)
-                n += 1
-                if writer is not None:
-                    writer.append(env.render())
-                if n == 1:
-                    first_step = time.perf_counter() - start
-            wall = time.perf_counter() - start
-            if episode == 0 and first_step > 5.0:
-                print(
-                    f"note: reset and the first step took {first_step:.1f} s: numba compiles "
-                    "the package's kernels on first use (cached on disk afterwards)",
-                    file=out,
-                )
-            rest = wall - first_step
-            zero_div = None
-            if compare_zero and name != "zero" and n > 0:
-                zero_div = _zero_control_divergence(env_id, plain_kwargs, episode_seed, n)
-            summary = {
-                "episode": episode,
-                "policy": name,
-                "steps": n,
-                "return": total,
-                "divergence": info.get("divergence"),
-                "zero_divergence": zero_div,
-                "n_alive": info.get("n_alive"),
-                "terminated": bool(terminated),
-                "truncated": bool(truncated),
-                "wall_s": wall,
-                "first_step_s": first_step,
-                "steps_per_s": (n - 1) / rest if n > 1 and rest > 0 else float("nan"),
-                "video": None,
-            }
-            summaries.append(summary)
+            summaries.append(
+                _demo_episode(env, env_id, act, name, episode, seed, steps, writer, zero_kw, out)
+            )
         if writer is not None:
             path = writer.close()
             writer = None
@@ -327,24 +280,108 @@ def run_demo(
             writer.close()
         env.close()
     for s in summaries:
-        div = "n/a" if s["divergence"] is None else f"{float(s['divergence']):.4g}"
-        zero_div = s["zero_divergence"]
-        zero = "" if zero_div is None else f" (zero control, same seed: {zero_div:.4g})"
-        end = "terminated" if s["terminated"] else "truncated" if s["truncated"] else "stopped"
-        speed = (
-            f"then {s['steps_per_s']:.0f} steps/s"
-            if math.isfinite(s["steps_per_s"])
-            else "no further steps"
-        )
+        print(_summary_line(s), file=out)
+    return summaries
+
+
+def _demo_episode(
+    env: Any,
+    env_id: str,
+    act: Any,
+    name: str,
+    episode: int,
+    seed: int | None,
+    steps: int | None,
+    writer: Any,
+    zero_kwargs: dict[str, Any] | None,
+    out: Any,
+) -> dict[str, Any]:
+    """Episode ``episode`` of the demo (seed ``seed + episode``), with the zero-control yardstick
+    on the same seed when ``zero_kwargs`` (the env's keywords without rendering) is given."""
+    episode_seed = None if seed is None else seed + episode
+    summary = _run_episode(env, act, episode_seed, steps, writer)
+    summary.update(episode=episode, policy=name)
+    if episode == 0 and summary["first_step_s"] > 5.0:
         print(
-            f"episode {s['episode']}: policy={s['policy']} steps={s['steps']} ({end}) "
-            f"return={s['return']:.4g} final divergence={div}{zero} agents alive={s['n_alive']}\n"
-            f"  wall {s['wall_s']:.2f} s: reset + first step {s['first_step_s']:.2f} s "
-            f"(numba compiles its kernels here on a first run), {speed}"
-            + (f"; video={s['video']}" if s["video"] else ""),
+            f"note: reset and the first step took {summary['first_step_s']:.1f} s: numba "
+            "compiles the package's kernels on first use (cached on disk afterwards)",
             file=out,
         )
-    return summaries
+    n = summary["steps"]
+    summary["zero_divergence"] = (
+        _zero_control_divergence(env_id, zero_kwargs, episode_seed, n)
+        if zero_kwargs is not None and n > 0
+        else None
+    )
+    return summary
+
+
+def _video_fps(env: Any, fps: float | None) -> float:
+    """The video's frame rate: ``fps``, else the env's ``render_fps``, else 1 / dt, else 30."""
+    if fps is None:
+        fps = env.metadata.get("render_fps")
+    if fps is None:
+        dt = getattr(getattr(env.unwrapped, "config", None), "dt", None)
+        fps = 1.0 / dt if dt else 30.0
+    return float(fps)
+
+
+def _run_episode(
+    env: Any, act: Any, seed: int | None, steps: int | None, writer: Any
+) -> dict[str, Any]:
+    """One episode of ``act`` (frames appended to ``writer`` if given): its summary.
+
+    Keys: ``steps, return, divergence, n_alive, terminated, truncated, wall_s, first_step_s``
+    (reset + first step, s: includes numba's compilation on a fresh install), ``steps_per_s``
+    (the steps after the first, so without the compilation), ``video`` (path or None).
+    """
+    start = time.perf_counter()
+    obs, info = env.reset(seed=seed)
+    if writer is not None:
+        writer.append(env.render())
+    total, n, terminated, truncated = 0.0, 0, False, False
+    first_step = 0.0
+    while not (terminated or truncated) and (steps is None or n < steps):
+        obs, reward, terminated, truncated, info = env.step(act(obs))
+        total += float(reward)
+        n += 1
+        if writer is not None:
+            writer.append(env.render())
+        if n == 1:
+            first_step = time.perf_counter() - start
+    wall = time.perf_counter() - start
+    rest = wall - first_step
+    return {
+        "steps": n,
+        "return": total,
+        "divergence": info.get("divergence"),
+        "n_alive": info.get("n_alive"),
+        "terminated": bool(terminated),
+        "truncated": bool(truncated),
+        "wall_s": wall,
+        "first_step_s": first_step,
+        "steps_per_s": (n - 1) / rest if n > 1 and rest > 0 else float("nan"),
+        "video": None,
+    }
+
+
+def _summary_line(s: dict[str, Any]) -> str:
+    div = "n/a" if s["divergence"] is None else f"{float(s['divergence']):.4g}"
+    zero_div = s["zero_divergence"]
+    zero = "" if zero_div is None else f" (zero control, same seed: {zero_div:.4g})"
+    end = "terminated" if s["terminated"] else "truncated" if s["truncated"] else "stopped"
+    speed = (
+        f"then {s['steps_per_s']:.0f} steps/s"
+        if math.isfinite(s["steps_per_s"])
+        else "no further steps"
+    )
+    return (
+        f"episode {s['episode']}: policy={s['policy']} steps={s['steps']} ({end}) "
+        f"return={s['return']:.4g} final divergence={div}{zero} agents alive={s['n_alive']}\n"
+        f"  wall {s['wall_s']:.2f} s: reset + first step {s['first_step_s']:.2f} s "
+        f"(numba compiles its kernels here on a first run), {speed}"
+        + (f"; video={s['video']}" if s["video"] else "")
+    )
 
 
 # ----------------------------------------------------------------------------- info
