@@ -20,6 +20,13 @@ from rfs_swarm_env._kernels.linalg import cholesky, forward_solve, half_logdet, 
 _LOG_2PI = math.log(2.0 * math.pi)
 _NJIT = {"cache": True, "error_model": "numpy"}
 
+# Divergence kinds (the ``kind`` argument of the kernels; the registry of
+# :mod:`rfs_swarm_env.gm.divergence` maps each name to one): ``scale * base + attr * extra``.
+KIND_L2 = 0  # L2: <f,f> - 2 <f,g> + <g,g>
+KIND_CS = 1  # Cauchy-Schwarz, density form: ln <f,f> / 2 + ln <g,g> / 2 - ln <f,g>
+KIND_L2_QUADRATIC = 2  # L2 + all-pairs quadratic term Q
+KIND_L2_SOFTMIN = 3  # L2 + soft-min attraction A
+
 
 @njit(inline="always", **_NJIT)
 def log_phi(a, A, b, B, C, L, inv, diff, y):

@@ -31,6 +31,12 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from rfs_swarm_env._kernels.divergence import (  # noqa: F401 (kinds re-exported)
+    KIND_CS,
+    KIND_L2,
+    KIND_L2_QUADRATIC,
+    KIND_L2_SOFTMIN,
+)
 from rfs_swarm_env._kernels.linalg import (
     cholesky,
     cholesky_inverse,
@@ -43,11 +49,6 @@ _LOG_2PI = math.log(2.0 * math.pi)
 _NJIT = {"cache": True, "error_model": "numpy"}
 
 _NEGLIGIBLE = -41.5  # ln(1e-18): relative size below which a term is dropped
-
-KIND_L2 = 0
-KIND_CS = 1
-KIND_L2_QUADRATIC = 2
-KIND_L2_SOFTMIN = 3
 
 
 @njit(**_NJIT)

@@ -35,20 +35,25 @@ Non-finite numbers are never returned:
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from types import MappingProxyType
 
 import numpy as np
 
+from rfs_swarm_env._kernels.divergence import KIND_CS, KIND_L2, KIND_L2_QUADRATIC, KIND_L2_SOFTMIN
 from rfs_swarm_env._kernels.overlaps import row_stats_flat
 from rfs_swarm_env.gm.mixture import GaussianMixture
 
 __all__ = [
     "DIVERGENCES",
+    "REGISTRY",
     "DivergenceOverflowError",
+    "DivergenceSpec",
     "Gradient",
     "cauchy_schwarz",
     "divergence",
+    "divergence_spec",
     "inner_product",
     "l2",
     "l2_quadratic",
@@ -145,8 +150,8 @@ def _log(x: np.ndarray) -> np.ndarray:
 def logsumexp(x: np.ndarray, axis: int | tuple[int, ...] = -1) -> np.ndarray:
     """``ln sum exp(x)`` over ``axis``, stable; ``-inf`` where every entry is ``-inf``.
 
-    (scipy.special.logsumexp computes the same but costs ~100 us per call in array-API
-    dispatch, which dominated the divergences of small mixtures.)
+    (scipy.special.logsumexp computes the same with a far larger fixed cost per call, which
+    dominated the divergences of small mixtures.)
     """
     m = np.max(x, axis=axis, keepdims=True)
     m = np.where(np.isfinite(m), m, 0.0)
@@ -480,25 +485,91 @@ def l2_softmin(
     return _combine(f, g, softmin_term, attraction_weight, dims, return_grad)
 
 
-DIVERGENCES: dict[str, Callable[..., object]] = {
-    "l2": l2,
-    "cauchy_schwarz": cauchy_schwarz,
-    "l2_quadratic": l2_quadratic,
-    "l2_softmin": l2_softmin,
-}
+# --------------------------------------------------------------------------- registry
+@dataclass(frozen=True)
+class DivergenceSpec:
+    """One registered divergence ``D = base(f, g) + weight * term(f, g)``.
+
+    Attributes
+    ----------
+    name : str
+        The name every config and policy uses (``SwarmConfig.reward.divergence``,
+        ``MPCConfig.divergence``, ``paper.reproduce(distance=...)``).
+    value : callable
+        ``value(f, g, *, dims=None, return_grad=False, **{weight: w})``: the public function
+        (with ``return_grad=True`` it also returns the :class:`Gradient`).
+    kind : int
+        Its branch of the compiled divergence kernel
+        (:mod:`rfs_swarm_env._kernels.divergence`, ``KIND_*``): the reward and the MPC horizon
+        objective evaluate it there.
+    weight : str or None
+        The keyword of ``value`` and the field of the reward config (``RewardConfig``) that
+        weights the attraction ``term``; ``None`` when there is no term.
+    term : callable or None
+        The attraction term alone (same signature as ``value``, without the weight).
+    needs_mass : tuple of str
+        ``"f"`` / ``"g"``: undefined when that mixture has zero total weight.
+    """
+
+    name: str
+    value: Callable[..., object]
+    kind: int
+    weight: str | None = None
+    term: Callable[..., object] | None = None
+    needs_mass: tuple[str, ...] = ()
+
+    def gradient(
+        self, f: GaussianMixture, g: GaussianMixture, **kwargs: object
+    ) -> tuple[np.ndarray, Gradient]:
+        """``(D(f, g), dD/df)``: :attr:`value` with ``return_grad=True``."""
+        return self.value(f, g, return_grad=True, **kwargs)  # type: ignore[return-value]
+
+    def check_mass(
+        self, f_mass: float, g_mass: float, f_name: str = "f", g_name: str = "g"
+    ) -> None:
+        """Raise ``ValueError`` naming the mixture if a mass this divergence needs is not > 0."""
+        for key, mass, label in (("f", f_mass, f_name), ("g", g_mass, g_name)):
+            if key in self.needs_mass and not float(mass) > 0:
+                raise ValueError(f"divergence {self.name!r} needs {label} with total weight > 0")
+
+
+# To add a divergence: one entry here (its value function, a new kernel kind) and its branch
+# in rfs_swarm_env/_kernels/divergence.py (see CONTRIBUTING.md).
+REGISTRY: Mapping[str, DivergenceSpec] = MappingProxyType(
+    {
+        spec.name: spec
+        for spec in (
+            DivergenceSpec("l2", l2, KIND_L2),
+            DivergenceSpec("cauchy_schwarz", cauchy_schwarz, KIND_CS, needs_mass=("f", "g")),
+            DivergenceSpec(
+                "l2_quadratic", l2_quadratic, KIND_L2_QUADRATIC, "quadratic_weight", quadratic_term
+            ),
+            DivergenceSpec(
+                "l2_softmin",
+                l2_softmin,
+                KIND_L2_SOFTMIN,
+                "attraction_weight",
+                softmin_term,
+                needs_mass=("g",),
+            ),
+        )
+    }
+)
+
+#: ``{name: value function}`` of every registered divergence (derived from :data:`REGISTRY`).
+DIVERGENCES: dict[str, Callable[..., object]] = {n: s.value for n, s in REGISTRY.items()}
+
+
+def divergence_spec(name: str) -> DivergenceSpec:
+    """The registry entry of ``name``; ``ValueError`` naming the valid names if unknown."""
+    try:
+        return REGISTRY[name]
+    except (KeyError, TypeError):
+        raise ValueError(f"unknown divergence {name!r}; choose one of {sorted(REGISTRY)}") from None
 
 
 def divergence(
     name: str, f: GaussianMixture, g: GaussianMixture, **kwargs: object
 ) -> np.ndarray | tuple[np.ndarray, Gradient]:
-    """Dispatch by name.
-
-    ``name`` is one of ``"l2"``, ``"cauchy_schwarz"``, ``"l2_quadratic"``, ``"l2_softmin"``.
-    """
-    try:
-        fn = DIVERGENCES[name]
-    except KeyError:
-        raise ValueError(
-            f"unknown divergence {name!r}; choose one of {sorted(DIVERGENCES)}"
-        ) from None
-    return fn(f, g, **kwargs)
+    """Dispatch by name (one of :data:`DIVERGENCES`): ``divergence_spec(name).value(f, g, ...)``."""
+    return divergence_spec(name).value(f, g, **kwargs)

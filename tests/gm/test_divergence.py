@@ -9,8 +9,11 @@ from scipy.stats import multivariate_normal
 
 from rfs_swarm_env.gm.divergence import (
     DIVERGENCES,
+    REGISTRY,
+    Gradient,
     cauchy_schwarz,
     divergence,
+    divergence_spec,
     inner_product,
     l2,
     l2_quadratic,
@@ -168,6 +171,53 @@ def test_bad_inputs():
     with pytest.raises(ValueError, match="attraction weight"):
         l2_quadratic(f, f, quadratic_weight=-1.0)
     assert divergence("l2", f, f) == pytest.approx(0.0, abs=1e-12)
+
+
+# --------------------------------------------------------------------------- registry
+def test_registry_is_the_one_list_of_divergences():
+    assert (
+        tuple(DIVERGENCES)
+        == tuple(REGISTRY)
+        == (
+            "l2",
+            "cauchy_schwarz",
+            "l2_quadratic",
+            "l2_softmin",
+        )
+    )
+    assert len({spec.kind for spec in REGISTRY.values()}) == len(REGISTRY)
+    for name, spec in REGISTRY.items():
+        assert divergence_spec(name) is spec and DIVERGENCES[name] is spec.value
+        assert (spec.weight is None) == (spec.term is None)
+    with pytest.raises(ValueError, match=r"unknown divergence 'kl'; choose one of \['cauchy"):
+        divergence_spec("kl")
+    with pytest.raises(TypeError):
+        REGISTRY["kl"] = REGISTRY["l2"]  # read-only: entries are added in the source
+
+
+def test_registry_entry_is_base_plus_weighted_term():
+    rng = np.random.default_rng(21)
+    f, g = random_mixture(rng, 3, 2), random_mixture(rng, 2, 2)
+    for spec in REGISTRY.values():
+        value, grad = spec.gradient(f, g)
+        assert isinstance(grad, Gradient)
+        assert value == pytest.approx(spec.value(f, g), rel=1e-14)
+        if spec.term is None:
+            continue
+        v, gr = spec.gradient(f, g, **{spec.weight: 0.3})
+        t, gt = spec.term(f, g, return_grad=True)
+        assert v == pytest.approx(l2(f, g) + 0.3 * t, rel=1e-12)
+        np.testing.assert_allclose(gr.means, (l2(f, g, return_grad=True)[1] + gt * 0.3).means)
+
+
+def test_registry_mass_requirements():
+    cs, soft, plain = REGISTRY["cauchy_schwarz"], REGISTRY["l2_softmin"], REGISTRY["l2"]
+    with pytest.raises(ValueError, match="'cauchy_schwarz' needs components with total"):
+        cs.check_mass(0.0, 1.0, f_name="components", g_name="targets")
+    with pytest.raises(ValueError, match="'l2_softmin' needs g with total weight > 0"):
+        soft.check_mass(1.0, 0.0)
+    soft.check_mass(0.0, 1.0)
+    plain.check_mass(0.0, 0.0)
 
 
 # --------------------------------------------------------------------------- gradients
