@@ -23,6 +23,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from rfs_swarm_env._kernels.threads import parallel_kernel
+
 _LOG_2PI = math.log(2.0 * math.pi)
 _NJIT = {"cache": True, "error_model": "numpy"}
 
@@ -246,7 +248,7 @@ def _merge_one(w, mu, cidx, ctab, cfac, n, U, jmax, out_w, out_m, out_P):
     return n_out
 
 
-@njit(parallel=True, **_NJIT)
+@parallel_kernel(**_NJIT)
 def prune_merge(weights, means, covs, T, U, jmax, out_w, out_m, out_P, ok):
     """Prune + merge + cap for a batch of mixtures ``weights (B, N)``, ``means (B, N, d)``,
     ``covs (B, N, d, d)``; writes ``out_* (B, jmax, ...)`` and ``ok (B,)`` (False: a needed
@@ -380,7 +382,7 @@ def _innovation2(covs, means, bb, j, a, n_act, H, R, Sinv, K, eta, ctab, PHt):
     return True, math.log(det)
 
 
-@njit(parallel=True, **_NJIT)
+@parallel_kernel(**_NJIT)
 def update_reduce(
     weights, means, covs, pd, newborn, kappa, Z, zmask, H, R, T, U, jmax,
     out_w, out_m, out_P, out_u, status,

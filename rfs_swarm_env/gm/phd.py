@@ -72,11 +72,9 @@ and only the survivors of pruning get a mean. See ``benchmarks/bench_phd.py``.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
-import numba
 import numpy as np
 
 from rfs_swarm_env._kernels import phd as _k
@@ -349,27 +347,6 @@ class PHDModel:
 
 
 # ---------------------------------------------------------------------------- input helpers
-_SERIAL_BELOW = 16  # observers; fewer run the compiled kernels on the calling thread only
-
-
-@contextmanager
-def _threads_for(n_batch: int) -> Iterator[None]:
-    """Run small batches single-threaded (waking the thread pool costs more than it saves);
-    large ones in dynamic chunks of about ``B / (8 threads)`` observers, so that a thread that
-    the OS descheduled (shared machine) does not hold up the whole call."""
-    if n_batch >= _SERIAL_BELOW:
-        chunk = max(1, n_batch // (8 * numba.get_num_threads()))
-        with numba.parallel_chunksize(chunk):
-            yield
-        return
-    previous = numba.get_num_threads()
-    numba.set_num_threads(1)
-    try:
-        yield
-    finally:
-        numba.set_num_threads(previous)
-
-
 def _c(x: np.ndarray) -> np.ndarray:
     """C-contiguous, writeable float/bool array (one compiled kernel signature for all inputs)."""
     if x.flags.c_contiguous and x.flags.writeable:
@@ -741,19 +718,7 @@ def reduce(
     out_m = np.empty((B, jmax, d))
     out_P = np.empty((B, jmax, d, d))
     ok = np.ones(B, dtype=bool)
-    with _threads_for(B):
-        _k.prune_merge(
-            _c(w),
-            _c(mu),
-            _c(P),
-            T,
-            U,
-            jmax,
-            out_w,
-            out_m,
-            out_P,
-            ok,
-        )
+    _k.prune_merge(_c(w), _c(mu), _c(P), T, U, jmax, out_w, out_m, out_P, ok, work=w.size, tasks=B)
     if not np.all(ok):
         raise ValueError(
             f"a component covariance is not positive definite (observers {np.flatnonzero(~ok)})"
@@ -819,27 +784,28 @@ def update_and_reduce(
     out_P = np.empty((B, int(jmax), d, d))
     u = np.empty((B, M))
     status = np.zeros(B, dtype=np.int64)
-    with _threads_for(B):
-        _k.update_reduce(
-            _c(intensity.weights),
-            _c(intensity.means),
-            _c(intensity.covs),
-            _c(pd),
-            _c(nb),
-            _c(kappa),
-            _c(Z),
-            _c(mk),
-            _c(model.H),
-            _c(model.R),
-            T,
-            U,
-            int(jmax),
-            out_w,
-            out_m,
-            out_P,
-            u,
-            status,
-        )
+    _k.update_reduce(
+        _c(intensity.weights),
+        _c(intensity.means),
+        _c(intensity.covs),
+        _c(pd),
+        _c(nb),
+        _c(kappa),
+        _c(Z),
+        _c(mk),
+        _c(model.H),
+        _c(model.R),
+        T,
+        U,
+        int(jmax),
+        out_w,
+        out_m,
+        out_P,
+        u,
+        status,
+        work=B * J * max(M, 1),
+        tasks=B,
+    )
     if np.any(status == 1):
         raise ValueError(
             "an innovation covariance H P H^T + R is not positive definite "

@@ -1,0 +1,81 @@
+"""The one thread policy of the compiled kernels.
+
+Every kernel whose outer loop is a ``prange`` is compiled twice by :func:`parallel_kernel`:
+threaded (``parallel=True``) and serial (``prange`` runs as ``range``). A call passes its
+amount of *work* (the number of innermost evaluations, e.g. component pairs or
+component-measurement pairs) and its number of independent *tasks* (the ``prange`` length);
+the policy (:func:`use_threads`) is:
+
+- run the **serial** build when numba has a single thread, when there is a single task, or
+  when ``work < PARALLEL_MIN_WORK`` (waking numba's thread pool costs tens of microseconds per
+  call, far more on a loaded machine, which small problems do not win back);
+- otherwise run the **threaded** build, in dynamic chunks of about ``tasks / (8 threads)``
+  tasks, so that a thread that the OS descheduled (shared machine) does not hold up the call.
+
+Results are identical either way (the tasks are independent); only the wall time differs.
+:func:`set_policy` changes the threshold (``None``: never threaded) for the whole package.
+"""
+
+from __future__ import annotations
+
+import types
+from collections.abc import Callable
+from typing import Any
+
+import numba
+from numba import njit
+
+__all__ = ["PARALLEL_MIN_WORK", "ParallelKernel", "parallel_kernel", "set_policy", "use_threads"]
+
+PARALLEL_MIN_WORK: int | None = 50_000
+"""Calls with at least this much work run threaded (None: never)."""
+
+
+def set_policy(min_work: int | None) -> int | None:
+    """Set :data:`PARALLEL_MIN_WORK` (``None``: always serial); returns the previous value."""
+    global PARALLEL_MIN_WORK
+    if min_work is not None:
+        if isinstance(min_work, bool) or not isinstance(min_work, int) or min_work < 0:
+            raise ValueError(f"min_work must be an int >= 0 or None, got {min_work!r}")
+    previous, PARALLEL_MIN_WORK = PARALLEL_MIN_WORK, min_work
+    return previous
+
+
+def use_threads(work: float, tasks: int) -> bool:
+    """Whether a call with ``work`` innermost evaluations over ``tasks`` tasks runs threaded."""
+    limit = PARALLEL_MIN_WORK
+    return limit is not None and tasks > 1 and work >= limit and numba.get_num_threads() > 1
+
+
+class ParallelKernel:
+    """A ``prange`` kernel in a threaded and a serial build, dispatched by :func:`use_threads`.
+
+    Attributes
+    ----------
+    parallel, serial : numba dispatchers
+    """
+
+    def __init__(self, fn: Callable[..., Any], **flags: Any) -> None:
+        # the serial build is a copy with its own qualified name, so that numba caches the two
+        # builds under different names
+        copy = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + "_serial")
+        copy.__qualname__ = fn.__qualname__ + "_serial"
+        copy.__doc__ = fn.__doc__
+        self.parallel = njit(parallel=True, **flags)(fn)
+        self.serial = njit(**flags)(copy)
+        self.__doc__ = fn.__doc__
+        self.__name__ = fn.__name__
+
+    def __call__(self, *args: Any, work: float, tasks: int) -> Any:
+        if not use_threads(work, tasks):
+            return self.serial(*args)
+        chunk = max(1, tasks // (8 * numba.get_num_threads()))
+        with numba.parallel_chunksize(chunk):
+            return self.parallel(*args)
+
+
+def parallel_kernel(fn: Callable[..., Any] | None = None, **flags: Any) -> Any:
+    """Decorator: ``@parallel_kernel(cache=True)`` turns ``fn`` into a :class:`ParallelKernel`."""
+    if fn is None:
+        return lambda f: ParallelKernel(f, **flags)
+    return ParallelKernel(fn, **flags)
