@@ -55,7 +55,7 @@ import numpy as np
 
 from rfs_swarm_env.control.decentralized import DecentralizedRFSMPCPolicy
 from rfs_swarm_env.control.density_policy import DensityGradientPolicy
-from rfs_swarm_env.control.mpc import RFSMPCPolicy
+from rfs_swarm_env.control.policies import RFSMPCPolicy
 from rfs_swarm_env.envs.observation import DecodedObservation
 from rfs_swarm_env.envs.pettingzoo_env import RFSSwarmParallelEnv
 from rfs_swarm_env.gm.metrics import fraction_within, group_spread
@@ -94,9 +94,9 @@ class GroupMPC:
 
 
 def _reward_options(cfg: Any) -> dict[str, Any]:
-    from rfs_swarm_env.control.mpc import _env_defaults
+    from rfs_swarm_env.control.policies import env_defaults
 
-    out = _env_defaults(cfg, steering=False)  # the commanders here send accelerations only
+    out = env_defaults(cfg, steering=False)  # the commanders here send accelerations only
     out.pop("max_accel", None)
     out.pop("dt", None)
     out["component_var"] = cfg.reward.component_var

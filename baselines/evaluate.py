@@ -183,7 +183,7 @@ class MPCPolicy(Policy):
         self.policy: Any = None
 
     def reset(self, env: Any, seed: int) -> None:
-        from rfs_swarm_env.control.mpc import RFSMPCPolicy
+        from rfs_swarm_env.control.policies import RFSMPCPolicy
 
         self.policy = RFSMPCPolicy(env, **self.options)
         self.first = True

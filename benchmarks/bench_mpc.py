@@ -99,13 +99,13 @@ def closed_loop(
 
 def eval_time(mpc: RFSMPC, comps: GaussianMixture, targets: GaussianMixture) -> float:
     """Best-of-n time of one objective + adjoint-gradient evaluation."""
-    prob = mpc.prepare(comps, targets)
+    prob = mpc.prepare(comps, targets)  # a batch of one problem
     u = np.random.default_rng(0).normal(scale=300.0, size=prob.shape)
-    n = max(3, int(2e4 / max(1, comps.n_components * targets.n_components * prob.shape[0])))
+    n = max(3, int(2e4 / max(1, comps.n_components * targets.n_components * prob.shape[1])))
     best = math.inf
     for _ in range(n):
         t0 = time.perf_counter()
-        prob.value_and_grad(u)
+        prob.evaluate(u, True)
         best = min(best, time.perf_counter() - t0)
     return best
 

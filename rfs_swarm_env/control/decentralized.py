@@ -26,190 +26,34 @@ step, with nothing but its own observation:
    in its observation (``membership="observed"``).
 
 Batching: all agents' problems have the same shape (``K`` components, ``T`` targets, horizon
-``H``), so the ``n`` problems of a step are solved **by one L-BFGS-B call** on the stacked
-controls ``(n, H, K, 2)``: the objective is the sum of the agents' objectives (separable, so its
-minimiser is every agent's own minimiser), evaluated by one compiled loop over agents that calls
-the MPC's own kernel (:func:`rfs_swarm_env._kernels.mpc.horizon_objective`) with the exact
-adjoint gradient, with each agent's diagonal preconditioner (as :class:`RFSMPC` uses with
-acceleration bounds). Per step: ``n`` MPC problems (one per agent), one optimiser call
-(:attr:`DecentralizedRFSMPCPolicy.last_stats`). An agent whose stacked solution is worse than
-its initial guess (warm start) keeps the initial guess.
+``H``), so the ``n`` problems of a step are **one batch** of the MPC's builder and solver
+(:mod:`rfs_swarm_env.control.mpc_problem`, :mod:`rfs_swarm_env.control.mpc_solver`; the
+central :class:`RFSMPC` solves a batch of one): one L-BFGS-B call on the stacked controls
+``(n, H, K, 2)`` minimises the sum of the agents' objectives (separable, so its minimiser is
+every agent's own minimiser), with the exact adjoint gradient and each agent's preconditioner
+(diagonal, as the acceleration bounds need). Per step: ``n`` MPC problems (one per agent), one
+optimiser call (:attr:`DecentralizedRFSMPCPolicy.last_stats`). An agent whose stacked solution
+is worse than its initial guess (warm start) keeps the initial guess.
 """
 
 from __future__ import annotations
 
-import contextlib
 import time
-import warnings
 from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-from numba import njit
-from scipy.optimize import Bounds, minimize
 
-from rfs_swarm_env._kernels import mpc as kern
-from rfs_swarm_env.control.mpc import RFSMPC, MPCConfig, _env_defaults
-
-try:  # scipy's OpenBLAS on one thread during the solve (as RFSMPC does), if available
-    from rfs_swarm_env.control.mpc import _SingleThreadedBLAS
-except ImportError:  # pragma: no cover - depends on the MPC module's internals
-    _SingleThreadedBLAS = None
-
-_KINDS = {
-    "l2": kern.KIND_L2,
-    "cauchy_schwarz": kern.KIND_CS,
-    "l2_quadratic": kern.KIND_L2_QUADRATIC,
-    "l2_softmin": kern.KIND_L2_SOFTMIN,
-}
+from rfs_swarm_env.control.mpc import RFSMPC, MPCConfig
+from rfs_swarm_env.control.mpc_solver import clip_controls, solve_batch
+from rfs_swarm_env.control.policies import (
+    agent_actions,
+    env_defaults,
+    parallel_env_parts,
+    stack_agent_observations,
+)
 
 __all__ = ["DecentralizedRFSMPCPolicy", "batched_objective", "group_components"]
-
-
-# --------------------------------------------------------------------------- compiled kernels
-@njit(cache=True)
-def _stacked_objective(
-    u, m0, A, B, dims, r, logw, w, tx, logv, v, prec_ff, lnorm_ff, prec_fg, lnorm_fg, kind,
-    scale, attr, log_gg, want_grad, grad, values,
-):  # fmt: skip
-    """Sum over agents ``a`` of the MPC objective ``J_a(u_a)`` (+ every ``dJ_a/du_a``)."""
-    total = 0.0
-    for a in range(u.shape[0]):
-        val = kern.horizon_objective(
-            u[a], m0[a], A, B, dims, r, logw[a], w[a], tx[a], logv[a], v[a], prec_ff[a],
-            lnorm_ff[a], prec_fg[a], lnorm_fg[a], kind, scale, attr, log_gg[a], want_grad,
-            grad[a],
-        )  # fmt: skip
-        values[a] = val
-        total += val
-    return total
-
-
-@njit(cache=True)
-def _stacked_curvature(
-    u, m0, A, B, dims, logw, w, tx, logv, v, prec_fg, lnorm_fg, kind, scale, attr, out
-):  # fmt: skip
-    """Per agent and component attraction curvature ``c_{a,i}`` (see ``attraction_curvature``)."""
-    for a in range(u.shape[0]):
-        out[a] = kern.attraction_curvature(
-            u[a], m0[a], A, B, dims, logw[a], w[a], tx[a], logv[a], v[a], prec_fg[a],
-            lnorm_fg[a], kind, scale, attr,
-        )  # fmt: skip
-
-
-@njit(cache=True)
-def _stacked_log_gg(tx, logv, pg, lg, out):  # fmt: skip
-    """``ln <g_a, g_a>`` of every agent's targets."""
-    for a in range(tx.shape[0]):
-        out[a] = kern.log_self_inner(tx[a], logv[a], pg[a], lg[a])
-
-
-def _log(x: np.ndarray) -> np.ndarray:
-    with np.errstate(divide="ignore"):
-        return np.log(x)
-
-
-# --------------------------------------------------------------------------- problem data
-class _Stacked:
-    """The ``n`` agents' MPC problems, pair covariances factorised once (shapes ``(n, ...)``)."""
-
-    def __init__(
-        self,
-        mpc: RFSMPC,
-        weights: np.ndarray,
-        means: np.ndarray,
-        covs: np.ndarray,
-        t_weights: np.ndarray,
-        t_means: np.ndarray,
-        t_covs: np.ndarray,
-    ) -> None:
-        cfg = mpc.config
-        n, k = weights.shape
-        t = t_weights.shape[1]
-        dims = np.arange(4) if cfg.dims is None else np.asarray(cfg.dims, dtype=np.intp)
-        dd = dims.size
-        sel = np.ix_(dims, dims)
-        Pm = np.ascontiguousarray(covs[:, :, sel[0], sel[1]])  # (n, K, dd, dd)
-        Sm = np.ascontiguousarray(t_covs[:, :, sel[0], sel[1]])  # (n, T, dd, dd)
-        self.prec_ff = np.empty((n, k, k, dd, dd))
-        self.lnorm_ff = np.empty((n, k, k))
-        self.prec_fg = np.empty((n, k, t, dd, dd))
-        self.lnorm_fg = np.empty((n, k, t))
-        if not kern.pair_precisions(Pm, Pm, self.prec_ff, self.lnorm_ff):
-            raise ValueError("a component pair covariance P_i + P_l is not positive definite")
-        if not kern.pair_precisions(Pm, Sm, self.prec_fg, self.lnorm_fg):
-            raise ValueError("a pair covariance P_i + S_j is not positive definite")
-        # one horizon slot per agent (covariances held over the horizon)
-        self.prec_ff = self.prec_ff[:, None]
-        self.lnorm_ff = self.lnorm_ff[:, None]
-        self.prec_fg = self.prec_fg[:, None]
-        self.lnorm_fg = self.lnorm_fg[:, None]
-        pg = np.empty((n, t, t, dd, dd))
-        lg = np.empty((n, t, t))
-        if not kern.pair_precisions(Sm, Sm, pg, lg):
-            raise ValueError("a target pair covariance S_j + S_l is not positive definite")
-        tx = np.ascontiguousarray(t_means[:, :, dims])
-        logv = _log(t_weights)
-        # <g, g> only shifts the objective; computed per agent (its own target weights)
-        self.log_gg = np.empty(n)
-        _stacked_log_gg(tx, logv, pg[:, None], lg[:, None], self.log_gg)
-        self.m0 = np.ascontiguousarray(means)
-        self.A, self.B = mpc.A, mpc.B
-        self.dims = np.ascontiguousarray(dims)
-        self.r = cfg.control_weight
-        self.logw = _log(weights)
-        self.w = np.ascontiguousarray(weights)
-        self.tx = tx
-        self.logv = logv
-        self.v = np.ascontiguousarray(t_weights)
-        self.kind = _KINDS[cfg.divergence]
-        self.scale = cfg.cost_scale
-        self.attr = cfg.attraction_weight
-        self.shape = (n, cfg.horizon, k, 2)
-
-    def evaluate(self, u: np.ndarray, want_grad: bool) -> tuple[float, np.ndarray, np.ndarray]:
-        grad = np.empty(self.shape) if want_grad else np.empty((self.shape[0], 1, 1, 2))
-        values = np.empty(self.shape[0])
-        total = _stacked_objective(
-            u, self.m0, self.A, self.B, self.dims, self.r, self.logw, self.w, self.tx, self.logv,
-            self.v, self.prec_ff, self.lnorm_ff, self.prec_fg, self.lnorm_fg, self.kind,
-            self.scale, self.attr, self.log_gg, want_grad, grad, values,
-        )  # fmt: skip
-        return float(total), values, grad
-
-    def curvature(self, u: np.ndarray) -> np.ndarray:
-        """Attraction curvature of every agent, ``(n, H, K)`` (per step and component)."""
-        n, h, k, _ = self.shape
-        one = kern.attraction_curvature(
-            u[0], self.m0[0], self.A, self.B, self.dims, self.logw[0], self.w[0], self.tx[0],
-            self.logv[0], self.v[0], self.prec_fg[0], self.lnorm_fg[0], self.kind, self.scale,
-            self.attr,
-        )  # fmt: skip
-        out = np.empty((n,) + np.shape(one))  # (n, H, K), or (n, K) from older kernels
-        _stacked_curvature(
-            u, self.m0, self.A, self.B, self.dims, self.logw, self.w, self.tx, self.logv, self.v,
-            self.prec_fg, self.lnorm_fg, self.kind, self.scale, self.attr, out,
-        )  # fmt: skip
-        out = np.where(np.isfinite(out), np.maximum(out, 0.0), 0.0)
-        return out if out.ndim == 3 else np.broadcast_to(out[:, None, :] / h, (n, h, k))
-
-
-def _response_diag(A: np.ndarray, B: np.ndarray, horizon: int, dims: np.ndarray) -> np.ndarray:
-    """Diagonals of ``Psi_k = G_k^T G_k``, shape ``(H, 2H)``.
-
-    ``G_k (dd, 2H)`` maps the stacked controls ``[u_0, .., u_{H-1}]`` to the cost dimensions of
-    the mean at step ``k``: blocks ``(A^{k-1-j} B)[dims]`` for ``j < k``, zero after.
-    """
-    n_u = B.shape[1]
-    out = np.zeros((horizon, horizon * n_u))
-    power = [np.eye(A.shape[0])]
-    for _ in range(horizon):
-        power.append(A @ power[-1])
-    for k in range(1, horizon + 1):
-        for j in range(k):
-            G = (power[k - 1 - j] @ B)[dims]  # (dd, 2)
-            out[k - 1, j * n_u : (j + 1) * n_u] = np.sum(G * G, axis=0)
-    return out
 
 
 def batched_objective(
@@ -240,7 +84,7 @@ def batched_objective(
         Equal to ``mpc.objective(controls[a], components_a, targets_a)``.
     grads : array, shape (n, H, K, 2)
     """
-    prob = _Stacked(mpc, weights, means, covs, t_weights, t_means, t_covs)
+    prob = mpc.prepare_batch((weights, means, covs), (t_weights, t_means, t_covs))
     u = np.ascontiguousarray(controls, dtype=np.float64)
     if u.shape != prob.shape:
         raise ValueError(f"controls must have shape {prob.shape}, got {u.shape}")
@@ -314,47 +158,6 @@ def _mahalanobis_labels(
 
 
 # --------------------------------------------------------------------------- policy
-def parallel_env_parts(env: Any) -> tuple[Any, Any, Any, Any]:
-    """``(unwrapped env, observation_layout, config, possible_agents)`` of a PettingZoo
-    :class:`~rfs_swarm_env.RFSSwarmParallelEnv` (``TypeError`` for anything else)."""
-    base = getattr(env, "unwrapped", env)
-    layout = getattr(base, "observation_layout", None)
-    config = getattr(base, "config", None)
-    names = getattr(base, "possible_agents", None)
-    if layout is None or config is None or names is None or not hasattr(layout, "unpack"):
-        raise TypeError("env must be an RFSSwarmParallelEnv (observation_layout, config)")
-    return base, layout, config, names
-
-
-def stack_agent_observations(
-    observations: Mapping[str, np.ndarray], index: Mapping[str, int], env: Any
-) -> tuple[list[str], np.ndarray, np.ndarray]:
-    """The alive agents' names, pool indices ``(n,)`` and stacked observations ``(n, D)``.
-
-    Observations of agents the env no longer lists in ``env.agents`` (reported dead this step)
-    are dropped; an agent outside the name pool raises ``KeyError``.
-    """
-    names = list(observations)
-    unknown = [a for a in names if a not in index]
-    if unknown:
-        raise KeyError(f"unknown agents {unknown[:10]}")
-    alive = getattr(env, "agents", None)
-    if alive:
-        live = set(alive)
-        names = [a for a in names if a in live]
-    if not names:
-        return [], np.zeros(0, dtype=np.int64), np.zeros((0, 0))
-    ids = np.array([index[a] for a in names], dtype=np.int64)
-    obs = np.stack([np.asarray(observations[a], dtype=np.float64) for a in names])
-    return names, ids, obs
-
-
-def agent_actions(names: list[str], accel: np.ndarray, max_accel: float) -> dict[str, np.ndarray]:
-    """``{agent: action (2,)}``: accelerations ``(n, 2)`` (m/s^2) scaled to ``[-1, 1]``."""
-    act = np.clip(accel / max_accel, -1.0, 1.0).astype(np.float32)
-    return dict(zip(names, act, strict=True))
-
-
 class DecentralizedRFSMPCPolicy:
     """Decentralized RFS-MPC with the stable-baselines3 calling convention (dict in, dict out).
 
@@ -400,17 +203,16 @@ class DecentralizedRFSMPCPolicy:
         self.weight_mode = mpc_options.pop("weight_mode", reward.weight_mode)
         if self.weight_mode not in ("counts", "unit"):
             raise ValueError(f"weight_mode must be 'counts' or 'unit', got {self.weight_mode!r}")
-        options = _env_defaults(config, steering=False)  # per-agent accelerations
+        options = env_defaults(config, steering=False)  # per-agent accelerations
         options.update(mpc_options)
         self.config = MPCConfig(**options)
-        if self.config.propagate_covariance:
-            raise ValueError("propagate_covariance is not supported by the decentralized policy")
+        for held in ("propagate_covariance", "steer_covariance"):
+            if getattr(self.config, held):
+                raise ValueError(f"{held} is not supported by the decentralized policy")
         if self.config.max_accel is None:
             raise ValueError("max_accel (m/s^2) is needed to scale actions to [-1, 1]")
         self.max_accel = float(self.config.max_accel)
         self.mpc = RFSMPC(self.config)
-        dims = np.arange(4) if self.config.dims is None else np.asarray(self.config.dims)
-        self._psi_diag = _response_diag(self.mpc.A, self.mpc.B, self.config.horizon, dims)
         self._index = {a: i for i, a in enumerate(names)}
         cap, k, h = len(names), config.n_groups, self.config.horizon
         ini = config.initial
@@ -501,8 +303,7 @@ class DecentralizedRFSMPCPolicy:
             if self.config.warm_start
             else np.zeros((n, h, k, 2))
         )
-        u0 = np.clip(u0, -self.max_accel, self.max_accel)
-        sol = self._solve(fw, bm, fP, tv, tgt.means, tS, u0)
+        sol = self._solve((fw, bm, fP), (tv, tgt.means, tS), clip_controls(u0, self.config))
 
         # 4. membership and the applied control
         if self.membership == "observed":
@@ -528,66 +329,21 @@ class DecentralizedRFSMPCPolicy:
             v = np.where(tot > 0, v * (w.sum(axis=1, keepdims=True) / np.where(tot > 0, tot, 1)), v)
         return w, P, v, S
 
-    def _solve(self, w, m, P, v, n_means, S, u0) -> np.ndarray:
+    def _solve(
+        self, components: tuple[np.ndarray, ...], targets: tuple[np.ndarray, ...], u0: np.ndarray
+    ) -> np.ndarray:
+        """The ``n`` agents' problems in one optimiser call; controls ``(n, H, K, 2)``."""
         t0 = time.perf_counter()
-        cfg = self.config
-        prob = _Stacked(self.mpc, w, m, P, v, n_means, S)
-        n, h, k, _ = prob.shape
-        # diagonal preconditioner per agent and component: sqrt(diag(2 r I + sum_k c_k Psi_k))
-        curv = prob.curvature(np.ascontiguousarray(u0))  # (n, H, K)
-        diag = 2.0 * prob.r + np.einsum("nhk,hc->nkc", curv, self._psi_diag)  # (n, K, 2H)
-        s = np.sqrt(diag).reshape(n, k, h, 2).transpose(0, 2, 1, 3)  # (n, H, K, 2), as u
-        f0, v0, _ = prob.evaluate(np.ascontiguousarray(u0), False)
-        count = [0]
-
-        def fun(z: np.ndarray) -> tuple[float, np.ndarray]:
-            count[0] += 1
-            uu = np.ascontiguousarray(z.reshape(prob.shape) / s)
-            val, _, grad = prob.evaluate(uu, True)
-            return val, (grad / s).ravel()
-
-        zb = (self.max_accel * s).ravel()
-        x, nit, msg = None, 0, ""
-        try:
-            blas = (
-                _SingleThreadedBLAS(cfg.single_thread_blas)
-                if _SingleThreadedBLAS is not None
-                else contextlib.nullcontext()
-            )
-            with warnings.catch_warnings(), blas:
-                warnings.simplefilter("ignore", RuntimeWarning)
-                res = minimize(
-                    fun,
-                    (u0 * s).ravel(),
-                    jac=True,
-                    method="L-BFGS-B",
-                    bounds=Bounds(-zb, zb),
-                    options={
-                        "maxiter": cfg.max_iterations,
-                        "gtol": cfg.gtol,
-                        "ftol": cfg.ftol,
-                        "maxfun": max(15000, 20 * cfg.max_iterations),
-                    },
-                )
-            x, nit, msg = res.x, int(res.nit), str(res.message)
-        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
-            msg = f"optimiser raised {type(exc).__name__}: {exc}"
-        u = u0
-        kept = np.ones(n, dtype=bool)
-        if x is not None and np.all(np.isfinite(x)):
-            cand = np.clip(x.reshape(prob.shape) / s, -self.max_accel, self.max_accel)
-            _, vc, _ = prob.evaluate(np.ascontiguousarray(cand), False)
-            better = np.isfinite(vc) & ((vc <= v0) | ~np.isfinite(v0))
-            u = np.where(better[:, None, None, None], cand, u0)
-            kept = ~better
+        prob = self.mpc.prepare_batch(components, targets)
+        sol = solve_batch(prob, np.ascontiguousarray(u0), self.config, self.mpc.response_gram)
         self.last_stats = {
-            "problems": n,
+            "problems": prob.shape[0],
             "optimizer_calls": 1,
-            "iterations": nit,
-            "evaluations": count[0],
+            "iterations": sol.iterations,
+            "evaluations": sol.evaluations,
             "solve_time": time.perf_counter() - t0,
-            "kept_initial": int(kept.sum()),
-            "initial_objective": f0,
-            "message": msg,
+            "kept_initial": int(np.sum(~sol.improved)),
+            "initial_objective": sol.initial_total,
+            "message": sol.message,
         }
-        return u
+        return sol.controls

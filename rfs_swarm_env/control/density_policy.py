@@ -76,7 +76,7 @@ from typing import Any
 
 import numpy as np
 
-from rfs_swarm_env.control.decentralized import (
+from rfs_swarm_env.control.policies import (
     agent_actions,
     parallel_env_parts,
     stack_agent_observations,

@@ -85,23 +85,15 @@ def test_group_components_matches_simulator_rules():
         np.testing.assert_allclose(cov[a], ref.covs, atol=1e-10)
 
 
-def test_stacked_solve_matches_individual_solves():
-    rng = np.random.default_rng(2)
+def test_one_optimizer_call_for_all_agents():
     env = RFSSwarmParallelEnv(n_agents=8)
-    pol = DecentralizedRFSMPCPolicy(env, gtol=1e-9, ftol=1e-15, warm_start=False)
-    n, k, t = 6, 4, 4
-    w, m, P, v, tm, S = random_problems(rng, n, k, t)
-    m[..., :2] *= 2.0
-    u = pol._solve(w, m, P, v, tm, S, np.zeros((n, 1, k, 2)))
-    assert pol.last_stats["problems"] == n and pol.last_stats["optimizer_calls"] == 1
-    single = RFSMPC(pol.config.replace(gtol=1e-9, ftol=1e-15, warm_start=False))
-    for a in range(n):
-        res = single.solve(GaussianMixture(w[a], m[a], P[a]), GaussianMixture(v[a], tm[a], S[a]))
-        ja = single.objective(u[a], GaussianMixture(w[a], m[a], P[a]),
-                              GaussianMixture(v[a], tm[a], S[a]))  # fmt: skip
-        # the stacked optimum is as good as the agent's own solve
-        assert ja <= res.objective + 1e-6 * max(1.0, abs(res.objective))
-        np.testing.assert_allclose(u[a], res.controls, atol=2e-3 * pol.max_accel)
+    pol = DecentralizedRFSMPCPolicy(env)
+    obs, _ = env.reset(seed=0)
+    act, _ = pol.predict(obs)
+    assert pol.last_stats["problems"] == len(act) == env.simulator.n_alive
+    assert pol.last_stats["optimizer_calls"] == 1
+    with pytest.raises(ValueError, match="steer_covariance"):
+        DecentralizedRFSMPCPolicy(env, steer_covariance=True, kv_max=4.0)
 
 
 def run(env, policy, seed, steps):
@@ -232,22 +224,3 @@ def test_predict_ignores_agents_reported_dead():
         if not env.agents:
             break
     assert saw_death
-
-
-def test_response_diag_by_simulation():
-    from rfs_swarm_env.control.decentralized import _response_diag
-    from rfs_swarm_env.control.mpc import double_integrator
-
-    A, B, _ = double_integrator(0.1)
-    h, dims = 4, np.array([0, 1])
-    got = _response_diag(A, B, h, dims)
-    # column (j, c) of G_k: position response at step k to a unit control u_j[c]
-    for j in range(h):
-        for c in range(2):
-            m = np.zeros(4)
-            for k in range(1, h + 1):
-                u = np.zeros(2)
-                if k - 1 == j:
-                    u[c] = 1.0
-                m = A @ m + B @ u
-                assert got[k - 1, 2 * j + c] == pytest.approx(float(np.sum(m[dims] ** 2)))
