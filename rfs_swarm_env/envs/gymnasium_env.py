@@ -8,11 +8,18 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from rfs_swarm_env.envs.observation import ObservationLayout
+from rfs_swarm_env.envs._common import (
+    check_render_mode,
+    commander_layout,
+    resolve_config,
+    scene,
+    targets_option,
+)
 from rfs_swarm_env.render.renderer import SceneRendering
-from rfs_swarm_env.swarm.config import SwarmConfig, make_config
-from rfs_swarm_env.swarm.simulator import StepResult, SwarmSimulator, real_array
+from rfs_swarm_env.swarm.config import SwarmConfig
+from rfs_swarm_env.swarm.simulator import StepResult, SwarmSimulator
 from rfs_swarm_env.swarm.steering import command_from_action, command_width, zero_action
+from rfs_swarm_env.utils.validation import real_array
 
 __all__ = ["RFSSwarmEnv"]
 
@@ -149,37 +156,14 @@ class RFSSwarmEnv(SceneRendering, gym.Env):
         show_heatmap: bool = False,
         **overrides: Any,
     ) -> None:
-        if config is None:
-            cfg = make_config(preset)
-        elif isinstance(config, SwarmConfig):
-            if preset is not None:
-                raise ValueError("give either config or preset, not both")
-            cfg = config
-        elif isinstance(config, dict):
-            cfg = SwarmConfig.from_dict(config, **({"preset": preset} if preset else {}))
-        else:
-            raise TypeError(f"config must be a SwarmConfig or dict, got {type(config).__name__}")
-        if overrides:
-            cfg = cfg.replace(**overrides)
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"render_mode must be one of {self.metadata['render_modes']} or None, "
-                f"got {render_mode!r}"
-            )
+        cfg = resolve_config(config, preset, overrides)
+        check_render_mode(render_mode, self.metadata["render_modes"])
         self.config = cfg
         self.render_mode = render_mode
         self._render_size = (int(render_width), int(render_height))
         self._show_heatmap = bool(show_heatmap)
         self.simulator = SwarmSimulator(cfg)
-        n_targets = _n_targets(cfg)
-        self.observation_layout = ObservationLayout(
-            n_groups=cfg.n_groups,
-            n_targets=n_targets,
-            arena=cfg.dynamics.arena,
-            max_speed=cfg.dynamics.max_speed,
-            max_weight=float(max(cfg.max_agents, 1)),
-            t_max=cfg.max_steps * cfg.dt,
-        )
+        self.observation_layout = commander_layout(cfg, cfg.max_agents)
         lay = self.observation_layout
         self.observation_space = spaces.Box(lay.low, lay.high, dtype=np.float32)
         self.action_space = spaces.Box(
@@ -196,16 +180,7 @@ class RFSSwarmEnv(SceneRendering, gym.Env):
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Reset; ``seed`` gives bit-identical trajectories; ``options`` see the class doc."""
         super().reset(seed=seed)
-        if options is not None and options.get("targets") is not None:
-            from rfs_swarm_env.swarm.formation import as_formation
-
-            tgt = as_formation(options["targets"], config=self.config.formation)
-            if tgt.n_targets > self.observation_layout.n_targets:
-                raise ValueError(
-                    f"options['targets'] has {tgt.n_targets} targets but the observation has "
-                    f"{self.observation_layout.n_targets} target slots"
-                )
-            options = {**options, "targets": tgt}
+        options = targets_option(options, self.config, self.observation_layout.n_targets)
         info = self.simulator.reset(self.np_random, options)
         self._last_divergence = info["divergence"]
         return self._observation(), _public_info(info)
@@ -247,29 +222,14 @@ class RFSSwarmEnv(SceneRendering, gym.Env):
 
     # ------------------------------------------------------------------ rendering
     def scene(self) -> Any:
-        """The current frame's :class:`rfs_swarm_env.render.renderer.Scene`."""
-        from rfs_swarm_env.render.renderer import Scene
-
+        """The current frame's :class:`rfs_swarm_env.render.scene.Scene`."""
         sim = self.simulator
         sim.require_reset("render()")
-        ids = sim.alive_ids()
-        est = sim.central_intensity
-        if est is not None:
-            keep = est.weights > 0
-            from rfs_swarm_env.gm.mixture import GaussianMixture
-
-            est = GaussianMixture(
-                est.weights[keep], est.means[keep], est.covs[keep], validate=False
-            ).marginal((0, 1))
-        return Scene(
+        return scene(
+            sim,
             bounds=self._view,
-            agent_positions=sim.states[ids, :2],
-            agent_groups=sim.groups[ids],
-            n_groups=self.config.n_groups,
-            targets=sim.reward_targets().marginal((0, 1)),
-            estimate=est,
-            groups=sim.group_estimate.marginal((0, 1)),
-            time=sim.time,
+            groups=sim.group_estimate,
+            estimate=sim.central_intensity,
             divergence=self._last_divergence,
             caption=f"observer={self.config.observer.mode}",
         )
@@ -301,14 +261,6 @@ def _view_bounds(cfg: SwarmConfig) -> tuple[float, float, float, float]:
     if 2 * extent >= min(x1 - x0, y1 - y0):
         return cfg.dynamics.arena
     return (-extent, extent, -extent, extent)
-
-
-def _n_targets(cfg: SwarmConfig) -> int:
-    """Number of targets of the configured formation (the observation's target slots)."""
-    from rfs_swarm_env.swarm.formation import make_formation
-
-    # the generator only fixes the positions of a "random" formation, not their number
-    return make_formation(cfg.formation, np.random.default_rng(0)).n_targets
 
 
 def _public_info(info: dict[str, Any]) -> dict[str, Any]:

@@ -12,16 +12,23 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
+from rfs_swarm_env.envs._common import (
+    check_render_mode,
+    commander_layout,
+    n_targets,
+    resolve_config,
+    scene,
+    targets_option,
+)
 from rfs_swarm_env.envs.agent_observation import AgentObservationLayout
-from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.render.renderer import SceneRendering
-from rfs_swarm_env.swarm.config import SwarmConfig, make_config
-from rfs_swarm_env.swarm.simulator import SwarmSimulator, real_array, reward_divergence_batch
-from rfs_swarm_env.utils.memory import MemoryLimitError
+from rfs_swarm_env.swarm.config import SwarmConfig
+from rfs_swarm_env.swarm.reward import control_cost, difference_divergence, local_divergence
+from rfs_swarm_env.swarm.simulator import RESET_OPTIONS, SwarmSimulator
+from rfs_swarm_env.utils.memory import MemoryLimitError, check_limit
+from rfs_swarm_env.utils.validation import real_array
 
 __all__ = ["RFSSwarmParallelEnv", "agent_name"]
-
-_RESET_OPTIONS = ("targets", "initial_states", "initial_swarm", "n_agents")
 
 
 def _check_reset_options(options: Mapping[str, Any]) -> None:
@@ -29,16 +36,16 @@ def _check_reset_options(options: Mapping[str, Any]) -> None:
 
     PettingZoo's API leaves ``options`` to the environment and its own API tests pass arbitrary
     keys (``{"options": 1}``), so unknown keys are ignored, silently; a key within a typo of one
-    of :data:`_RESET_OPTIONS` (``"target"``, ``"n_agent"``) is a mistake and raises.
+    of :data:`RESET_OPTIONS` (``"target"``, ``"n_agent"``) is a mistake and raises.
     """
     for key in options:
-        if key in _RESET_OPTIONS or not isinstance(key, str):
+        if key in RESET_OPTIONS or not isinstance(key, str):
             continue
-        close = difflib.get_close_matches(key, _RESET_OPTIONS, n=1, cutoff=0.8)
+        close = difflib.get_close_matches(key, RESET_OPTIONS, n=1, cutoff=0.8)
         if close:
             raise ValueError(
                 f"unknown reset option {key!r}; did you mean {close[0]!r}? "
-                f"(reset options: {list(_RESET_OPTIONS)})"
+                f"(reset options: {list(RESET_OPTIONS)})"
             )
 
 
@@ -51,11 +58,8 @@ def _check_env_memory(cfg: SwarmConfig, n_observed_components: int) -> None:
     """The configuration's memory estimate plus the env's per-agent dicts and observations
     (``C (2048 + 8 size)`` bytes for ``C`` names and observations of ``size`` entries) within
     ``cfg.memory_limit_gb``; checked before the name pool is built."""
-    from rfs_swarm_env.envs.gymnasium_env import _n_targets
-    from rfs_swarm_env.utils.memory import check_limit
-
     cap = cfg.max_agents
-    size = 5 + cfg.n_groups + 15 * n_observed_components + 15 * _n_targets(cfg)
+    size = 5 + cfg.n_groups + 15 * n_observed_components + 15 * n_targets(cfg)
     total = cfg.memory_estimate()["total"] + cap * (_AGENT_BYTES + 8 * size)
     check_limit(
         total,
@@ -232,18 +236,7 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
         show_heatmap: bool = False,
         **overrides: Any,
     ) -> None:
-        if config is None:
-            cfg = make_config(preset)
-        elif isinstance(config, SwarmConfig):
-            if preset is not None:
-                raise ValueError("give either config or preset, not both")
-            cfg = config
-        elif isinstance(config, Mapping):
-            cfg = SwarmConfig.from_dict(dict(config), **({"preset": preset} if preset else {}))
-        else:
-            raise TypeError(f"config must be a SwarmConfig or dict, got {type(config).__name__}")
-        if overrides:
-            cfg = cfg.replace(**overrides)
+        cfg = resolve_config(config, preset, overrides)
         if max_cycles is not None:
             if isinstance(max_cycles, bool) or not isinstance(max_cycles, (int, np.integer)):
                 raise TypeError(f"max_cycles must be an int, got {type(max_cycles).__name__}")
@@ -262,11 +255,7 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
         mode = {"none": "per_agent", "central": "both"}.get(cfg.observer.mode, cfg.observer.mode)
         if mode != cfg.observer.mode:
             cfg = cfg.replace(**{"observer.mode": mode})
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"render_mode must be one of {self.metadata['render_modes']} or None, "
-                f"got {render_mode!r}"
-            )
+        check_render_mode(render_mode, self.metadata["render_modes"])
         if isinstance(n_observed_components, bool) or not isinstance(
             n_observed_components, (int, np.integer)
         ):
@@ -295,22 +284,11 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
         if render_agent is not None and render_agent not in self._index:
             raise ValueError(f"render_agent {render_agent!r} is not one of possible_agents")
         self.render_agent = render_agent
-        from rfs_swarm_env.envs.gymnasium_env import _n_targets
-
+        self.state_layout = commander_layout(cfg, self.simulator.capacity)
         self.observation_layout = AgentObservationLayout(
             n_groups=cfg.n_groups,
             n_components=int(n_observed_components),
-            n_targets=_n_targets(cfg),
-            arena=cfg.dynamics.arena,
-            max_speed=cfg.dynamics.max_speed,
-            max_weight=float(max(self.simulator.capacity, 1)),
-            t_max=cfg.max_steps * cfg.dt,
-        )
-        from rfs_swarm_env.envs.observation import ObservationLayout
-
-        self.state_layout = ObservationLayout(
-            n_groups=cfg.n_groups,
-            n_targets=self.observation_layout.n_targets,
+            n_targets=self.state_layout.n_targets,
             arena=cfg.dynamics.arena,
             max_speed=cfg.dynamics.max_speed,
             max_weight=float(max(self.simulator.capacity, 1)),
@@ -399,17 +377,10 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
         sim_options = None
         if options:
             _check_reset_options(options)
-            sim_options = {k: v for k, v in options.items() if k in _RESET_OPTIONS}
-            if sim_options.get("targets") is not None:
-                from rfs_swarm_env.swarm.formation import as_formation
-
-                tgt = as_formation(sim_options["targets"], config=self.config.formation)
-                if tgt.n_targets > self.observation_layout.n_targets:
-                    raise ValueError(
-                        f"options['targets'] has {tgt.n_targets} targets but the observation "
-                        f"has {self.observation_layout.n_targets} target slots"
-                    )
-                sim_options["targets"] = tgt
+            sim_options = {k: v for k, v in options.items() if k in RESET_OPTIONS}
+            sim_options = targets_option(
+                sim_options, self.config, self.observation_layout.n_targets
+            )
         info = self.simulator.reset(self.np_random, sim_options)
         ids = self.simulator.alive_ids()
         self.agents = [self.possible_agents[i] for i in ids]
@@ -430,8 +401,7 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
     ]:
         """Apply every alive agent's acceleration ``actions[a] (2,)`` in ``[-1, 1]``."""
         sim = self.simulator
-        if sim._rng is None:
-            raise RuntimeError("call reset() before step()")
+        sim.require_reset("step()")
         if not self.agents:
             raise RuntimeError("the episode is over (no agent alive or truncated): call reset()")
         ids = sim.alive_ids()
@@ -440,7 +410,7 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
         result = sim.step(agent_accel=accel)
         info = result.info
         self._last_info = info
-        cost = self.config.reward.control_cost * np.sum(accel * accel, axis=1)
+        cost = control_cost(accel, self.config.reward.control_cost, axis=-1)
         truncate = sim.step_count >= self.max_cycles
         # a birth in the final (truncating) step is not reported: it would never act, and
         # PettingZoo's parallel_to_aec cannot handle an agent that appears already truncated
@@ -559,60 +529,34 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
         return out
 
     def _difference_divergence(self, acted: np.ndarray) -> np.ndarray:
-        """``D(f, g) - D(f_{-a}, g_{-a})`` for each agent ``a`` of ``acted`` (after the step).
-
-        ``f_{-a}``: the true groups moment-matched without ``a`` (alive agents only; an agent
-        that died in the step is already out of ``f``, its difference is 0).
-        """
-        from rfs_swarm_env.swarm.simulator import leave_one_out_groups
-
-        sim, cfg = self.simulator, self.config
+        """``D(f, g) - D(f_{-a}, g_{-a})`` for each agent ``a`` of ``acted`` (after the step;
+        :func:`rfs_swarm_env.swarm.reward.difference_divergence`). An agent that died in the
+        step is already out of ``f``: its difference is 0; with one agent alive it is
+        ``D(f, g)``."""
+        sim = self.simulator
         d_full = float(self._last_info["divergence_truth"])
         out = np.zeros(acted.size)
-        ids = sim.alive_ids()
-        n = ids.size
-        if n < 2:
+        if sim.n_alive < 2:
             out[sim.alive[acted]] = d_full
             return out
-        g = sim.targets
-        if cfg.reward.weight_mode == "counts":
-            g = GaussianMixture(
-                g.weights * ((n - 1) / float(g.weights.sum())), g.means, g.covs, validate=False
-            )
         rows = np.flatnonzero(sim.alive[acted])
         if rows.size:
             members = acted[rows]
-            f_minus = leave_one_out_groups(
-                sim.group_truth, sim.groups[members], sim.states[members], cfg.groups.cov_floor
+            out[rows] = difference_divergence(
+                sim.group_truth,
+                sim.groups[members],
+                sim.states[members],
+                sim.targets,
+                d_full,
+                self.config,
             )
-            out[rows] = d_full - sim._divergence_batch(f_minus, g)
         return out
 
     def _local_divergence(self, ids: np.ndarray) -> np.ndarray:
-        """``D(hat f_a, g_a)`` of each agent: own PHD intensity plus itself vs the formation."""
-        sim, rc = self.simulator, self.config.reward
-        est = sim.agent_intensity[ids]
-        n = ids.size
-        var = rc.component_var if rc.component_var is not None else 0.01
-        own_cov = np.broadcast_to(np.diag([var, var, 0.01, 0.01]), (n, 1, 4, 4))
-        f = GaussianMixture.concatenate(
-            [
-                est,
-                GaussianMixture(
-                    np.ones((n, 1)), sim.states[ids][:, None, :], own_cov, validate=False
-                ),
-            ]
-        )
-        g = sim.targets
-        mass = f.weights.sum(axis=1)
-        v = g.weights[None] * (mass / float(g.weights.sum()))[:, None]
-        gb = GaussianMixture(
-            v,
-            np.broadcast_to(g.means, (n,) + g.means.shape),
-            np.broadcast_to(g.covs, (n,) + g.covs.shape),
-            validate=False,
-        )
-        return reward_divergence_batch(f, gb, self.config)
+        """``D(hat f_a, g_a)`` of each agent: own PHD intensity plus itself vs the formation
+        (:func:`rfs_swarm_env.swarm.reward.local_divergence`)."""
+        sim = self.simulator
+        return local_divergence(sim.agent_intensity[ids], sim.states[ids], sim.targets, self.config)
 
     def state(self) -> np.ndarray:
         """Global (privileged) state for centralized critics, in ``state_space``.
@@ -623,20 +567,16 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
         ``env.state_layout``; decode with ``env.state_layout.decode``).
         """
         sim = self.simulator
-        if sim._rng is None:
-            raise RuntimeError("call reset() before state()")
+        sim.require_reset("state()")
         return self.state_layout.encode(sim.group_truth, sim.reward_targets(), sim.time)
 
     # ------------------------------------------------------------------ rendering
     def scene(self) -> Any:
-        """The current frame's :class:`rfs_swarm_env.render.renderer.Scene`."""
-        from rfs_swarm_env.render.renderer import Scene
-
+        """The current frame's :class:`rfs_swarm_env.render.scene.Scene`."""
         sim = self.simulator
         sim.require_reset("render()")
-        ids = sim.alive_ids()
         est = None
-        caption = f"N={ids.size}"
+        caption = f"N={sim.n_alive}"
         agent = self.render_agent
         if agent is not None and sim.alive[self._index[agent]]:
             est = sim.agent_estimate(self._index[agent])
@@ -644,21 +584,12 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
         elif sim.central_intensity is not None:
             est = sim.central_intensity
             caption += " central estimate"
-        if est is not None:
-            keep = est.weights > 0
-            est = GaussianMixture(
-                est.weights[keep], est.means[keep], est.covs[keep], validate=False
-            ).marginal((0, 1))
         div = self._last_info.get("divergence")
-        return Scene(
+        return scene(
+            sim,
             bounds=self.config.dynamics.arena,
-            agent_positions=sim.states[ids, :2],
-            agent_groups=sim.groups[ids],
-            n_groups=self.config.n_groups,
-            targets=sim.reward_targets().marginal((0, 1)),
+            groups=sim.group_truth,
             estimate=est,
-            groups=sim.group_truth.marginal((0, 1)),
-            time=sim.time,
             divergence=None if div is None else float(div),
             caption=caption,
         )
@@ -668,6 +599,5 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
         if self.render_mode is None:
             warnings.warn("render() called without a render_mode", stacklevel=2)
             return None
-        if self.simulator._rng is None:
-            raise RuntimeError("call reset() before render()")
+        self.simulator.require_reset("render()")
         return self._draw()

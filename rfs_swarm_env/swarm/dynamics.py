@@ -25,25 +25,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from rfs_swarm_env._kernels.world import integrate
-from rfs_swarm_env.swarm.config import DynamicsConfig
+from rfs_swarm_env.gm.motion import transition_matrices
+from rfs_swarm_env.swarm.config_world import DynamicsConfig
 
-__all__ = ["DoubleIntegrator", "transition_matrices"]
-
-
-def transition_matrices(dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Zero-order-hold matrices of the planar double integrator.
-
-    Returns
-    -------
-    A : array, shape (4, 4)
-    B : array, shape (4, 2)
-    """
-    if not dt > 0 or not np.isfinite(dt):
-        raise ValueError(f"dt must be finite and > 0, got {dt}")
-    I2 = np.eye(2)
-    A = np.block([[I2, dt * I2], [np.zeros((2, 2)), I2]])
-    B = np.vstack([0.5 * dt * dt * I2, dt * I2])
-    return A, B
+__all__ = ["DoubleIntegrator", "transition_matrices"]  # the matrices: rfs_swarm_env.gm.motion
 
 
 @dataclass(frozen=True)
@@ -59,7 +44,7 @@ class DoubleIntegrator:
 
     @property
     def matrices(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(A (4, 4), B (4, 2))``."""
+        """``(A (4, 4), B (4, 2))`` (:func:`rfs_swarm_env.gm.motion.transition_matrices`)."""
         return transition_matrices(self.config.dt)
 
     def step(

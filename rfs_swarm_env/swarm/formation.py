@@ -10,17 +10,8 @@ about a centre ``c`` with angular rate ``omega`` (rad/s). At time ``t`` with rot
 i.e. the targets move with the rotating formation (their velocity is the rigid-body velocity).
 ``omega = 0`` gives a static formation.
 
-Presets (:data:`FORMATION_SHAPES`, scale ``s``, centre ``c``):
-
-=================  =================================================================
-``square``         the four corners ``c + (+-s, +-s)`` (the paper's Case 2 with s = 1)
-``triangle``       ``c + (s, s), (-s, s), (-s, -s)`` (the paper's Case 3)
-``square_center``  the four corners and the centre (the paper's Case 4)
-``ring``           ``n_targets`` points evenly on the circle of radius ``s``
-``line``           ``n_targets`` points evenly on ``[-s, s]`` along x
-``random``         ``n_targets`` points uniform in the square ``c + [-s, s]^2`` (needs ``rng``)
-``custom``         explicit means
-=================  =================================================================
+The target layouts (``formation.preset``) are the registered shapes of
+:mod:`rfs_swarm_env.swarm.shapes` (adding one is one function there).
 """
 
 from __future__ import annotations
@@ -31,61 +22,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from rfs_swarm_env.gm.mixture import GaussianMixture
-from rfs_swarm_env.swarm.config import FormationConfig
+from rfs_swarm_env.swarm.config_task import FormationConfig
+from rfs_swarm_env.swarm.shapes import SHAPES, formation_means
 
 __all__ = ["FORMATION_SHAPES", "Formation", "as_formation", "formation_means", "make_formation"]
 
-FORMATION_SHAPES = ("square", "triangle", "square_center", "ring", "line", "random", "custom")
-
-
-def formation_means(
-    shape: str,
-    *,
-    n_targets: int = 4,
-    scale: float = 1.0,
-    center: Sequence[float] = (0.0, 0.0),
-    rng: np.random.Generator | None = None,
-) -> np.ndarray:
-    """Target positions of a preset shape.
-
-    Parameters
-    ----------
-    shape : str
-        One of :data:`FORMATION_SHAPES` except ``"custom"``.
-    n_targets : int
-        Number of targets for ``"ring"``, ``"line"``, ``"random"``.
-    scale : float
-        Size ``s`` in m (see the module table).
-    center : (2,)
-        Centre, m.
-    rng : numpy.random.Generator
-        Required for ``"random"``.
-
-    Returns
-    -------
-    positions : array, shape (n, 2)
-    """
-    c = np.asarray(center, dtype=np.float64)
-    s = float(scale)
-    if shape == "square":
-        p = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]]) * s
-    elif shape == "triangle":
-        p = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0]]) * s
-    elif shape == "square_center":
-        p = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0], [0.0, 0.0]]) * s
-    elif shape == "ring":
-        a = np.pi / 4 + 2.0 * np.pi * np.arange(n_targets) / n_targets
-        p = s * np.stack([np.cos(a), np.sin(a)], axis=-1)
-    elif shape == "line":
-        x = np.linspace(-s, s, n_targets) if n_targets > 1 else np.zeros(1)
-        p = np.stack([x, np.zeros_like(x)], axis=-1)
-    elif shape == "random":
-        if rng is None:
-            raise ValueError("the 'random' formation needs an rng (numpy.random.Generator)")
-        p = rng.uniform(-s, s, size=(n_targets, 2))
-    else:
-        raise ValueError(f"unknown formation shape {shape!r}; choose one of {FORMATION_SHAPES}")
-    return p + c
+FORMATION_SHAPES = (*SHAPES, "custom")
+"""The names ``formation.preset`` accepts: the registered shapes and ``"custom"``."""
 
 
 def _rotation(angle: float) -> np.ndarray:

@@ -37,8 +37,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from rfs_swarm_env.gm.motion import transition_matrices
 from rfs_swarm_env.swarm.config import SwarmConfig
-from rfs_swarm_env.swarm.dynamics import transition_matrices
 
 __all__ = [
     "action_from_command",

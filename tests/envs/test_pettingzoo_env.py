@@ -354,7 +354,7 @@ def test_local_reward_term():
 
 
 def test_difference_team_reward():
-    from rfs_swarm_env.swarm.simulator import moment_match
+    from rfs_swarm_env.swarm.groups import moment_match
 
     env = small_env(max_cycles=5, team_reward="difference")
     base = small_env(max_cycles=5)

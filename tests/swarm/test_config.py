@@ -163,7 +163,7 @@ def test_switches() -> None:
 
 
 def test_formation_target_count_is_derived_or_raises() -> None:
-    from rfs_swarm_env.swarm.config import FIXED_TARGET_COUNTS
+    from rfs_swarm_env.swarm.config_world import FIXED_TARGET_COUNTS
     from rfs_swarm_env.swarm.formation import formation_means
 
     for preset, n in FIXED_TARGET_COUNTS.items():  # the table agrees with the shapes

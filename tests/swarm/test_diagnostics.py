@@ -12,7 +12,8 @@ from rfs_swarm_env.gm import phd
 from rfs_swarm_env.gm.metrics import ospa
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.swarm.config import ObserverConfig, SwarmConfig, expected_neighbours
-from rfs_swarm_env.swarm.simulator import SwarmSimulator, _disc_ospa, fused_phd_step
+from rfs_swarm_env.swarm.observers import disc_ospa
+from rfs_swarm_env.swarm.simulator import SwarmSimulator, fused_phd_step
 
 
 def _run(observer: dict, n: int = 60, steps: int = 8) -> tuple[SwarmSimulator, list[dict]]:
@@ -58,15 +59,15 @@ def test_disc_ospa_caps_the_points() -> None:
     full = ObserverConfig(ospa_max_points=5000)
     capped = ObserverConfig(ospa_max_points=100)
     centre = truth[0]
-    assert _disc_ospa(truth, est, centre, np.inf, full) == ospa(truth, est, 1.0)
-    assert _disc_ospa(truth, truth, centre, np.inf, capped) == 0.0
-    value = _disc_ospa(truth, est, centre, np.inf, capped)
+    assert disc_ospa(truth, est, centre, np.inf, full) == ospa(truth, est, 1.0)
+    assert disc_ospa(truth, truth, centre, np.inf, capped) == 0.0
+    value = disc_ospa(truth, est, centre, np.inf, capped)
     assert 0.0 <= value <= 1.0 and abs(value - ospa(truth, est, 1.0)) < 0.1
     # the disc of radius r alone, when it holds fewer points than the cap
     r = 1.5
     inside = np.sum((truth - centre) ** 2, axis=1) <= r * r
     inside_e = np.sum((est - centre) ** 2, axis=1) <= r * r
-    assert _disc_ospa(truth, est, centre, r, full) == ospa(truth[inside], est[inside_e], 1.0)
+    assert disc_ospa(truth, est, centre, r, full) == ospa(truth[inside], est[inside_e], 1.0)
 
 
 def test_config_validates_diagnostic_fields() -> None:

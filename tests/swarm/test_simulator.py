@@ -1,4 +1,4 @@
-"""Tests of rfs_swarm_env.swarm.simulator: swarm life cycle, groups, reward, observers."""
+"""Tests of rfs_swarm_env.swarm.simulator: swarm life cycle, commands, births, deaths, observers."""
 
 from __future__ import annotations
 
@@ -6,15 +6,11 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from rfs_swarm_env.gm.divergence import divergence
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.swarm.config import SwarmConfig, make_config
-from rfs_swarm_env.swarm.simulator import (
-    SwarmSimulator,
-    assign_groups,
-    moment_match,
-    reward_divergence,
-)
+from rfs_swarm_env.swarm.groups import assign_groups
+from rfs_swarm_env.swarm.reward import reward_divergence
+from rfs_swarm_env.swarm.simulator import SwarmSimulator
 
 QUIET = {"observer": "none", "dynamics": {"actuation_noise_std": 0.0}}
 
@@ -30,76 +26,6 @@ def _zeros(sim: SwarmSimulator) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- helpers
-def test_assign_groups_matches_brute_force_mahalanobis() -> None:
-    rng = np.random.default_rng(0)
-    p = rng.normal(size=(200, 2)) * 3
-    mu = rng.normal(size=(4, 4)) * 3
-    A = rng.normal(size=(4, 4, 4))
-    P = A @ np.swapaxes(A, -1, -2) + 0.5 * np.eye(4)
-    labels = assign_groups(p, mu, P)
-    for n in range(0, 200, 17):  # independent per-point computation
-        d2 = [
-            (p[n] - mu[k, :2]) @ np.linalg.inv(P[k, :2, :2]) @ (p[n] - mu[k, :2]) for k in range(4)
-        ]
-        assert labels[n] == int(np.argmin(d2))
-    eu = assign_groups(p, mu, P, assignment_var=2.0)
-    np.testing.assert_array_equal(
-        eu, np.argmin(np.linalg.norm(p[:, None] - mu[None, :, :2], axis=-1), axis=1)
-    )
-    only = assign_groups(p, mu, P, eligible=np.array([False, True, False, True]))
-    assert set(only.tolist()) <= {1, 3}
-
-
-def test_moment_match_against_numpy() -> None:
-    rng = np.random.default_rng(1)
-    x = rng.normal(size=(60, 4))
-    lab = rng.integers(0, 3, 60)
-    floor = 1e-3
-    g = moment_match(lab, x, 4, floor=floor)
-    for k in range(3):
-        xs = x[lab == k]
-        assert g.weights[k] == len(xs)
-        np.testing.assert_allclose(g.means[k], xs.mean(0), atol=1e-12)
-        np.testing.assert_allclose(
-            g.covs[k], np.cov(xs.T, bias=True) + floor * np.eye(4), atol=1e-12
-        )
-    assert g.weights[3] == 0  # empty group: fallback
-    # weighted components: total weight, mean and covariance incl. spread of the means
-    w = rng.uniform(0.1, 2, 60)
-    C = np.broadcast_to(0.2 * np.eye(4), (60, 4, 4))
-    h = moment_match(lab, x, 3, weights=w, covs=C, floor=0.0)
-    sel = lab == 1
-    mu = (w[sel, None] * x[sel]).sum(0) / w[sel].sum()
-    dev = x[sel] - mu
-    cov = (w[sel, None, None] * (C[sel] + dev[:, :, None] * dev[:, None, :])).sum(0) / w[sel].sum()
-    np.testing.assert_allclose(h.means[1], mu, atol=1e-12)
-    np.testing.assert_allclose(h.covs[1], cov, atol=1e-12)
-
-
-@pytest.mark.parametrize("name", ["l2", "cauchy_schwarz", "l2_quadratic", "l2_softmin"])
-@pytest.mark.parametrize("dims", ["position", "state"])
-def test_reward_divergence_equals_divergence_module(name: str, dims: str) -> None:
-    rng = np.random.default_rng(2)
-    cfg = SwarmConfig().replace(
-        reward={"divergence": name, "dims": dims, "quadratic_weight": 0.7, "attraction_weight": 0.3}
-    )
-    A = rng.normal(size=(4, 4, 4)) * 0.5
-    f = GaussianMixture(
-        rng.uniform(1, 30, 4),
-        rng.normal(size=(4, 4)) * 2,
-        A @ np.swapaxes(A, -1, -2) + 0.1 * np.eye(4),
-    )
-    g = GaussianMixture(
-        rng.uniform(1, 30, 3),
-        rng.normal(size=(3, 4)) * 2,
-        np.broadcast_to(0.3 * np.eye(4), (3, 4, 4)).copy(),
-    )
-    kw = {"quadratic_weight": 0.7} if name == "l2_quadratic" else {}
-    kw = {"attraction_weight": 0.3} if name == "l2_softmin" else kw
-    ref = divergence(name, f, g, dims=(0, 1) if dims == "position" else None, **kw)
-    assert reward_divergence(f, g, cfg) == pytest.approx(float(ref), rel=1e-10, abs=1e-10)
-
-
 # --------------------------------------------------------------------------- life cycle
 def test_reset_state_and_ids() -> None:
     sim = _sim()
@@ -476,23 +402,6 @@ def test_fused_phd_step_matches_the_reference_filter(gate: float) -> None:
 
 
 # --------------------------------------------------------------------------- group estimation
-def test_likelihood_rule_resists_the_wide_group() -> None:
-    """A point 1 m from a tight group and 3 m from a very wide one.
-
-    Mahalanobis: 1/0.1 = 10 vs 9/10 = 0.9 -> the wide group wins (absorbing state);
-    likelihood adds ln det: 10 + 2 ln 0.1 = 5.39 vs 0.9 + 2 ln 10 = 5.51 -> the tight group.
-    """
-    from rfs_swarm_env.swarm.simulator import assign_groups
-
-    means = np.array([[1.0, 0.0], [3.0, 0.0]])
-    covs = np.array([0.1 * np.eye(2), 10.0 * np.eye(2)])
-    p = np.zeros((1, 2))
-    assert assign_groups(p, means, covs, rule="mahalanobis")[0] == 1
-    assert assign_groups(p, means, covs, rule="likelihood")[0] == 0
-    with pytest.raises(ValueError, match="rule"):
-        assign_groups(p, means, covs, rule="nearest")
-
-
 def test_commander_group_estimate_stays_consistent_under_mpc() -> None:
     """Closed loop on the default env: the commander's groups (from the central GM-PHD) must
     not collapse into one group (the bare-Mahalanobis failure) and must agree with the truth.
@@ -520,63 +429,3 @@ def test_commander_group_estimate_stays_consistent_under_mpc() -> None:
 
 
 # --------------------------------------------------------------------------- leave one out
-def test_leave_one_out_groups_equals_moment_match_without_the_member() -> None:
-    from rfs_swarm_env.swarm.simulator import leave_one_out_groups
-
-    rng = np.random.default_rng(11)
-    n, K = 13, 4
-    labels = rng.integers(0, 3, n)  # group 3 empty
-    labels[0] = 3  # ... and now alone in group 3
-    x = rng.normal(size=(n, 4)) * np.array([3.0, 2.0, 0.5, 0.5])
-    floor = 1e-3
-    full = moment_match(labels, x, K, floor=floor)
-    loo = leave_one_out_groups(full, labels, x, floor)
-    assert loo.weights.shape == (n, K)
-    for a in range(n):
-        keep = np.arange(n) != a
-        ref = moment_match(
-            labels[keep],
-            x[keep],
-            K,
-            floor=floor,
-            fallback_means=full.means,
-            fallback_covs=full.covs,
-        )
-        np.testing.assert_allclose(loo.weights[a], ref.weights, atol=1e-12)
-        np.testing.assert_allclose(loo.means[a], ref.means, atol=1e-10)
-        np.testing.assert_allclose(loo.covs[a], ref.covs, atol=1e-10)
-    assert loo.weights[0, 3] == 0.0  # the member alone left an empty group
-    with pytest.raises(ValueError, match="points"):
-        leave_one_out_groups(full, labels, x[:, :2], floor)
-
-
-@pytest.mark.parametrize("name", ["l2", "cauchy_schwarz", "l2_quadratic", "l2_softmin"])
-def test_reward_divergence_batch_equals_row_by_row(name: str) -> None:
-    from rfs_swarm_env.swarm.simulator import reward_divergence_batch
-
-    rng = np.random.default_rng(5)
-    cfg = SwarmConfig().replace(reward={"divergence": name, "attraction_weight": 0.3})
-    A = rng.normal(size=(3, 4, 4, 4)) * 0.5
-    f = GaussianMixture(
-        rng.uniform(1, 30, (3, 4)),
-        rng.normal(size=(3, 4, 4)) * 2,
-        A @ np.swapaxes(A, -1, -2) + 0.1 * np.eye(4),
-    )
-    f.weights[2] = 0.0  # an extinct row
-    g = GaussianMixture(
-        rng.uniform(1, 30, 3),
-        rng.normal(size=(3, 4)) * 2,
-        np.broadcast_to(0.3 * np.eye(4), (3, 4, 4)).copy(),
-    )
-    got = reward_divergence_batch(f, g, cfg)
-    ref = [reward_divergence(f[b], g, cfg) for b in range(3)]
-    np.testing.assert_allclose(got, ref, rtol=1e-10, atol=1e-10)
-    # one formation per row (other weights in each)
-    gb = GaussianMixture(
-        rng.uniform(1, 30, (3, 3)),
-        np.broadcast_to(g.means, (3, 3, 4)),
-        np.broadcast_to(g.covs, (3, 3, 4, 4)),
-    )
-    got = reward_divergence_batch(f, gb, cfg)
-    ref = [reward_divergence(f[b], gb[b], cfg) for b in range(3)]
-    np.testing.assert_allclose(got, ref, rtol=1e-10, atol=1e-10)

@@ -6,8 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from rfs_swarm_env.gm.motion import transition_matrices
 from rfs_swarm_env.swarm.config import DynamicsConfig, SwarmConfig
-from rfs_swarm_env.swarm.dynamics import DoubleIntegrator, transition_matrices
+from rfs_swarm_env.swarm.dynamics import DoubleIntegrator
 from rfs_swarm_env.swarm.simulator import SwarmSimulator
 from rfs_swarm_env.swarm.steering import (
     action_from_command,
@@ -199,13 +200,14 @@ def test_central_filter_predicts_with_the_known_command() -> None:
     cmd = np.tile([1.0, -0.5, 2.0, 1.0], (4, 1))
     sim.step(group_command=cmd)
     mix = sim.central_intensity
-    live = sim._central_labels >= 0
-    shifted = sim._with_known_input(mix.means)
+    central = sim.observers["central"]
+    live = central.labels >= 0
+    shifted = central.known_input_means(sim, mix.means)
     a = feedback_accelerations(
         mix.means[live],
-        sim._central_labels[live],
+        central.labels[live],
         sim.group_estimate.means,
-        sim._last_command,
+        sim.last_command,
         join_radius=sim.group_radii,
         max_accel=sim.config.max_accel,
     )

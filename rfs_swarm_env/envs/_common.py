@@ -1,0 +1,131 @@
+"""What every adapter of the simulator shares: config resolution, option checks, layouts, scene.
+
+The Gymnasium env (:mod:`~rfs_swarm_env.envs.gymnasium_env`), the PettingZoo env
+(:mod:`~rfs_swarm_env.envs.pettingzoo_env`) and any further adapter (a batched vector env, the
+RLlib wrapper) build on these, so an adapter only adds its own spaces and step bookkeeping.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from rfs_swarm_env.envs.observation import ObservationLayout
+from rfs_swarm_env.gm.mixture import GaussianMixture
+from rfs_swarm_env.swarm.config import SwarmConfig, make_config
+from rfs_swarm_env.swarm.formation import as_formation, make_formation
+
+__all__ = [
+    "check_render_mode",
+    "commander_layout",
+    "n_targets",
+    "resolve_config",
+    "scene",
+    "targets_option",
+]
+
+
+def resolve_config(
+    config: SwarmConfig | Mapping[str, Any] | None,
+    preset: str | None,
+    overrides: Mapping[str, Any],
+) -> SwarmConfig:
+    """The :class:`SwarmConfig` of an adapter's ``config``, ``preset`` and ``**overrides``.
+
+    ``config``: a SwarmConfig (then no ``preset``), a nested dict (``preset`` its base) or None
+    (the ``preset``, default the default configuration); ``overrides`` any key of
+    :meth:`SwarmConfig.replace`.
+    """
+    if config is None:
+        cfg = make_config(preset)
+    elif isinstance(config, SwarmConfig):
+        if preset is not None:
+            raise ValueError("give either config or preset, not both")
+        cfg = config
+    elif isinstance(config, Mapping):
+        cfg = SwarmConfig.from_dict(dict(config), **({"preset": preset} if preset else {}))
+    else:
+        raise TypeError(f"config must be a SwarmConfig or dict, got {type(config).__name__}")
+    if overrides:
+        cfg = cfg.replace(**overrides)
+    return cfg
+
+
+def check_render_mode(render_mode: str | None, modes: Sequence[str]) -> None:
+    """``ValueError`` unless ``render_mode`` is None or one of ``modes``."""
+    if render_mode is not None and render_mode not in modes:
+        raise ValueError(f"render_mode must be one of {list(modes)} or None, got {render_mode!r}")
+
+
+def n_targets(cfg: SwarmConfig) -> int:
+    """Number of targets of the configured formation (the observation's target slots)."""
+    # the generator only fixes the positions of a "random" formation, not their number
+    return make_formation(cfg.formation, np.random.default_rng(0)).n_targets
+
+
+def commander_layout(cfg: SwarmConfig, capacity: int) -> ObservationLayout:
+    """The commander's observation layout (groups, targets, time) of ``cfg``: the Gymnasium
+    env's observation and the PettingZoo env's global state."""
+    return ObservationLayout(
+        n_groups=cfg.n_groups,
+        n_targets=n_targets(cfg),
+        arena=cfg.dynamics.arena,
+        max_speed=cfg.dynamics.max_speed,
+        max_weight=float(max(capacity, 1)),
+        t_max=cfg.max_steps * cfg.dt,
+    )
+
+
+def targets_option(options: dict[str, Any] | None, cfg: SwarmConfig, slots: int) -> Any:
+    """``options`` with ``"targets"`` as a Formation of at most ``slots`` targets.
+
+    ``ValueError`` when the new formation has more targets than the observation has slots.
+    """
+    if options is None or options.get("targets") is None:
+        return options
+    tgt = as_formation(options["targets"], config=cfg.formation)
+    if tgt.n_targets > slots:
+        raise ValueError(
+            f"options['targets'] has {tgt.n_targets} targets but the observation has "
+            f"{slots} target slots"
+        )
+    return {**options, "targets": tgt}
+
+
+def scene(
+    sim: Any,
+    *,
+    bounds: tuple[float, float, float, float],
+    groups: GaussianMixture,
+    estimate: GaussianMixture | None,
+    divergence: float | None,
+    caption: str,
+) -> Any:
+    """The current frame's :class:`rfs_swarm_env.render.scene.Scene` of simulator ``sim``.
+
+    ``groups`` (K, 4) and ``estimate`` (an intensity, zero-weight slots dropped) are drawn as
+    their position marginals, with the alive agents and the reward's targets.
+    """
+    from rfs_swarm_env.render.scene import Scene
+
+    sim.require_reset("render()")
+    ids = sim.alive_ids()
+    if estimate is not None:
+        keep = estimate.weights > 0
+        estimate = GaussianMixture(
+            estimate.weights[keep], estimate.means[keep], estimate.covs[keep], validate=False
+        ).marginal((0, 1))
+    return Scene(
+        bounds=bounds,
+        agent_positions=sim.states[ids, :2],
+        agent_groups=sim.groups[ids],
+        n_groups=sim.n_groups,
+        targets=sim.reward_targets().marginal((0, 1)),
+        estimate=estimate,
+        groups=groups.marginal((0, 1)),
+        time=sim.time,
+        divergence=divergence,
+        caption=caption,
+    )

@@ -1,0 +1,490 @@
+"""Observers of the swarm: what the commander and the agents estimate from their sensors.
+
+An observer implements :class:`Observer` (``reset``, ``observe``, ``diagnostics``; an observer
+that supplies the commander's group statistics also has ``commander_groups``). The simulator
+runs, in order, every observer whose ``modes`` holds ``config.observer.mode``
+(:func:`observers_for`); adding an observer is one subclass of :class:`Observer` with its
+``name`` and ``modes``:
+
+* :class:`GroundTruthObserver` (every mode): the commander sees the true groups (their cores
+  under covariance steering) unless a central filter runs;
+* :class:`CentralPHDObserver` (``"central"``, ``"both"``): one GM-PHD filter on the global
+  sensor, started from the known initial swarm, with the true birth intensity and the known
+  group command; the commander's groups are its intensity assigned and moment-matched;
+* :class:`AgentPHDObservers` (``"per_agent"``, ``"both"``): one GM-PHD filter per alive agent
+  on its own range-limited sensor, all in one batched scan, with measurement-driven birth.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import TYPE_CHECKING, Any, ClassVar
+
+import numpy as np
+
+from rfs_swarm_env.gm.mixture import GaussianMixture
+from rfs_swarm_env.swarm.config import SwarmConfig
+from rfs_swarm_env.swarm.footprint import expected_neighbours
+from rfs_swarm_env.swarm.groups import assign_by_likelihood, moment_match, present
+from rfs_swarm_env.swarm.population import birth_intensity
+from rfs_swarm_env.swarm.sensing import agent_scan, global_scan
+from rfs_swarm_env.swarm.steering import feedback_accelerations
+
+if TYPE_CHECKING:
+    from rfs_swarm_env.swarm.simulator import SwarmSimulator
+
+__all__ = [
+    "AgentPHDObservers",
+    "CentralPHDObserver",
+    "GroundTruthObserver",
+    "Observer",
+    "disc_ospa",
+    "observers_for",
+]
+
+_REGISTRY: list[type[Observer]] = []
+
+
+class Observer:
+    """An observer of the swarm (subclasses register themselves).
+
+    Class attributes
+    ----------------
+    name : str
+        Key of the observer in :attr:`SwarmSimulator.observers`.
+    modes : tuple of str
+        The ``config.observer.mode`` values under which the observer runs.
+    """
+
+    name: ClassVar[str] = ""
+    modes: ClassVar[tuple[str, ...]] = ()
+
+    def __init_subclass__(cls, **kw: Any) -> None:
+        super().__init_subclass__(**kw)
+        if cls.name:
+            _REGISTRY.append(cls)
+
+    def __init__(self, config: SwarmConfig) -> None:
+        self.config = config
+
+    def reset(self, sim: SwarmSimulator, prior: GaussianMixture, n0: int) -> None:
+        """Start an episode: the swarm of ``n0`` agents was drawn from ``prior`` (K, 4)."""
+
+    def observe(self, sim: SwarmSimulator) -> None:
+        """Sense and update after the step's motion, deaths and births."""
+
+    def diagnostics(self, sim: SwarmSimulator) -> dict[str, float]:
+        """Diagnostic values for ``info`` (evaluated every ``observer.diagnostics_every``)."""
+        return {}
+
+
+def observers_for(config: SwarmConfig) -> list[Observer]:
+    """The observers that run under ``config.observer.mode``, in registration order."""
+    return [cls(config) for cls in _REGISTRY if config.observer.mode in cls.modes]
+
+
+class GroundTruthObserver(Observer):
+    """The commander's groups from the truth: all agents, or the cores when gating stragglers."""
+
+    name = "truth"
+    modes = ("none", "central", "per_agent", "both")
+
+    def commander_groups(
+        self, sim: SwarmSimulator, previous: GaussianMixture, *, predict: bool = True
+    ) -> GaussianMixture:
+        """:attr:`SwarmSimulator.group_truth`, or its core around the predicted means."""
+        if not sim.gates_stragglers:
+            return sim.group_truth
+        mu, cov = sim.predicted_groups(previous) if predict else (previous.means, previous.covs)
+        sim.group_radii = sim.join_radii(sim.group_truth)
+        return sim.truth_groups(mu, cov, centres=mu, radii=sim.group_radii)
+
+
+class CentralPHDObserver(Observer):
+    """The commander's GM-PHD filter on the global sensor.
+
+    Attributes
+    ----------
+    intensity : GaussianMixture
+        Posterior (J, 4), ``J = observer.max_components`` slots.
+    labels : int array, shape (J,) or None
+        Group of each component in the last estimate (-1: zero weight).
+    last_scan : Scan or None
+    """
+
+    name = "central"
+    modes = ("central", "both")
+
+    def __init__(self, config: SwarmConfig) -> None:
+        super().__init__(config)
+        self.model = central_model(config)
+        self.intensity: GaussianMixture | None = None
+        self.labels: np.ndarray | None = None
+        self.last_scan = None
+
+    def reset(self, sim: SwarmSimulator, prior: GaussianMixture, n0: int) -> None:
+        jmax = self.config.observer.max_components
+        mass = float(prior.weights.sum())
+        w = prior.weights * (n0 / mass) if mass > 0 else prior.weights
+        self.intensity = GaussianMixture(w, prior.means, prior.covs, validate=False).pad(
+            max(jmax, 1)
+        )
+        self.labels = None
+        self.last_scan = None
+
+    def observe(self, sim: SwarmSimulator) -> None:
+        from rfs_swarm_env.swarm.simulator import fused_phd_step
+
+        cfg, sen = self.config, self.config.sensing
+        scan = global_scan(
+            sim.positions(),
+            sim.rng,
+            detection_prob=sen.global_detection_prob,
+            noise_std=sen.global_noise_std,
+            clutter_rate=sen.global_clutter_rate,
+            bounds=cfg.dynamics.arena,
+        )
+        self.last_scan = scan
+        prev = self.intensity
+        means = self.known_input_means(sim, prev.means)
+        batch = GaussianMixture(prev.weights[None], means[None], prev.covs[None], validate=False)
+        post, _ = fused_phd_step(self.model, batch, scan.measurements, scan.mask)
+        self.intensity = post[0]
+
+    def known_input_means(self, sim: SwarmSimulator, means: np.ndarray) -> np.ndarray:
+        """Component means ``(J, 4)`` shifted so that the filter's prediction ``F m`` becomes
+        ``F m + B a_i``: the commander knows what it commanded.
+
+        Each component carries the group label of the last estimate; its known acceleration
+        ``a_i`` is the group command applied at the component's mean
+        (:func:`rfs_swarm_env.swarm.steering.feedback_accelerations`, the agents' own law; for a
+        mean-only command ``a_i = u_g``). ``F^{-1} B = [-dt^2/2 I; dt I]`` gives the shift.
+        Without a group command (per-agent accelerations) the means are returned unchanged.
+        """
+        cmd, labels = sim.last_command, self.labels
+        if cmd is None or labels is None or labels.shape[0] != means.shape[0]:
+            return means
+        live = labels >= 0
+        if not np.any(live):
+            return means
+        a = feedback_accelerations(
+            means[live],
+            labels[live],
+            sim.group_estimate.means,
+            cmd,
+            join_radius=sim.group_radii,
+            max_accel=self.config.max_accel,
+        )
+        dt = self.config.dt
+        out = means.copy()
+        out[live, :2] -= 0.5 * dt * dt * a
+        out[live, 2:] += dt * a
+        return out
+
+    def commander_groups(
+        self, sim: SwarmSimulator, previous: GaussianMixture, *, predict: bool = True
+    ) -> GaussianMixture:
+        """The commander's group statistics from the intensity.
+
+        The previous estimate is first predicted through the known dynamics and the last group
+        command (:meth:`SwarmSimulator.predicted_groups`); each PHD component ``i`` then joins
+        the group of highest likelihood ``N(m_i; mu_k, Sigma_k + P_i)`` on position, and the
+        groups are moment-matched. The likelihood carries the ``ln det`` term that a bare
+        Mahalanobis distance lacks; without it a group whose covariance has grown wins every
+        component and the estimate collapses into one group (an absorbing state). Under
+        straggler gating the components beyond their group's join radius are left out.
+        """
+        mix = self.intensity
+        keep = mix.weights > 0
+        w, m, P = mix.weights[keep], mix.means[keep], mix.covs[keep]
+        pred_means, pred_covs = previous.means, previous.covs
+        if predict:
+            pred_means, pred_covs = sim.predicted_groups(previous)
+        labels = assign_by_likelihood(
+            m[:, :2],
+            P[:, :2, :2],
+            pred_means[:, :2],
+            pred_covs[:, :2, :2],
+            eligible=present(previous.weights),
+        )
+        self.labels = np.full(keep.shape, -1, dtype=np.int64)
+        self.labels[keep] = labels
+        k = sim.n_groups
+        if sim.gates_stragglers:  # stragglers' components leave the core statistics
+            full = moment_match(labels, m, k, weights=w, covs=P)
+            sim.group_radii = sim.join_radii(full)
+            w = w * core_weights(m[:, :2], labels, pred_means, sim.group_radii)
+        return moment_match(
+            labels,
+            m,
+            k,
+            weights=w,
+            covs=P,
+            floor=self.config.groups.cov_floor,
+            fallback_means=pred_means,
+            fallback_covs=pred_covs,
+        )
+
+    def diagnostics(self, sim: SwarmSimulator) -> dict[str, float]:
+        """``{"ospa": ...}``: OSPA of the extracted estimate vs the true positions."""
+        from rfs_swarm_env.gm.phd import extract
+
+        obs = self.config.observer
+        est, mask = extract(self.intensity, obs.extract_threshold)
+        truth = sim.positions()
+        centre = np.zeros(2)
+        if truth.shape[0]:
+            # the disc's centre when the sets exceed ospa_max_points: another agent each time
+            k = (sim.step_count + obs.diagnostics_every - 1) // max(obs.diagnostics_every, 1)
+            centre = truth[(7919 * k) % truth.shape[0]]
+        return {"ospa": disc_ospa(truth, est[mask][:, :2], centre, np.inf, obs)}
+
+
+class AgentPHDObservers(Observer):
+    """One GM-PHD filter per agent on its own sensor, all agents in one batched scan.
+
+    A filter starts empty and takes every measurement of its first scan as a possible target;
+    afterwards it births ``observer.adaptive_birth_rate`` new targets per scan from the
+    measurements its intensity does not explain.
+
+    Attributes
+    ----------
+    intensity : GaussianMixture, batch (capacity,)
+        Indexed by agent id; rows of dead or unborn ids have zero weight.
+    last_scan : Scan or None
+        Rows follow :meth:`SwarmSimulator.alive_ids` of that step.
+    """
+
+    name = "per_agent"
+    modes = ("per_agent", "both")
+
+    def __init__(self, config: SwarmConfig) -> None:
+        super().__init__(config)
+        self.model = agent_model(config)
+        self.intensity: GaussianMixture | None = None
+        self.last_scan = None
+        self._pending: GaussianMixture | None = None
+        self._pending_rows: np.ndarray | None = None
+
+    def reset(self, sim: SwarmSimulator, prior: GaussianMixture, n0: int) -> None:
+        cap, jmax = sim.capacity, self.config.observer.per_agent_max_components
+        self.intensity = GaussianMixture(
+            np.zeros((cap, jmax)),
+            np.zeros((cap, jmax, 4)),
+            np.broadcast_to(np.eye(4), (cap, jmax, 4, 4)).copy(),
+            validate=False,
+        )
+        self._pending = self._pending_rows = None
+        self._scan(sim, initial=True)
+
+    def observe(self, sim: SwarmSimulator) -> None:
+        self._scan(sim, initial=False)
+
+    def _newborn(self, ids: np.ndarray) -> GaussianMixture | None:
+        """Pending births of the observers still alive, re-indexed to the rows of ``ids``."""
+        if self._pending is None:
+            return None
+        pend, rows = self._pending, self._pending_rows
+        pos = np.minimum(np.searchsorted(rows, ids), rows.size - 1)
+        has = rows[pos] == ids
+        w = np.where(has[:, None], pend.weights[pos], 0.0)
+        return GaussianMixture(w, pend.means[pos], pend.covs[pos], validate=False)
+
+    def _scan(self, sim: SwarmSimulator, *, initial: bool) -> None:
+        from rfs_swarm_env.gm import phd
+        from rfs_swarm_env.swarm.simulator import fused_phd_step
+
+        sen = self.config.sensing
+        ids = sim.alive_ids()
+        self.last_scan = None
+        if ids.size == 0:
+            self._pending = None
+            return
+        sensors = sim.states[ids, :2]
+        scan = agent_scan(
+            sensors,
+            sim.rng,
+            detection_prob=sen.detection_prob,
+            noise_std=sen.noise_std,
+            sensing_range=sen.sensing_range,
+            clutter_rate=sen.clutter_rate,
+        )
+        self.last_scan = scan
+        all_int = self.intensity
+        prev = all_int[ids]
+        if initial:
+            unexplained = scan.mask.astype(np.float64)
+        else:
+            post, unexplained = fused_phd_step(
+                self.model,
+                prev,
+                scan.measurements,
+                scan.mask,
+                newborn=self._newborn(ids),
+                sensors=sensors,
+                sensing_range=sen.sensing_range,
+            )
+            all_int.weights[ids] = post.weights
+            all_int.means[ids] = post.means
+            all_int.covs[ids] = post.covs
+        # measurement-driven birth for the next scan; an observer without any estimate yet
+        # (first scan, or a newborn agent) may take every measurement as a new target
+        births = phd.birth_from_measurements(self.model, scan.measurements, scan.mask, unexplained)
+        fresh = prev.weights.sum(axis=1) <= 0
+        if np.any(fresh):
+            # birth weight u(z) min(1, nu_b / sum u) with nu_b -> infinity: u(z) itself
+            births = GaussianMixture(
+                np.where(fresh[:, None] & scan.mask, unexplained, births.weights),
+                births.means,
+                births.covs,
+                validate=False,
+            )
+        self._pending = compact(births, self.config.observer.birth_threshold)
+        self._pending_rows = ids
+        dead = ~sim.alive[: sim.n_ids]
+        all_int.weights[: sim.n_ids][dead] = 0.0
+
+    def diagnostics(self, sim: SwarmSimulator) -> dict[str, float]:
+        """``{"ospa_agents": ...}``: mean OSPA of the ``observer.ospa_observers`` lowest alive
+        ids' estimates vs the other agents within sensing range."""
+        obs = self.config.observer
+        if obs.ospa_observers == 0 or sim.n_alive == 0:
+            return {"ospa_agents": 0.0}
+        from rfs_swarm_env.gm.phd import extract
+
+        ids = sim.alive_ids()[: obs.ospa_observers]
+        r = self.config.sensing.sensing_range
+        est, mask = extract(self.intensity[ids], obs.extract_threshold)
+        pos = sim.positions()
+        values = []
+        for row, i in enumerate(ids):  # a handful of evaluated observers, not a hot loop
+            me = sim.states[i, :2]
+            truth = pos[np.sum((pos - me) ** 2, axis=1) <= r * r]
+            truth = truth[np.any(truth != me, axis=1)]
+            e = est[row][mask[row]][:, :2]
+            values.append(disc_ospa(truth, e, me, r, obs))
+        return {"ospa_agents": float(np.mean(values))}
+
+
+# --------------------------------------------------------------------------- helpers
+def core_weights(
+    positions: np.ndarray, labels: np.ndarray, centres: np.ndarray, radii: np.ndarray
+) -> np.ndarray:
+    """1.0 for members within their group's radius ``radii (K,)`` of ``centres (K, >= 2)``,
+    else 0: shape (n,)."""
+    d = positions - centres[labels, :2]
+    r = radii[labels]
+    return (np.einsum("nd,nd->n", d, d) <= r * r).astype(np.float64)
+
+
+def central_model(config: SwarmConfig) -> Any:
+    """The central filter's :class:`~rfs_swarm_env.gm.phd.PHDModel` (global sensor, the true
+    birth intensity)."""
+    from rfs_swarm_env.gm.phd import PHDModel
+
+    cfg, obs, sen = config, config.observer, config.sensing
+    a = cfg.dynamics.arena
+    area = (a[1] - a[0]) * (a[3] - a[2])
+    birth = birth_intensity(cfg) if cfg.birth.active_rate > 0 else None
+    return PHDModel.constant_velocity(
+        cfg.dt,
+        obs.sigma_accel,
+        sen.global_noise_std,
+        cfg.survival.active_prob,
+        sen.global_detection_prob,
+        sen.global_clutter_rate / area,
+        birth,
+        prune_threshold=obs.prune_threshold,
+        merge_threshold=obs.merge_threshold,
+        max_components=obs.max_components,
+        extract_threshold=obs.extract_threshold,
+    )
+
+
+def agent_model(config: SwarmConfig) -> Any:
+    """A per-agent filter's :class:`~rfs_swarm_env.gm.phd.PHDModel` (own sensor, clutter
+    density over the sensing disc, adaptive birth)."""
+    from rfs_swarm_env.gm.phd import PHDModel
+
+    cfg, obs, sen = config, config.observer, config.sensing
+    return PHDModel.constant_velocity(
+        cfg.dt,
+        obs.sigma_accel,
+        sen.noise_std,
+        cfg.survival.active_prob,
+        sen.detection_prob,
+        sen.clutter_rate / (np.pi * sen.sensing_range**2),
+        None,
+        adaptive_birth_rate=obs.adaptive_birth_rate,
+        prune_threshold=obs.prune_threshold,
+        merge_threshold=obs.merge_threshold,
+        max_components=obs.per_agent_max_components,
+        extract_threshold=obs.extract_threshold,
+        adaptive_birth=True,
+        adaptive_birth_velocity_std=obs.birth_velocity_std,
+    )
+
+
+def compact(mix: GaussianMixture, threshold: float) -> GaussianMixture:
+    """Drop components with ``w <= threshold`` of a batch (B, J) and repack to the longest row.
+
+    Used on measurement-driven birth components: one per measurement, most of them explained by
+    existing components and with negligible weight.
+    """
+    keep = mix.weights > threshold
+    counts = keep.sum(axis=1)
+    width = int(counts.max(initial=0))
+    b, _ = mix.weights.shape
+    d = mix.dim
+    w = np.zeros((b, width))
+    m = np.zeros((b, width, d))
+    P = np.broadcast_to(np.eye(d), (b, width, d, d)).copy()
+    rows, cols = np.nonzero(keep)
+    slot = np.arange(rows.size) - (np.cumsum(counts) - counts)[rows]
+    w[rows, slot] = mix.weights[rows, cols]
+    m[rows, slot] = mix.means[rows, cols]
+    P[rows, slot] = mix.covs[rows, cols]
+    return GaussianMixture(w, m, P, validate=False)
+
+
+def warn_neighbours(config: SwarmConfig) -> None:
+    """``UserWarning`` when a per-agent filter cannot hold the agents it is expected to see."""
+    cap = config.observer.per_agent_max_components
+    seen = expected_neighbours(config) * config.sensing.detection_prob
+    if seen > cap:
+        warnings.warn(
+            f"about {seen:.0f} neighbours per agent are expected within sensing.sensing_range = "
+            f"{config.sensing.sensing_range:g} m (N = {config.n_agents}), more than the "
+            f"{cap} components a per-agent filter holds (observer.per_agent_max_components): "
+            "its intensity will miss most of them, and the per-agent step cost grows with "
+            "the neighbours (README, Performance). Raise per_agent_max_components, lower the "
+            "sensing range or enlarge the arena.",
+            UserWarning,
+            stacklevel=3,
+        )
+
+
+def disc_ospa(truth: np.ndarray, est: np.ndarray, centre: np.ndarray, radius: float, obs) -> float:
+    """OSPA of ``truth`` and ``est`` restricted to the disc ``|x - centre| <= R``.
+
+    ``R = radius`` unless one of the restricted sets would then hold more than
+    ``obs.ospa_max_points`` points; ``R`` is then the largest radius that holds at most that
+    many points of either set (the ``K``-th smallest distance of each set bounds it).
+    With ``radius = inf`` and both sets within the limit this is the plain OSPA.
+    """
+    from rfs_swarm_env.gm.metrics import ospa
+
+    cap = obs.ospa_max_points
+    r2 = radius * radius
+    dt = np.sum((truth - centre) ** 2, axis=1)
+    de = np.sum((est - centre) ** 2, axis=1)
+    if np.isfinite(r2):
+        truth, dt = truth[dt <= r2], dt[dt <= r2]
+        est, de = est[de <= r2], de[de <= r2]
+    if truth.shape[0] > cap or est.shape[0] > cap:
+        bound = np.inf
+        for d in (dt, de):
+            if d.size > cap:  # strictly inside the (cap + 1)-th nearest point of this set
+                bound = min(bound, float(np.partition(d, cap)[cap]))
+        truth, est = truth[dt < bound], est[de < bound]
+    return float(ospa(truth, est, obs.ospa_cutoff, obs.ospa_order))

@@ -1,0 +1,79 @@
+"""Who is in the swarm at the start and who is born: the initial swarm and the birth intensity.
+
+Pure functions of the configuration (and the episode's generator), used by
+:class:`~rfs_swarm_env.swarm.simulator.SwarmSimulator` and by the central observer's model.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rfs_swarm_env.gm.mixture import GaussianMixture
+from rfs_swarm_env.swarm.config import SwarmConfig
+
+__all__ = ["as_prior", "birth_intensity", "draw_agents", "initial_mixture", "inside_arena"]
+
+_MIN_VAR = 1e-6
+"""A tiny variance keeps a covariance positive definite when a configured std is zero."""
+
+
+def birth_intensity(config: SwarmConfig) -> GaussianMixture:
+    """The birth intensity (4-D): ``birth.active_rate`` spread evenly over ``birth.means``."""
+    b = config.birth
+    means = np.asarray(b.means, dtype=np.float64)
+    n = means.shape[0]
+    cov = np.diag([b.position_std**2] * 2 + [b.velocity_std**2] * 2)
+    return GaussianMixture(
+        np.full(n, b.active_rate / n), means, np.broadcast_to(cov, (n, 4, 4)).copy()
+    )
+
+
+def initial_mixture(config: SwarmConfig) -> GaussianMixture:
+    """The initial swarm's prior (K, 4): ``initial.n_agents`` over the K blobs of ``initial``."""
+    ini = config.initial
+    means = np.asarray(ini.means, dtype=np.float64)
+    k = means.shape[0]
+    var = [max(ini.position_std**2, _MIN_VAR)] * 2 + [max(ini.velocity_std**2, _MIN_VAR)] * 2
+    cov = np.broadcast_to(np.diag(var), (k, 4, 4)).copy()
+    return GaussianMixture(np.full(k, ini.n_agents / k), means, cov)
+
+
+def as_prior(mix: object, config: SwarmConfig) -> GaussianMixture:
+    """``reset(options={"initial_swarm": mix})`` as a 4-D prior of ``n_groups`` components (a
+    2-D mixture gets the configured velocity spread)."""
+    k = config.n_groups
+    if not isinstance(mix, GaussianMixture) or mix.batch_shape:
+        raise TypeError("initial_swarm must be an unbatched GaussianMixture")
+    if mix.n_components != k:
+        raise ValueError(
+            f"initial_swarm has {mix.n_components} components, expected n_groups = {k}"
+        )
+    if mix.dim == 2:
+        means = np.concatenate([mix.means, np.zeros((k, 2))], axis=1)
+        covs = np.zeros((k, 4, 4))
+        covs[:, :2, :2] = mix.covs
+        covs[:, 2:, 2:] = max(config.initial.velocity_std**2, _MIN_VAR) * np.eye(2)
+        mix = GaussianMixture(mix.weights, means, covs)
+    elif mix.dim != 4:
+        raise ValueError(f"initial_swarm must be 2-D or 4-D, got dimension {mix.dim}")
+    return mix
+
+
+def draw_agents(prior: GaussianMixture, n: int, rng: np.random.Generator) -> np.ndarray:
+    """``n`` agent states (n, 4) split as evenly as possible over the prior's components."""
+    k = prior.n_components
+    comp = np.repeat(np.arange(k), [n // k + (1 if i < n % k else 0) for i in range(k)])
+    L = np.linalg.cholesky(prior.covs)
+    z = rng.standard_normal((n, 4))
+    return prior.means[comp] + np.einsum("nij,nj->ni", L[comp], z)
+
+
+def inside_arena(x: np.ndarray, config: SwarmConfig, dynamics) -> np.ndarray:
+    """A copy of states ``x (n, 4)`` with positions clipped into the arena and speeds limited
+    (initial states, newborns)."""
+    x = x.copy()
+    a = config.dynamics.arena
+    np.clip(x[:, 0], a[0], a[1], out=x[:, 0])
+    np.clip(x[:, 1], a[2], a[3], out=x[:, 1])
+    dynamics.limit_speed(x)
+    return x
