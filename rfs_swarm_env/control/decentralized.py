@@ -52,8 +52,11 @@ from rfs_swarm_env.control.policies import (
     parallel_env_parts,
     stack_agent_observations,
 )
+from rfs_swarm_env.gm.mixture import GaussianMixture
+from rfs_swarm_env.swarm.groups import assign_groups, group_components, present
+from rfs_swarm_env.swarm.reward import cost_mixtures
 
-__all__ = ["DecentralizedRFSMPCPolicy", "batched_objective", "group_components"]
+__all__ = ["DecentralizedRFSMPCPolicy", "batched_objective"]
 
 
 def batched_objective(
@@ -92,72 +95,6 @@ def batched_objective(
     return values, grad
 
 
-# --------------------------------------------------------------------------- grouping
-def group_components(
-    weights: np.ndarray,
-    means: np.ndarray,
-    covs: np.ndarray,
-    group_means: np.ndarray,
-    group_covs: np.ndarray,
-    eligible: np.ndarray,
-    *,
-    floor: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Assign every component to its nearest group (Mahalanobis) and moment-match per group.
-
-    Batched over ``n`` agents: ``weights (n, J)``, ``means (n, J, 4)``, ``covs (n, J, 4, 4)``
-    (zero weight = unused slot), ``group_means (n, K, 4)``, ``group_covs (n, K, 4, 4)`` (the
-    position blocks define the distance), ``eligible (n, K)`` bool (all groups if none is).
-
-    .. math::  W_k = \\sum_{i \\in k} w_i,\\; \\mu_k = \\frac{1}{W_k}\\sum_{i\\in k} w_i m_i,\\;
-               \\Sigma_k = \\frac{1}{W_k}\\sum_{i \\in k} w_i (P_i + (m_i-\\mu_k)(m_i-\\mu_k)^T)
-               + \\epsilon I
-
-    Returns ``W (n, K)``, ``mu (n, K, 4)``, ``Sigma (n, K, 4, 4)``; a group with ``W = 0``
-    returns its input ``group_means`` / ``group_covs``.
-    """
-    P = group_covs[..., :2, :2]
-    a, b, c = P[..., 0, 0], P[..., 0, 1], P[..., 1, 1]
-    det = a * c - b * b
-    diff = means[:, :, None, :2] - group_means[:, None, :, :2]  # (n, J, K, 2)
-    dx, dy = diff[..., 0], diff[..., 1]
-    d2 = (c[:, None] * dx * dx - 2.0 * b[:, None] * dx * dy + a[:, None] * dy * dy) / det[:, None]
-    el = np.asarray(eligible, dtype=bool)
-    el = np.where(el.any(axis=1, keepdims=True), el, True)
-    d2 = np.where(el[:, None, :], d2, np.inf)
-    k = group_means.shape[1]
-    label = np.argmin(d2, axis=2)  # (n, J)
-    onehot = (label[..., None] == np.arange(k)) * weights[..., None]  # (n, J, K)
-    W = onehot.sum(axis=1)
-    safe = np.where(W > 0, W, 1.0)
-    mu = np.einsum("njk,njd->nkd", onehot, means) / safe[..., None]
-    dev = means[:, :, None, :] - mu[:, None, :, :]  # (n, J, K, 4)
-    spread = np.einsum("njk,njkd,njke->nkde", onehot, dev, dev)
-    cov = (np.einsum("njk,njde->nkde", onehot, covs) + spread) / safe[..., None, None]
-    cov = 0.5 * (cov + np.swapaxes(cov, -1, -2)) + floor * np.eye(4)
-    empty = W <= 0
-    mu = np.where(empty[..., None], group_means, mu)
-    cov = np.where(empty[..., None, None], group_covs, cov)
-    return W, mu, cov
-
-
-def _mahalanobis_labels(
-    positions: np.ndarray, group_means: np.ndarray, group_covs: np.ndarray, eligible: np.ndarray
-) -> np.ndarray:
-    """Group of smallest Mahalanobis distance of each agent's own position, shape (n,)."""
-    W, _, _ = group_components(
-        np.ones((positions.shape[0], 1)),
-        np.concatenate([positions, np.zeros_like(positions)], axis=1)[:, None, :],
-        np.broadcast_to(np.eye(4), (positions.shape[0], 1, 4, 4)),
-        group_means,
-        group_covs,
-        eligible,
-        floor=0.0,
-    )
-    return np.argmax(W, axis=1)
-
-
-# --------------------------------------------------------------------------- policy
 class DecentralizedRFSMPCPolicy:
     """Decentralized RFS-MPC with the stable-baselines3 calling convention (dict in, dict out).
 
@@ -285,14 +222,19 @@ class DecentralizedRFSMPCPolicy:
         w = np.concatenate([np.ones((n, 1)), est.weights], axis=1)
         m = np.concatenate([x[:, None, :], est.means], axis=1)
         P = np.concatenate([np.broadcast_to(self._own_cov, (n, 1, 4, 4)), est.covs], axis=1)
-        W, mu, cov = group_components(w, m, P, bm, bP, bw >= 0.5, floor=cfg.groups.cov_floor)
-        seen = W >= 0.5
-        bw = np.where(seen, W, bw)
-        bm = np.where(seen[..., None], mu, bm)
-        bP = np.where(seen[..., None, None], cov, bP)
+        obs_groups = group_components(w, m, P, bm, bP, present(bw), floor=cfg.groups.cov_floor)
+        seen = present(obs_groups.weights)
+        bw = np.where(seen, obs_groups.weights, bw)
+        bm = np.where(seen[..., None], obs_groups.means, bm)
+        bP = np.where(seen[..., None, None], obs_groups.covs, bP)
 
         # 3. one stacked solve of the n problems
-        fw, fP, tv, tS = self._cost_weights(bw, bP, tgt.weights, tgt.covs)
+        f, gt = cost_mixtures(
+            GaussianMixture(bw, bm, bP, validate=False),
+            GaussianMixture(tgt.weights, tgt.means, tgt.covs, validate=False),
+            component_var=self.component_var,
+            weight_mode=self.weight_mode,
+        )  # the env's reward mixtures (rfs_swarm_env.swarm.reward)
         h = self.config.horizon
         u0 = (
             np.where(
@@ -303,31 +245,20 @@ class DecentralizedRFSMPCPolicy:
             if self.config.warm_start
             else np.zeros((n, h, k, 2))
         )
-        sol = self._solve((fw, bm, fP), (tv, tgt.means, tS), clip_controls(u0, self.config))
+        sol = self._solve(
+            (f.weights, f.means, f.covs),
+            (gt.weights, gt.means, gt.covs),
+            clip_controls(u0, self.config),
+        )
 
         # 4. membership and the applied control
+        own = assign_groups(x[:, None, :2], bm, bP, eligible=present(bw), rule="mahalanobis")[:, 0]
         if self.membership == "observed":
-            own = np.where(g >= 0, g, _mahalanobis_labels(x[:, :2], bm, bP, bw >= 0.5))
-        else:
-            own = _mahalanobis_labels(x[:, :2], bm, bP, bw >= 0.5)
+            own = np.where(g >= 0, g, own)
         self._belief_w[ids], self._belief_m[ids], self._belief_P[ids] = bw, bm, bP
         self._controls[ids] = sol
         self._known[ids] = True
         return sol[np.arange(n), 0, own]
-
-    def _cost_weights(
-        self, w: np.ndarray, P: np.ndarray, v: np.ndarray, S: np.ndarray
-    ) -> tuple[np.ndarray, ...]:
-        P, S = P.copy(), S.copy()
-        if self.component_var is not None:
-            P[..., :2, :2] = self.component_var * np.eye(2)
-            S[..., :2, :2] = self.component_var * np.eye(2)
-        if self.weight_mode == "unit":
-            w = (w >= 0.5).astype(np.float64)
-        else:
-            tot = v.sum(axis=1, keepdims=True)
-            v = np.where(tot > 0, v * (w.sum(axis=1, keepdims=True) / np.where(tot > 0, tot, 1)), v)
-        return w, P, v, S
 
     def _solve(
         self, components: tuple[np.ndarray, ...], targets: tuple[np.ndarray, ...], u0: np.ndarray

@@ -58,8 +58,9 @@ from rfs_swarm_env.control.mpc_problem import (
     response_gram,
 )
 from rfs_swarm_env.control.mpc_solver import clip_controls, solve_batch
-from rfs_swarm_env.gm.divergence import DIVERGENCES
+from rfs_swarm_env.gm.divergence import divergence_spec
 from rfs_swarm_env.gm.mixture import GaussianMixture
+from rfs_swarm_env.gm.motion import process_noise, transition_matrices
 
 __all__ = [
     "RFSMPC",
@@ -74,7 +75,7 @@ _PRECONDITIONERS = ("horizon", "diagonal")
 
 
 def double_integrator(dt: float, accel_noise_std: float = 0.0) -> tuple[np.ndarray, ...]:
-    """Zero-order-hold planar double integrator.
+    """``(A, B, Q)`` of the planar double integrator (:mod:`rfs_swarm_env.gm.motion`).
 
     .. math::  A = \\begin{bmatrix} I & dt I \\\\ 0 & I \\end{bmatrix}, \\quad
                B = \\begin{bmatrix} dt^2/2 \\, I \\\\ dt \\, I \\end{bmatrix}, \\quad
@@ -94,13 +95,8 @@ def double_integrator(dt: float, accel_noise_std: float = 0.0) -> tuple[np.ndarr
     B : array, shape (4, 2)
     Q : array, shape (4, 4)
     """
-    if not (np.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt must be finite and > 0, got {dt}")
-    eye = np.eye(2)
-    A = np.block([[eye, dt * eye], [np.zeros((2, 2)), eye]])
-    B = np.vstack([0.5 * dt * dt * eye, dt * eye])
-    Q = accel_noise_std**2 * (B @ B.T)
-    return A, B, Q
+    A, B = transition_matrices(dt)
+    return A, B, process_noise(dt, accel_noise_std)
 
 
 # --------------------------------------------------------------------------- configuration
@@ -203,7 +199,7 @@ class MPCConfig:
     kv_min: float = 0.0  # 1/s
 
     def __post_init__(self) -> None:
-        _check_choice(self, "divergence", tuple(KINDS), sorted(DIVERGENCES))
+        _check_choice(self, "divergence", tuple(KINDS), sorted(KINDS))
         _check_choice(self, "solver", _SOLVERS)
         _check_choice(self, "preconditioner", _PRECONDITIONERS)
         _check_choice(self, "gradient", _GRADIENTS)
@@ -423,13 +419,9 @@ class RFSMPC:
     def _validated(
         self, components: GaussianMixture, targets: GaussianMixture
     ) -> tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]]:
-        cfg = self.config
         f = _check_mixture("components", components)
         g = _check_mixture("targets", targets)
-        if cfg.divergence in ("cauchy_schwarz", "l2_softmin") and not float(g.mass) > 0:
-            raise ValueError(f"divergence {cfg.divergence!r} needs targets with total weight > 0")
-        if cfg.divergence == "cauchy_schwarz" and not float(f.mass) > 0:
-            raise ValueError("divergence 'cauchy_schwarz' needs components with total weight > 0")
+        divergence_spec(self.config.divergence).check_mass(f.mass, g.mass, "components", "targets")
         return (
             (f.weights[None], f.means[None], f.covs[None]),
             (g.weights[None], g.means[None], g.covs[None]),

@@ -29,6 +29,8 @@ import numpy as np
 from numba import njit
 
 from rfs_swarm_env._kernels import mpc as kern
+from rfs_swarm_env._kernels.threads import use_threads
+from rfs_swarm_env.gm.divergence import REGISTRY
 
 if TYPE_CHECKING:  # pragma: no cover
     from rfs_swarm_env.control.mpc import MPCConfig
@@ -42,17 +44,11 @@ __all__ = [
     "use_parallel",
 ]
 
-KINDS = {
-    "l2": kern.KIND_L2,
-    "cauchy_schwarz": kern.KIND_CS,
-    "l2_quadratic": kern.KIND_L2_QUADRATIC,
-    "l2_softmin": kern.KIND_L2_SOFTMIN,
-}
-"""Kernel code of each divergence the MPC can optimise."""
+KINDS = {name: spec.kind for name, spec in REGISTRY.items()}
+"""Kernel code of each divergence the MPC can optimise (the divergence registry's)."""
 
 STATE_DIM = 4  # planar double integrator [p_x, p_y, v_x, v_y]
 CONTROL_DIM = 2  # [a_x, a_y], m/s^2
-_PARALLEL_MIN_PAIRS = 20000
 
 
 # --------------------------------------------------------------------------- compiled loops
@@ -180,10 +176,12 @@ def _log_gg(t_weights: np.ndarray, tx: np.ndarray, Sm: np.ndarray) -> np.ndarray
 
 
 def use_parallel(option: bool | None, n_h: int, n_k: int, n_j: int) -> bool:
-    """Threads over the horizon steps: as asked (``H > 1`` only), or by problem size."""
+    """Threads over the horizon steps: as asked (``H > 1`` only), or (``None``) by the package's
+    thread policy (:func:`~rfs_swarm_env._kernels.threads.use_threads`) on the
+    ``H K (K + J)`` pair terms of one evaluation over ``H`` tasks."""
     if option is not None:
         return option and n_h > 1
-    return n_h > 1 and n_h * n_k * (n_k + n_j) >= _PARALLEL_MIN_PAIRS
+    return use_threads(n_h * n_k * (n_k + n_j), n_h)
 
 
 # --------------------------------------------------------------------------- problems

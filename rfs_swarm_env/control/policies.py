@@ -15,8 +15,8 @@ from typing import Any
 import numpy as np
 
 from rfs_swarm_env.control.mpc import RFSMPC, MPCConfig, MPCResult
-from rfs_swarm_env.control.mpc_problem import KINDS
-from rfs_swarm_env.gm.mixture import GaussianMixture
+from rfs_swarm_env.gm.divergence import REGISTRY
+from rfs_swarm_env.swarm.reward import cost_mixtures
 from rfs_swarm_env.swarm.steering import command_bounds, to_action
 
 __all__ = [
@@ -54,16 +54,14 @@ def env_defaults(config: Any, *, steering: bool = True) -> dict[str, Any]:
         out["max_accel"] = float(max_accel)
     reward = getattr(config, "reward", None)
     if reward is not None:
-        div = getattr(reward, "divergence", None)
-        if div in KINDS:
-            out["divergence"] = div
+        spec = REGISTRY.get(getattr(reward, "divergence", None))
+        if spec is not None:
+            out["divergence"] = spec.name
         scale = float(getattr(reward, "scale", 1.0))
         out["cost_scale"] = scale
         # The env's reward is -scale * (L2 + weight * term): our attraction weight is unscaled.
-        if div == "l2_quadratic":
-            out["attraction_weight"] = scale * float(getattr(reward, "quadratic_weight", 1.0))
-        elif div == "l2_softmin":
-            out["attraction_weight"] = scale * float(getattr(reward, "attraction_weight", 1.0))
+        if spec is not None and spec.weight is not None:
+            out["attraction_weight"] = scale * float(getattr(reward, spec.weight, 1.0))
         cost = float(getattr(reward, "control_cost", 0.0))
         if cost > 0:
             out["control_weight"] = cost
@@ -206,29 +204,15 @@ class RFSMPCPolicy:
             self._controllers.append(RFSMPC(self.config))
         return self._controllers[index]
 
-    def _cost_mixtures(self, decoded: Any) -> tuple[GaussianMixture, GaussianMixture]:
-        groups, targets = decoded.groups, decoded.targets
-        w, m, P = groups.weights, groups.means, groups.covs
-        v, n, S = targets.weights, targets.means, targets.covs
-        if self.component_var is not None:
-            P, S = P.copy(), S.copy()
-            P[..., :2, :2] = self.component_var * np.eye(2)
-            S[..., :2, :2] = self.component_var * np.eye(2)
-        if self.weight_mode == "unit":
-            w = (w > 0).astype(np.float64)
-        else:
-            total_v = float(np.sum(v))
-            if total_v > 0:
-                v = v * (float(np.sum(w)) / total_v)
-        return (
-            GaussianMixture(w, m, P, validate=False),
-            GaussianMixture(v, n, S, validate=False),
-        )
-
     def action_for(self, observation: np.ndarray, index: int = 0) -> np.ndarray:
         """Action ``(K, 2)`` float32 in ``[-1, 1]`` for one flat observation."""
         decoded = self.layout.decode(observation)
-        f, g = self._cost_mixtures(decoded)
+        f, g = cost_mixtures(
+            decoded.groups,
+            decoded.targets,
+            component_var=self.component_var,
+            weight_mode=self.weight_mode,
+        )  # the env's reward mixtures (rfs_swarm_env.swarm.reward)
         res = self._controller(index).solve(f, g)
         while len(self.last_results) <= index:
             self.last_results.append(res)

@@ -37,7 +37,9 @@ from typing import Any
 import numpy as np
 
 from rfs_swarm_env.control.mpc import RFSMPC, MPCConfig
+from rfs_swarm_env.gm.divergence import REGISTRY
 from rfs_swarm_env.gm.mixture import GaussianMixture
+from rfs_swarm_env.swarm.groups import moment_match
 
 __all__ = [
     "CASES",
@@ -55,7 +57,7 @@ CASES: dict[str, tuple[tuple[float, float], ...]] = {
     "case3": ((1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0)),
     "case4": ((1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0), (1.0, -1.0), (0.0, 0.0)),
 }
-DISTANCES = ("l2", "l2_quadratic", "cauchy_schwarz", "l2_softmin")
+DISTANCES = tuple(REGISTRY)  # every registered divergence
 _QUADRANTS = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])
 
 
@@ -463,11 +465,9 @@ class FeedbackResult(PaperResult):
 
 def _group_means(states: np.ndarray, alive: np.ndarray, groups: np.ndarray, k: int):
     """Mean state of each group's alive agents ``(K, 4)`` (NaN if empty) and counts ``(K,)``."""
-    cnt = np.bincount(groups[alive], minlength=k).astype(np.float64)
-    sums = np.zeros((k, states.shape[1]))
-    np.add.at(sums, groups[alive], states[alive])
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return sums / cnt[:, None], cnt
+    nan = np.full((k, states.shape[1]), np.nan)
+    mix = moment_match(groups[alive], states[alive], k, fallback_means=nan)
+    return mix.means, mix.weights
 
 
 def simulate_feedback(setup: PaperSetup, fb: FeedbackSetup | None = None) -> FeedbackResult:

@@ -5,15 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rfs_swarm_env.control.decentralized import (
-    DecentralizedRFSMPCPolicy,
-    batched_objective,
-    group_components,
-)
+from rfs_swarm_env.control.decentralized import DecentralizedRFSMPCPolicy, batched_objective
 from rfs_swarm_env.control.mpc import RFSMPC, MPCConfig
 from rfs_swarm_env.envs.pettingzoo_env import RFSSwarmParallelEnv
 from rfs_swarm_env.gm.mixture import GaussianMixture
-from rfs_swarm_env.swarm.simulator import assign_groups, moment_match
+from rfs_swarm_env.swarm.groups import assign_groups, present
 
 
 def random_problems(rng, n, k, t):
@@ -57,32 +53,6 @@ def test_batched_objective_matches_single_problems(divergence, horizon):
             - batched_objective(mpc, um, w, m, P, v, tm, S)[0][a]
         ) / (2 * eps)
         assert grads[(a, *idx)] == pytest.approx(fd, rel=1e-5, abs=1e-7)
-
-
-def test_group_components_matches_simulator_rules():
-    rng = np.random.default_rng(1)
-    n, j, k = 4, 9, 3
-    w = rng.uniform(0.0, 1.5, (n, j))
-    w[:, -2:] = 0.0  # unused slots
-    m = rng.normal(0.0, 3.0, (n, j, 4))
-    L = rng.normal(0.0, 0.2, (n, j, 4, 4))
-    P = L @ np.swapaxes(L, -1, -2) + 0.05 * np.eye(4)
-    gm = rng.normal(0.0, 3.0, (n, k, 4))
-    gL = rng.normal(0.0, 0.5, (n, k, 4, 4))
-    gP = gL @ np.swapaxes(gL, -1, -2) + 0.3 * np.eye(4)
-    eligible = np.ones((n, k), dtype=bool)
-    eligible[1, 0] = False
-    W, mu, cov = group_components(w, m, P, gm, gP, eligible, floor=1e-3)
-    for a in range(n):
-        keep = w[a] > 0
-        labels = assign_groups(m[a][keep, :2], gm[a], gP[a], eligible=eligible[a])
-        ref = moment_match(
-            labels, m[a][keep], k, weights=w[a][keep], covs=P[a][keep], floor=1e-3,
-            fallback_means=gm[a], fallback_covs=gP[a],
-        )  # fmt: skip
-        np.testing.assert_allclose(W[a], ref.weights, atol=1e-12)
-        np.testing.assert_allclose(mu[a], ref.means, atol=1e-10)
-        np.testing.assert_allclose(cov[a], ref.covs, atol=1e-10)
 
 
 def test_one_optimizer_call_for_all_agents():
@@ -172,7 +142,8 @@ def test_membership_is_mahalanobis_of_own_belief():
     sol = pol._controls[ids, 0]  # (n, K, 2): each agent's solution for every group
     for r, i in enumerate(ids):
         bw, bm, bP = pol._belief_w[i], pol._belief_m[i], pol._belief_P[i]
-        k = assign_groups(env.simulator.states[i : i + 1, :2], bm, bP, eligible=bw >= 0.5)[0]
+        pos = env.simulator.states[i : i + 1, :2]
+        k = assign_groups(pos, bm, bP, eligible=present(bw), rule="mahalanobis")[0]
         np.testing.assert_array_equal(u[r], sol[r, k])
 
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import rfs_swarm_env.gm.divergence  # noqa: F401
+from rfs_swarm_env._kernels.threads import use_threads
 from rfs_swarm_env.control import mpc_solver
 from rfs_swarm_env.control.mpc import RFSMPC, MPCConfig, double_integrator
 from rfs_swarm_env.gm.mixture import GaussianMixture
@@ -118,10 +119,11 @@ def test_parallel_horizon_kernel_matches_serial(name):
     v2, g2 = threads.objective(u, f, g, return_grad=True)
     assert v2 == pytest.approx(v1, rel=1e-12)
     np.testing.assert_allclose(g2, g1, rtol=1e-12, atol=1e-12)
-    # the automatic choice: threads only for large horizons x pairs; off by default
+    # the automatic choice: the package's thread policy (large horizons x pairs); off by default
     assert not RFSMPC(horizon=1, parallel=None).prepare(f, g).parallel
-    big_f, big_g = random_mixture(rng, 40), random_mixture(rng, 40)
-    assert RFSMPC(horizon=10, parallel=None).prepare(big_f, big_g).parallel
+    big_f, big_g = random_mixture(rng, 60), random_mixture(rng, 60)  # 10 * 60 * 120 pairs
+    auto = RFSMPC(horizon=10, parallel=None).prepare(big_f, big_g).parallel
+    assert auto == use_threads(10 * 60 * 120, 10)
     assert not RFSMPC(horizon=10).prepare(big_f, big_g).parallel
 
 
