@@ -7,6 +7,7 @@ RLlib wrapper) build on these, so an adapter only adds its own spaces and step b
 
 from __future__ import annotations
 
+import difflib
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -18,6 +19,7 @@ from rfs_swarm_env.swarm.config import SwarmConfig, make_config
 from rfs_swarm_env.swarm.formation import as_formation, make_formation
 
 __all__ = [
+    "check_near_misses",
     "check_render_mode",
     "commander_layout",
     "n_targets",
@@ -129,3 +131,22 @@ def scene(
         divergence=divergence,
         caption=caption,
     )
+
+
+def check_near_misses(options: Mapping[str, Any], known: Sequence[str]) -> None:
+    """Raise for a key of ``options`` that looks like a misspelt one of ``known``.
+
+    PettingZoo's API leaves ``options`` to the environment and its own API tests pass arbitrary
+    keys (``{"options": 1}``), so unknown keys are ignored, silently; a key within a typo of one
+    of ``known`` (``"target"``, ``"n_agent"``) is a mistake and raises ``ValueError``. (The
+    simulator, and so the Gymnasium env, raises for every unknown key.)
+    """
+    for key in options:
+        if key in known or not isinstance(key, str):
+            continue
+        close = difflib.get_close_matches(key, known, n=1, cutoff=0.8)
+        if close:
+            raise ValueError(
+                f"unknown reset option {key!r}; did you mean {close[0]!r}? "
+                f"(reset options: {list(known)})"
+            )

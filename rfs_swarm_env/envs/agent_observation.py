@@ -33,12 +33,12 @@ relative velocities in ``[-2 v_max, 2 v_max]``; a Cholesky entry of a position r
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
 
+from rfs_swarm_env._kernels.linalg import cholesky, cholesky_batch
 from rfs_swarm_env.gm.mixture import GaussianMixture
 
 __all__ = ["AgentObservationLayout", "DecodedAgentObservation"]
@@ -245,7 +245,10 @@ class AgentObservationLayout:
         tg = targets.pad(t)
         out[:, sl["target_weights"]] = tg.weights
         out[:, sl["target_means"]] = (tg.means[None] - x[:, None, :]).reshape(n, 4 * t)
-        Lt = _cholesky(tg.covs)[:, _TRIL[0], _TRIL[1]]
+        Lt = np.empty(tg.covs.shape)
+        if not cholesky_batch(np.ascontiguousarray(tg.covs), Lt):
+            raise ValueError("target covariances must be positive definite")
+        Lt = Lt[:, _TRIL[0], _TRIL[1]]
         out[:, sl["target_chol"]] = Lt.reshape(-1)
         out[:, sl["time"]] = float(time)
         if not np.all(np.isfinite(out)):
@@ -319,9 +322,9 @@ def _encode_components(x, rows, w, m, P, n_sel, out):  # fmt: skip
     Per agent: partial selection sort of the ``J`` best slots by (weight decreasing, squared
     distance of the mean's position increasing, slot index increasing), the rule of
     :meth:`AgentObservationLayout.select_components` (``np.lexsort`` is stable); then weights,
-    means relative to ``x`` and the lower Cholesky factor of each covariance (symmetrised; a
-    non-positive pivot is set to 0, i.e. the factor of the PSD part). Zero-weight and missing
-    slots stay 0. ``out`` must be zero on entry.
+    means relative to ``x`` and the lower Cholesky factor of each (symmetrised) covariance
+    (:func:`rfs_swarm_env._kernels.linalg.cholesky`; all zero for a matrix that is not positive
+    definite). Zero-weight and missing slots stay 0. ``out`` must be zero on entry.
     """
     n = x.shape[0]
     jm = w.shape[1]
@@ -329,6 +332,8 @@ def _encode_components(x, rows, w, m, P, n_sel, out):  # fmt: skip
     used = np.zeros(jm, dtype=np.bool_)
     d2 = np.empty(jm)
     L = np.zeros((4, 4))
+    S = np.zeros((4, 4))
+    inv = np.empty(4)
     for a in range(n):
         b = rows[a]
         for c in range(jm):
@@ -354,27 +359,12 @@ def _encode_components(x, rows, w, m, P, n_sel, out):  # fmt: skip
                 out[a, n_sel + 4 * s + r] = m[b, best, r] - x[a, r]
             for r in range(4):
                 for c in range(r + 1):
-                    acc = 0.5 * (P[b, best, r, c] + P[b, best, c, r])
-                    for k in range(c):
-                        acc -= L[r, k] * L[c, k]
-                    if r == c:
-                        L[r, r] = math.sqrt(acc) if acc > 0.0 else 0.0
-                    else:
-                        L[r, c] = acc / L[c, c] if L[c, c] > 0.0 else 0.0
+                    S[r, c] = 0.5 * (P[b, best, r, c] + P[b, best, c, r])
+            if not cholesky(S, L, inv, False):
+                L[:] = 0.0  # not positive definite (no filter produces one): a zero factor
             base = 5 * n_sel + 10 * s
             q = 0
             for r in range(4):
                 for c in range(r + 1):
                     out[a, base + q] = L[r, c]
                     q += 1
-
-
-def _cholesky(P: np.ndarray) -> np.ndarray:
-    """Batched Cholesky factor of symmetric PSD matrices (eigenvalue floor where not PD)."""
-    S = 0.5 * (P + np.swapaxes(P, -1, -2))
-    try:
-        return np.linalg.cholesky(S)
-    except np.linalg.LinAlgError:
-        vals, vecs = np.linalg.eigh(S)
-        vals = np.maximum(vals, 1e-12)
-        return np.linalg.cholesky((vecs * vals[..., None, :]) @ np.swapaxes(vecs, -1, -2))

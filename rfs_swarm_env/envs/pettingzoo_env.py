@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import difflib
 import warnings
 from collections.abc import Mapping
 from typing import Any, ClassVar
@@ -13,6 +12,7 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
 from rfs_swarm_env.envs._common import (
+    check_near_misses,
     check_render_mode,
     commander_layout,
     n_targets,
@@ -29,24 +29,6 @@ from rfs_swarm_env.utils.memory import MemoryLimitError, check_limit
 from rfs_swarm_env.utils.validation import real_array
 
 __all__ = ["RFSSwarmParallelEnv", "agent_name"]
-
-
-def _check_reset_options(options: Mapping[str, Any]) -> None:
-    """Raise for a key that looks like a misspelt reset option; ignore other unknown keys.
-
-    PettingZoo's API leaves ``options`` to the environment and its own API tests pass arbitrary
-    keys (``{"options": 1}``), so unknown keys are ignored, silently; a key within a typo of one
-    of :data:`RESET_OPTIONS` (``"target"``, ``"n_agent"``) is a mistake and raises.
-    """
-    for key in options:
-        if key in RESET_OPTIONS or not isinstance(key, str):
-            continue
-        close = difflib.get_close_matches(key, RESET_OPTIONS, n=1, cutoff=0.8)
-        if close:
-            raise ValueError(
-                f"unknown reset option {key!r}; did you mean {close[0]!r}? "
-                f"(reset options: {list(RESET_OPTIONS)})"
-            )
 
 
 _AGENT_BYTES = 2048
@@ -70,6 +52,52 @@ def _check_env_memory(cfg: SwarmConfig, n_observed_components: int) -> None:
         "lower max_cycles, birth.rate or n_observed_components, or set capacity, or raise "
         "memory_limit_gb (None: no limit)",
     )
+
+
+def _episode_config(
+    cfg: SwarmConfig, max_cycles: int | None, overrides: Mapping[str, Any]
+) -> SwarmConfig:
+    """``cfg`` with ``max_steps = max_cycles`` (if given) and per-agent observers on
+    (``"none"`` -> ``"per_agent"``, ``"central"`` -> ``"both"``)."""
+    if max_cycles is not None:
+        if isinstance(max_cycles, bool) or not isinstance(max_cycles, (int, np.integer)):
+            raise TypeError(f"max_cycles must be an int, got {type(max_cycles).__name__}")
+        if max_cycles < 1:
+            raise ValueError(f"max_cycles must be >= 1, got {max_cycles}")
+        if "max_steps" in overrides and overrides["max_steps"] != max_cycles:
+            raise ValueError(
+                f"max_cycles = {max_cycles} and max_steps = {overrides['max_steps']} are the "
+                "same setting (the episode length); give one of them"
+            )
+        try:
+            cfg = cfg.replace(max_steps=int(max_cycles))
+        except MemoryLimitError as err:  # name the setting as it was given here
+            msg = str(err).replace("max_steps", "max_cycles (max_steps)")
+            raise MemoryLimitError(msg) from None
+    mode = {"none": "per_agent", "central": "both"}.get(cfg.observer.mode, cfg.observer.mode)
+    if mode != cfg.observer.mode:
+        cfg = cfg.replace(**{"observer.mode": mode})
+    return cfg
+
+
+def _check_agent_options(
+    cfg: SwarmConfig, n_observed_components: object, local_reward_weight: object, team_reward: str
+) -> float:
+    """Validate the per-agent observation and reward options; returns ``local_reward_weight``."""
+    if isinstance(n_observed_components, bool) or not isinstance(
+        n_observed_components, (int, np.integer)
+    ):
+        raise TypeError("n_observed_components must be an int")
+    if n_observed_components < 1:
+        raise ValueError(f"n_observed_components must be >= 1, got {n_observed_components}")
+    lam = float(local_reward_weight)  # type: ignore[arg-type]
+    if not (np.isfinite(lam) and lam >= 0):
+        raise ValueError(f"local_reward_weight must be finite and >= 0, got {local_reward_weight}")
+    if team_reward not in ("shared", "difference"):
+        raise ValueError(f"team_reward must be 'shared' or 'difference', got {team_reward!r}")
+    if team_reward == "difference" and cfg.reward.source != "truth":
+        raise ValueError("team_reward='difference' needs reward.source='truth'")
+    return lam
 
 
 def agent_name(agent_id: int) -> str:
@@ -236,42 +264,9 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
         show_heatmap: bool = False,
         **overrides: Any,
     ) -> None:
-        cfg = resolve_config(config, preset, overrides)
-        if max_cycles is not None:
-            if isinstance(max_cycles, bool) or not isinstance(max_cycles, (int, np.integer)):
-                raise TypeError(f"max_cycles must be an int, got {type(max_cycles).__name__}")
-            if max_cycles < 1:
-                raise ValueError(f"max_cycles must be >= 1, got {max_cycles}")
-            if "max_steps" in overrides and overrides["max_steps"] != max_cycles:
-                raise ValueError(
-                    f"max_cycles = {max_cycles} and max_steps = {overrides['max_steps']} are the "
-                    "same setting (the episode length); give one of them"
-                )
-            try:
-                cfg = cfg.replace(max_steps=int(max_cycles))
-            except MemoryLimitError as err:  # name the setting as it was given here
-                msg = str(err).replace("max_steps", "max_cycles (max_steps)")
-                raise MemoryLimitError(msg) from None
-        mode = {"none": "per_agent", "central": "both"}.get(cfg.observer.mode, cfg.observer.mode)
-        if mode != cfg.observer.mode:
-            cfg = cfg.replace(**{"observer.mode": mode})
+        cfg = _episode_config(resolve_config(config, preset, overrides), max_cycles, overrides)
         check_render_mode(render_mode, self.metadata["render_modes"])
-        if isinstance(n_observed_components, bool) or not isinstance(
-            n_observed_components, (int, np.integer)
-        ):
-            raise TypeError("n_observed_components must be an int")
-        if n_observed_components < 1:
-            raise ValueError(f"n_observed_components must be >= 1, got {n_observed_components}")
-        lam = float(local_reward_weight)
-        if not (np.isfinite(lam) and lam >= 0):
-            raise ValueError(
-                f"local_reward_weight must be finite and >= 0, got {local_reward_weight}"
-            )
-        if team_reward not in ("shared", "difference"):
-            raise ValueError(f"team_reward must be 'shared' or 'difference', got {team_reward!r}")
-        if team_reward == "difference" and cfg.reward.source != "truth":
-            raise ValueError("team_reward='difference' needs reward.source='truth'")
-
+        lam = _check_agent_options(cfg, n_observed_components, local_reward_weight, team_reward)
         self.config = cfg
         self.max_cycles = cfg.max_steps
         self.render_mode = render_mode
@@ -376,7 +371,7 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
             self._seed_spaces(seed)
         sim_options = None
         if options:
-            _check_reset_options(options)
+            check_near_misses(options, RESET_OPTIONS)
             sim_options = {k: v for k, v in options.items() if k in RESET_OPTIONS}
             sim_options = targets_option(
                 sim_options, self.config, self.observation_layout.n_targets

@@ -79,8 +79,8 @@ from rfs_swarm_env.swarm.reward import (
     reward_divergence_batch,
     scale_targets,
 )
-from rfs_swarm_env.swarm.steering import feedback_accelerations, join_radii
-from rfs_swarm_env.utils.validation import finite_array, real_array
+from rfs_swarm_env.swarm.steering import clipped_command, feedback_accelerations, join_radii
+from rfs_swarm_env.utils.validation import real_array
 
 __all__ = [
     "StepResult",
@@ -648,18 +648,11 @@ class SwarmSimulator:
             raise ValueError(
                 "give exactly one of group_accel (K, 2), group_command (K, 4) or agent_accel"
             )
-        if group_command is not None:
-            c = finite_array("group_command", group_command, (k, 4))
-            st = cfg.steering
-            c = np.column_stack(
-                [
-                    np.clip(c[:, :2], -amax, amax),
-                    np.clip(c[:, 2], 0.0, st.kp_max),
-                    np.clip(c[:, 3], 0.0, st.kv_max),
-                ]
-            )
-            self._last_accel = c[:, :2]
-            self.last_command = c
+        if agent_accel is None:
+            u, c = clipped_command(cfg, group_accel=group_accel, group_command=group_command)
+            self._last_accel, self.last_command = u, c
+            if group_accel is not None:
+                return u[self.groups[ids]], control_cost(u, r)
             a = feedback_accelerations(
                 self.states[ids],
                 self.groups[ids],
@@ -668,12 +661,7 @@ class SwarmSimulator:
                 join_radius=self.group_radii,
                 max_accel=amax,
             )
-            return a, control_cost(c[:, :2], r)
-        if group_accel is not None:
-            a = np.clip(finite_array("group_accel", group_accel, (k, 2)), -amax, amax)
-            self._last_accel = a
-            self.last_command = np.column_stack([a, np.zeros((k, 2))])
-            return a[self.groups[ids]], control_cost(a, r)
+            return a, control_cost(u, r)
         a = real_array("agent_accel", agent_accel)
         if a.ndim != 2 or a.shape[1] != 2 or a.shape[0] not in (self.capacity, ids.size):
             raise ValueError(

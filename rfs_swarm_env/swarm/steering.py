@@ -39,9 +39,11 @@ import numpy as np
 
 from rfs_swarm_env.gm.motion import transition_matrices
 from rfs_swarm_env.swarm.config import SwarmConfig
+from rfs_swarm_env.utils.validation import finite_array
 
 __all__ = [
     "action_from_command",
+    "clipped_command",
     "closed_loop_matrix",
     "command_bounds",
     "command_from_action",
@@ -119,6 +121,35 @@ def zero_action(config: SwarmConfig) -> np.ndarray:
     """The action of zero control (``u = 0`` and ``K = 0``), shape ``(K, w)``, float32."""
     a = to_action(np.zeros(command_width(config)), *config_bounds(config))
     return np.broadcast_to(a, (config.n_groups, a.size)).astype(np.float32)
+
+
+def clipped_command(
+    config: SwarmConfig,
+    *,
+    group_accel: np.ndarray | None = None,
+    group_command: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The commander's command, validated and clipped: ``(u (K, 2), command (K, 4))``.
+
+    ``group_command (K, 4)``: ``(u_x, u_y, k_p, k_v)`` with ``u`` clipped per axis to
+    ``max_accel`` and the gains to ``[0, steering.kp_max]``, ``[0, steering.kv_max]``;
+    ``group_accel (K, 2)``: the mean-only command (zero gains). Give exactly one.
+    ``TypeError`` for a non-real dtype, ``ValueError`` for a wrong shape or NaN / inf.
+    """
+    amax, k = config.max_accel, config.n_groups
+    if group_command is not None:
+        c = finite_array("group_command", group_command, (k, 4))
+        st = config.steering
+        c = np.column_stack(
+            [
+                np.clip(c[:, :2], -amax, amax),
+                np.clip(c[:, 2], 0.0, st.kp_max),
+                np.clip(c[:, 3], 0.0, st.kv_max),
+            ]
+        )
+        return c[:, :2], c
+    a = np.clip(finite_array("group_accel", group_accel, (k, 2)), -amax, amax)
+    return a, np.column_stack([a, np.zeros((k, 2))])
 
 
 def feedback_accelerations(
