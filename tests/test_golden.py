@@ -13,8 +13,22 @@ from golden_rollouts import GOLDEN_DIR, rollouts
 
 ROLLOUTS = rollouts()
 
+# H1b: the reward's divergence is the one divergence kernel's (_kernels/divergence.py, the MPC's):
+# <f,f> over unordered pairs after a Cauchy-Schwarz shift instead of a pairwise log-sum-exp, Q
+# summed by rows; only reward and info.divergence* move (<= 5e-15), every trajectory is exact.
+_ONE_DIV_KERNEL = (
+    "gym_RFSSwarm-v0", "gym_RFSSwarmGroundTruth-v0", "gym_RFSSwarmLarge-v0",
+    "gym_RFSSwarmMeanOnly-v0", "gym_RFSSwarmNoBirthDeath-v0", "gym_RFSSwarmPerAgent-v0",
+    "gym_RFSSwarmRing-v0", "gym_RFSSwarmRotating-v0", "gym_RFSSwarmPaperCase1-v0",
+    "gym_RFSSwarmPaperCase1Close-v0", "gym_RFSSwarmPaperCase2-v0", "gym_RFSSwarmPaperCase3-v0",
+    "gym_RFSSwarmPaperCase4-v0", "mpc_RFSSwarm-v0", "mpc_RFSSwarmMeanOnly-v0",
+    "mpc_RFSSwarmPaperCase2-v0", "pettingzoo_random", "pettingzoo_dmpc", "pettingzoo_dgrad",
+)  # fmt: skip
+
 # {fixture name: (rtol, reason)}; empty: every fixture bit for bit
-RTOL: dict[str, tuple[float, str]] = {}
+RTOL: dict[str, tuple[float, str]] = {
+    **{n: (1e-12, "reward: one divergence kernel, summation order") for n in _ONE_DIV_KERNEL},
+}
 
 
 def test_every_rollout_has_a_fixture():

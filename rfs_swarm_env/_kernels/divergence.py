@@ -1,11 +1,33 @@
-"""Compiled divergence terms between Gaussian mixtures (numba, cached on disk).
+"""The compiled divergence kernel (numba, cached on disk): one pass over the component pairs of
+a swarm mixture ``f = sum_i w_i N(m_i, P_i)`` and a formation ``g = sum_j v_j N(n_j, S_j)``
+that gives every divergence of the registry (:mod:`rfs_swarm_env.gm.divergence`) and its exact
+gradient, and the one adjoint (backward) pass of the MPC horizon (``docs/MATH.md`` §2–§4).
 
-:func:`divergence_terms`: in one pass over the few (group, target) pairs of an unbatched pair
-of mixtures, every quantity the reward needs (MATH.md §2–§3), with
-``phi(a, A; b, B) = N(a; b, A + B)``: ``ln <f, f>``, ``ln <f, g>``, ``ln <g, g>`` (log-sum-exp,
-``-inf`` when empty), the quadratic term ``Q = -sum_ij w_i v_j ln phi_ij`` and the soft-min term
-``A = -sum_i w_i ln sum_j v_j phi_ij``. Equivalent to :mod:`rfs_swarm_env.gm.divergence`
-(tested against it) without that module's general batched machinery.
+With ``phi_ij = N(m_i; n_j, P_i + S_j)`` (``ln phi_ij`` is the pair's *log-term*):
+
+* ``<f, f>`` is summed once per unordered pair in the linear domain, after a shift by the
+  largest diagonal log-term: by the Cauchy–Schwarz inequality
+  ``w_i w_l phi_il <= max(w_i^2 phi_ii, w_l^2 phi_ll)``, so no term overflows and the sum
+  (``>= 1`` after the shift) never underflows;
+* the swarm–target rows ``r_i = ln sum_j v_j phi_ij`` use an online log-sum-exp, so
+  Cauchy–Schwarz and the soft-min stay finite when the swarm is far from every target;
+* the divergence is ``cost = scale * base + attr * extra`` by ``kind``: 0 = L2
+  (``<f,f> - 2 <f,g> + <g,g>``), 1 = Cauchy–Schwarz, density form
+  (``ln <f,f> / 2 + ln <g,g> / 2 - ln <f,g>``), 2 = L2 + the all-pairs quadratic term
+  ``Q = -sum_ij w_i v_j ln phi_ij``, 3 = L2 + the soft-min attraction ``A = -sum_i w_i r_i``.
+
+Two pair evaluations (``mode``), the only thing that differs between the callers:
+
+* ``MODE_PRECISION``: every pair covariance is fixed (factorised once, see
+  :func:`pair_precisions`): a pair term is one quadratic form with the stored inverse;
+  derivatives with respect to the means (the reward, the MPC with fixed covariances);
+* ``MODE_GAUSS2``: 2 x 2 pair covariances inverted in closed form at each evaluation;
+  derivatives with respect to the means and the covariances (covariance steering).
+
+Kernels: :func:`step_terms` (the divergence of one mixture pair, optionally its gradient),
+:func:`adjoint` (the horizon's backward pass), :func:`divergence_terms` /
+:func:`divergence_value` (the reward's unbatched call), :func:`pair_precisions`,
+:func:`log_self_inner`.
 """
 
 from __future__ import annotations
@@ -15,10 +37,18 @@ import math
 import numpy as np
 from numba import njit
 
-from rfs_swarm_env._kernels.linalg import cholesky, forward_solve, half_logdet, lse_add
+from rfs_swarm_env._kernels.linalg import (
+    cholesky,
+    cholesky_inverse,
+    half_logdet,
+    inverse2,
+    log_sum_exp_sum,
+    lse_push,
+)
 
 _LOG_2PI = math.log(2.0 * math.pi)
 _NJIT = {"cache": True, "error_model": "numpy"}
+_NEGLIGIBLE = -41.5  # ln(1e-18): relative size below which a term is dropped
 
 # Divergence kinds (the ``kind`` argument of the kernels; the registry of
 # :mod:`rfs_swarm_env.gm.divergence` maps each name to one): ``scale * base + attr * extra``.
@@ -27,22 +57,452 @@ KIND_CS = 1  # Cauchy-Schwarz, density form: ln <f,f> / 2 + ln <g,g> / 2 - ln <f
 KIND_L2_QUADRATIC = 2  # L2 + all-pairs quadratic term Q
 KIND_L2_SOFTMIN = 3  # L2 + soft-min attraction A
 
+# Pair evaluations (``mode``).
+MODE_PRECISION = 0  # stored inverses; derivative channels: the dd mean entries
+MODE_GAUSS2 = 1  # closed-form 2 x 2; channels: mean (2) and covariance (00, 01, 11)
+
+
+@njit(**_NJIT)
+def pair_precisions(Pa, Pb, prec, lnorm):
+    """Inverse and log-normaliser of every pair covariance ``C = Pa[s, i] + Pb[s, j]``.
+
+    Shapes: ``Pa (S, I, d, d)``, ``Pb (S, J, d, d)``, outputs ``prec (S, I, J, d, d)`` =
+    ``C^{-1}`` and ``lnorm (S, I, J)`` = ``-(d ln 2 pi + ln det C) / 2``. Returns ``False`` if
+    some ``C`` is not positive definite (Cholesky with a non-positive pivot).
+    """
+    n_s, n_i, d = Pa.shape[0], Pa.shape[1], Pa.shape[2]
+    n_j = Pb.shape[1]
+    C = np.empty((d, d))
+    L = np.empty((d, d))
+    Linv = np.empty((d, d))
+    inv = np.empty(d)
+    for s in range(n_s):
+        for i in range(n_i):
+            for j in range(n_j):
+                for r in range(d):
+                    for c in range(r + 1):
+                        C[r, c] = Pa[s, i, r, c] + Pb[s, j, r, c]
+                if not cholesky(C, L, inv, False):
+                    return False
+                cholesky_inverse(L, Linv, prec[s, i, j])
+                lnorm[s, i, j] = -0.5 * (d * _LOG_2PI + 2.0 * half_logdet(L))
+    return True
+
 
 @njit(inline="always", **_NJIT)
-def log_phi(a, A, b, B, C, L, inv, diff, y):
-    """``ln N(a; b, A + B)`` by a Cholesky factor of ``C = A + B``; NaN if not PD.
+def _pair(mode, x, i, y, j, Px, Py, prec, lnorm, slot, a, b, diff, t, curv):
+    """One pair term ``ln phi = base - q / 2`` between ``x[i]`` and ``y[j]``.
 
-    ``a, b (d,)``, ``A, B (d, d)``; ``C, L (d, d)``, ``inv, diff, y (d,)`` are scratch.
+    Returns ``(ok, base, q)`` and fills ``t`` with ``-d ln phi / d theta_i``: the mean channels
+    ``C^{-1} (x_i - y_j)`` and (``MODE_GAUSS2``) the covariance channels
+    ``-(s s^T - C^{-1}) / 2`` (entries 00, 01, 11). ``MODE_PRECISION`` reads the stored
+    ``prec[slot, a, b]``, ``lnorm[slot, a, b]`` (``curv``: ``t[dd] = tr(C^{-1}) / dd``);
+    ``MODE_GAUSS2`` inverts ``C = Px[i] + Py[j]`` (position block) and returns ``q = 0`` with
+    the whole log-term in ``base``. ``ok`` is ``False`` if ``C`` is not positive definite.
     """
-    d = a.shape[0]
-    for r in range(d):
-        for c in range(r + 1):
-            C[r, c] = A[r, c] + B[r, c]
-        diff[r] = a[r] - b[r]
-    if not cholesky(C, L, inv, False):
-        return np.nan
-    quad = forward_solve(L, inv, diff, y, False)
-    return -0.5 * quad - half_logdet(L) - 0.5 * d * _LOG_2PI
+    if mode == MODE_PRECISION:
+        dd = x.shape[1]
+        for r in range(dd):
+            diff[r] = x[i, r] - y[j, r]
+        q = 0.0
+        for r in range(dd):
+            acc = 0.0
+            for c in range(dd):
+                acc += prec[slot, a, b, r, c] * diff[c]
+            t[r] = acc
+            q += acc * diff[r]
+        if curv:
+            tr = 0.0
+            for r in range(dd):
+                tr += prec[slot, a, b, r, r]
+            t[dd] = tr / dd
+        return True, lnorm[slot, a, b], q
+    d0 = x[i, 0] - y[j, 0]
+    d1 = x[i, 1] - y[j, 1]
+    ok, det, i00, i01, i11 = inverse2(
+        Px[i, 0, 0] + Py[j, 0, 0], Px[i, 0, 1] + Py[j, 0, 1], Px[i, 1, 1] + Py[j, 1, 1], True
+    )
+    if not ok:
+        return False, 0.0, 0.0
+    s0 = i00 * d0 + i01 * d1
+    s1 = i01 * d0 + i11 * d1
+    t[0] = s0
+    t[1] = s1
+    t[2] = -(0.5 * (s0 * s0 - i00))
+    t[3] = -(0.5 * (s0 * s1 - i01))
+    t[4] = -(0.5 * (s1 * s1 - i11))
+    return True, -_LOG_2PI - 0.5 * math.log(det) - 0.5 * (s0 * d0 + s1 * d1), 0.0
+
+
+@njit(inline="always", **_NJIT)
+def _self_pass(mode, x, Px, logw, prec, lnorm, slot, want_grad, nmean, nch, gff, diff, t):
+    """``<f, f> = exp(shift) * total`` over unordered pairs; returns ``(ok, shift, total)``.
+
+    If ``want_grad``, adds ``d<f,f>/d theta / exp(shift)`` to ``gff (K, nch)`` (zeroed by the
+    caller; the first ``nmean`` channels are the means, the rest covariance entries).
+    """
+    n_k = logw.shape[0]
+    share = prec.shape[1] == 1
+    shift = -np.inf
+    for i in range(n_k):
+        if logw[i] == -np.inf:
+            continue
+        a = 0 if share else i
+        ok, base, q = _pair(mode, x, i, x, i, Px, Px, prec, lnorm, slot, a, a, diff, t, False)
+        if not ok:
+            return False, 0.0, 0.0
+        e = 2.0 * logw[i] + base - 0.5 * q
+        if e > shift:
+            shift = e
+    total = 0.0
+    for i in range(n_k):
+        if logw[i] == -np.inf:
+            continue
+        a = 0 if share else i
+        ok, base, q = _pair(mode, x, i, x, i, Px, Px, prec, lnorm, slot, a, a, diff, t, False)
+        e = math.exp(2.0 * logw[i] + base - 0.5 * q - shift)
+        total += e
+        if want_grad:  # C = 2 P_i: only the covariance channels move (dC/dP_i = 2)
+            for c in range(nmean, nch):
+                gff[i, c] -= 2.0 * e * t[c]
+        for m in range(i + 1, n_k):
+            if logw[m] == -np.inf:
+                continue
+            b = 0 if share else m
+            ok, base, q = _pair(mode, x, i, x, m, Px, Px, prec, lnorm, slot, a, b, diff, t, False)
+            if not ok:
+                return False, 0.0, 0.0
+            e = logw[i] + logw[m] + base - 0.5 * q - shift
+            if e < _NEGLIGIBLE:  # < 1e-18 of total (>= 1): skip the exp
+                continue
+            e = 2.0 * math.exp(e)  # the pair (i, m) and (m, i)
+            total += e
+            if want_grad:
+                for c in range(nmean):
+                    gff[i, c] -= e * t[c]
+                    gff[m, c] += e * t[c]
+                for c in range(nmean, nch):
+                    gff[i, c] -= e * t[c]
+                    gff[m, c] -= e * t[c]
+    return True, shift, total
+
+
+@njit(**_NJIT)
+def step_terms(
+    mode, x, Px, logw, w, tx, S, logv, v, prec_ff, lnorm_ff, prec_fg, lnorm_fg, slot, kind,
+    scale, attr, log_gg, want_grad, want_ff, curv, grad, rows, qsum, gff, gr, hq, diff, t,
+    stats,
+):  # fmt: skip
+    """The divergence ``cost = scale * base + attr * extra`` of one mixture pair (+ gradient).
+
+    Parameters
+    ----------
+    mode : int
+        ``MODE_PRECISION`` or ``MODE_GAUSS2`` (see the module doc).
+    x : (K, dd) component means (``MODE_GAUSS2``: ``(K, n)``, the first two entries used);
+    Px : (K, n, n) component covariances (``MODE_GAUSS2`` only; any 3-d array otherwise).
+    logw, w : (K,) weights and their logarithms (``-inf`` for zero: the slot is absent).
+    tx : (J, dd) target means; S : (J, n, n) target covariances (``MODE_GAUSS2``, symmetric).
+    logv, v : (J,) target weights and their logarithms.
+    prec_ff, lnorm_ff, prec_fg, lnorm_fg : pair data of :func:`pair_precisions`, slot
+        ``slot`` (``MODE_PRECISION``; index 0 on a size-1 axis: one shared covariance).
+    kind : int
+        ``KIND_*``; ``scale``, ``attr``: the weights of base and extra; ``log_gg = ln <g, g>``.
+    want_grad : bool
+        Overwrite ``grad (K, nch)`` with ``d cost / d theta`` (``nch = dd`` mean channels, or
+        ``5 = 2 + 3`` with ``MODE_GAUSS2``: means, then covariance entries 00, 01, 11).
+    want_ff : bool
+        ``False``: only the swarm–target rows (no ``<f, f>``, the cost is not assembled;
+        returns 0): with ``curv``, the attraction curvature of :mod:`..mpc`.
+    curv : bool
+        Also accumulate ``tr(C_ij^{-1}) / dd`` in channel ``dd`` of ``gr`` (responsibility
+        weighted) and, for ``KIND_L2_QUADRATIC``, of ``hq`` (``v``-weighted).
+
+    Scratch and outputs: ``rows (K,)`` = ``r_i = ln sum_j v_j phi_ij``; ``qsum (K,)`` =
+    ``sum_j v_j ln phi_ij`` (quadratic kind); ``gff, gr, hq (K, nch + 1)`` the per-component
+    channel sums of ``<f,f>``, of ``sum_j resp_ij t_ij`` and of ``sum_j v_j t_ij``; ``diff,
+    t (nch + 1,)``; ``stats (2,)`` = ``(shift, total)`` of ``<f, f> = exp(shift) total``.
+
+    Returns
+    -------
+    float
+        The cost; ``np.inf`` if some pair covariance is not positive definite.
+    """
+    n_k = logw.shape[0]
+    n_j = logv.shape[0]
+    nmean = x.shape[1] if mode == MODE_PRECISION else 2
+    nch = nmean if mode == MODE_PRECISION else 5
+    share_t = prec_fg.shape[2] == 1
+    share_r = prec_fg.shape[1] == 1
+    quad = kind == KIND_L2_QUADRATIC
+    soft = kind == KIND_L2_SOFTMIN
+    acc_t = want_grad or curv
+    shift = -np.inf
+    sum_ff = 0.0
+    if want_ff:
+        if want_grad:
+            for i in range(n_k):
+                for c in range(nch):
+                    gff[i, c] = 0.0
+        ok, shift, sum_ff = _self_pass(
+            mode, x, Px, logw, prec_ff, lnorm_ff, slot, want_grad, nmean, nch, gff, diff, t
+        )
+        if not ok:
+            return np.inf
+    stats[0] = shift
+    stats[1] = sum_ff
+    # ---- swarm-target rows: r_i = ln sum_j v_j phi_ij, gr_i = sum_j resp_ij t_ij
+    for i in range(n_k):
+        rows[i] = -np.inf
+        qsum[i] = 0.0
+        for c in range(nch + 1):
+            gr[i, c] = 0.0
+            hq[i, c] = 0.0
+        if logw[i] == -np.inf:
+            continue
+        a = 0 if share_r else i
+        run_max = -np.inf
+        run_sum = 0.0
+        for j in range(n_j):
+            if logv[j] == -np.inf:
+                continue
+            b = 0 if share_t else j
+            ok, base, q = _pair(
+                mode, x, i, tx, j, Px, S, prec_fg, lnorm_fg, slot, a, b, diff, t, curv
+            )
+            if not ok:
+                return np.inf
+            lphi = base - 0.5 * q
+            # (the curvature's association of the sum is kept bit for bit)
+            e = logv[j] + base - 0.5 * q if curv else logv[j] + lphi
+            run_max, run_sum, sc, wt = lse_push(run_max, run_sum, e, _NEGLIGIBLE)
+            if acc_t:
+                for c in range(nch + 1 if curv else nch):
+                    gr[i, c] = gr[i, c] * sc + wt * t[c]
+            if quad:
+                qsum[i] += v[j] * lphi
+                if acc_t:
+                    for c in range(nch + 1 if curv else nch):
+                        hq[i, c] += v[j] * t[c]
+        if run_sum > 0.0:
+            rows[i] = run_max + math.log(run_sum)
+            for c in range(nch + 1):
+                gr[i, c] /= run_sum
+    if not want_ff:
+        return 0.0
+    # ---- assemble
+    if kind == KIND_CS:
+        log_ff = shift + math.log(sum_ff)
+        log_fg = log_sum_exp_sum(logw, rows)
+        cost = scale * (0.5 * (log_ff + log_gg) - log_fg)
+        if want_grad:
+            for i in range(n_k):
+                c_fg = 0.0
+                if logw[i] > -np.inf and rows[i] > -np.inf:
+                    c_fg = math.exp(logw[i] + rows[i] - log_fg)
+                for c in range(nch):
+                    grad[i, c] = scale * (0.5 * gff[i, c] / sum_ff + c_fg * gr[i, c])
+        return cost
+    e_shift = math.exp(shift) if shift > -np.inf else 0.0
+    s_fg = 0.0
+    for i in range(n_k):
+        if rows[i] > -np.inf:
+            s_fg += w[i] * math.exp(rows[i])
+    g_gg = math.exp(log_gg) if log_gg > -np.inf else 0.0
+    cost = scale * (e_shift * sum_ff - 2.0 * s_fg + g_gg)
+    if quad:
+        for i in range(n_k):
+            cost -= attr * w[i] * qsum[i]
+    elif soft:
+        for i in range(n_k):
+            if w[i] > 0.0:
+                cost -= attr * w[i] * rows[i]
+    if want_grad:
+        for i in range(n_k):
+            c_fg = w[i] * math.exp(rows[i]) if rows[i] > -np.inf else 0.0
+            for c in range(nch):
+                g = scale * (e_shift * gff[i, c] + 2.0 * c_fg * gr[i, c])
+                if quad:
+                    g += attr * w[i] * hq[i, c]
+                elif soft:
+                    g += attr * w[i] * gr[i, c]
+                grad[i, c] = g
+    return cost
+
+
+@njit(**_NJIT)
+def log_self_inner(x, logw, prec, lnorm):
+    """``ln <f, f>`` for means ``x (K, dd)`` and pair data of slot 0 (``-inf`` if empty)."""
+    dd = x.shape[1]
+    diff = np.empty(dd + 1)
+    t = np.empty(dd + 1)
+    gff = np.zeros((1, dd))
+    _, shift, total = _self_pass(
+        MODE_PRECISION, x, gff.reshape((1, 1, dd)), logw, prec, lnorm, 0, False, dd, dd, gff,
+        diff, t,
+    )  # fmt: skip
+    if total > 0.0:
+        return shift + math.log(total)
+    return -np.inf
+
+
+@njit(**_NJIT)
+def adjoint(u, G, GP, gains, MP, A, B, r, live, steer, grad_u, grad_g):
+    """Backward pass of a horizon objective ``J = sum_k r |u_k|^2 + sum_{k=1}^H D_k``.
+
+    With ``m_{k+1} = A m_k + B u_k`` and (``steer``) ``P_{k+1} = M_k P_k M_k^T + Q_n``,
+    ``M_k = A - B [kp I, kv I]``:
+
+    .. math::  \\lambda_k = \\partial D_k/\\partial m_k + A^T \\lambda_{k+1}, \\quad
+               \\partial J/\\partial u_{k-1} = 2 r u_{k-1} + B^T \\lambda_k,
+
+    .. math::  \\Lambda_k = \\partial D_k/\\partial P_k + M_k^T \\Lambda_{k+1} M_k, \\quad
+               \\partial J/\\partial M_{k-1} = 2 \\Lambda_k M_{k-1} P_{k-1},
+
+    ``dJ/dkp = <dJ/dM, -B [I 0]>``, ``dJ/dkv = <dJ/dM, -B [0 I]>``.
+
+    ``u (H, K, p)``; ``G (H, K, n)`` = ``dD_k/dm_k`` (full state); ``GP (H, K, 3)`` =
+    ``dD_k/dP_k`` position-block entries (00, 01, 11), ``gains (H, K, 2)``, ``MP (H, K, n, n)``
+    = ``M_k P_k`` (read only if ``steer``); ``live (K,)``: groups without cost get only the
+    control penalty. Writes ``grad_u (H, K, p)`` and (``steer``) ``grad_g (H, K, 2)``.
+    """
+    n_h, n_k, n_u = u.shape
+    n = A.shape[0]
+    M = np.empty((n, n))
+    lam = np.empty(n)
+    tmp = np.empty(n)
+    Lam = np.empty((n, n))
+    T = np.empty((n, n))
+    for i in range(n_k):
+        if not live[i]:
+            for k in range(n_h):
+                for c in range(n_u):
+                    grad_u[k, i, c] = 2.0 * r * u[k, i, c]
+                    if steer:
+                        grad_g[k, i, c] = 0.0
+            continue
+        for a in range(n):
+            lam[a] = 0.0
+            for b in range(n):
+                Lam[a, b] = 0.0
+        for k in range(n_h, 0, -1):
+            for c in range(n):
+                acc = G[k - 1, i, c]
+                for a in range(n):
+                    acc += A[a, c] * lam[a]
+                tmp[c] = acc
+            for c in range(n):
+                lam[c] = tmp[c]
+            for c in range(n_u):
+                acc = 2.0 * r * u[k - 1, i, c]
+                for a in range(n):
+                    acc += B[a, c] * lam[a]
+                grad_u[k - 1, i, c] = acc
+            if steer:
+                _covariance_adjoint(k, i, n_h, gains, MP, GP, A, B, M, Lam, T, grad_g)
+    return None
+
+
+@njit(inline="always", **_NJIT)
+def _covariance_adjoint(k, i, n_h, gains, MP, GP, A, B, M, Lam, T, grad_g):
+    """Step ``k`` of the covariance part of :func:`adjoint` (``Lam`` holds
+    ``Lambda_{k+1}`` on entry, ``Lambda_k`` on exit); writes ``grad_g[k - 1, i]``."""
+    n, n_u = B.shape
+    if k < n_h:
+        gain_matrix(A, B, gains[k, i, 0], gains[k, i, 1], M)
+        for a in range(n):
+            for b in range(n):
+                acc = 0.0
+                for c in range(n):
+                    acc += Lam[a, c] * M[c, b]
+                T[a, b] = acc
+        for a in range(n):
+            for b in range(a, n):
+                acc = 0.0
+                for c in range(n):
+                    acc += M[c, a] * T[c, b]
+                Lam[a, b] = acc
+                Lam[b, a] = acc
+    Lam[0, 0] += GP[k - 1, i, 0]
+    Lam[0, 1] += GP[k - 1, i, 1]
+    Lam[1, 0] += GP[k - 1, i, 1]
+    Lam[1, 1] += GP[k - 1, i, 2]
+    dkp = 0.0
+    dkv = 0.0
+    for a in range(n):
+        for c in range(n_u):
+            y_p = 0.0
+            y_v = 0.0
+            for b in range(n):
+                y_p += Lam[a, b] * MP[k - 1, i, b, c]
+                y_v += Lam[a, b] * MP[k - 1, i, b, c + n_u]
+            dkp -= y_p * B[a, c]
+            dkv -= y_v * B[a, c]
+    grad_g[k - 1, i, 0] = 2.0 * dkp
+    grad_g[k - 1, i, 1] = 2.0 * dkv
+
+
+@njit(inline="always", **_NJIT)
+def gain_matrix(A, B, kp, kv, M):
+    """``M = A - B [kp I_p, kv I_p]`` (``A (n, n)``, ``B (n, p)``, ``n = 2p``) into ``M``."""
+    n, p = B.shape
+    for a in range(n):
+        for c in range(p):
+            M[a, c] = A[a, c] - kp * B[a, c]
+            M[a, c + p] = A[a, c + p] - kv * B[a, c]
+
+
+# --------------------------------------------------------------------------- the reward's call
+@njit(**_NJIT)
+def _reward_pass(wf, mf, Pf, wg, mg, Pg, kind, attr):
+    """:func:`step_terms` (no gradient) on the live components of an unbatched pair.
+
+    Returns ``(ok, cost, lff, lfg, lgg, quad, soft)`` (``quad``/``soft`` accumulated only for
+    ``KIND_L2_QUADRATIC``/``KIND_L2_SOFTMIN`` and those of the swarm's live components).
+    """
+    d = mf.shape[1]
+    fi = np.flatnonzero(wf > 0.0)
+    gj = np.flatnonzero(wg > 0.0)
+    n_i, n_j = fi.shape[0], gj.shape[0]
+    w = wf[fi].copy()
+    v = wg[gj].copy()
+    x = np.ascontiguousarray(mf[fi])
+    tx = np.ascontiguousarray(mg[gj])
+    P = np.ascontiguousarray(Pf[fi]).reshape((1, n_i, d, d))
+    S = np.ascontiguousarray(Pg[gj]).reshape((1, n_j, d, d))
+    prec_ff = np.empty((1, n_i, n_i, d, d))
+    lnorm_ff = np.empty((1, n_i, n_i))
+    prec_fg = np.empty((1, n_i, n_j, d, d))
+    lnorm_fg = np.empty((1, n_i, n_j))
+    prec_gg = np.empty((1, n_j, n_j, d, d))
+    lnorm_gg = np.empty((1, n_j, n_j))
+    if not (
+        pair_precisions(P, P, prec_ff, lnorm_ff)
+        and pair_precisions(P, S, prec_fg, lnorm_fg)
+        and pair_precisions(S, S, prec_gg, lnorm_gg)
+    ):
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    logw = np.log(w)
+    logv = np.log(v)
+    lgg = log_self_inner(tx, logv, prec_gg, lnorm_gg)
+    rows = np.empty(n_i)
+    qsum = np.empty(n_i)
+    work = np.empty((3, n_i, d + 1))
+    vec = np.empty((2, d + 1))
+    stats = np.empty(2)
+    cost = step_terms(
+        MODE_PRECISION, x, P[0], logw, w, tx, S[0], logv, v, prec_ff, lnorm_ff, prec_fg,
+        lnorm_fg, 0, kind, 1.0, attr, lgg, False, True, False, work[0], rows, qsum, work[0],
+        work[1], work[2], vec[0], vec[1], stats,
+    )  # fmt: skip
+    lff = stats[0] + math.log(stats[1]) if stats[1] > 0.0 else -np.inf
+    lfg = log_sum_exp_sum(logw, rows)
+    quad = 0.0
+    soft = 0.0
+    for i in range(n_i):
+        quad -= w[i] * qsum[i]
+        soft -= w[i] * rows[i]
+    return True, cost, lff, lfg, lgg, quad, soft
 
 
 @njit(**_NJIT)
@@ -52,59 +512,27 @@ def divergence_terms(wf, mf, Pf, wg, mg, Pg):
     Parameters
     ----------
     wf : (I,), mf : (I, d), Pf : (I, d, d)
-        Swarm mixture ``f`` (zero weights allowed).
+        Swarm mixture ``f`` (zero weights allowed: those slots are absent).
     wg : (J,), mg : (J, d), Pg : (J, d, d)
         Formation ``g``.
 
     Returns
     -------
     lff, lfg, lgg, quad, softmin : float
+        ``-inf`` for the log inner products of an empty mixture; ``Q = -sum_ij w_i v_j
+        ln phi_ij``, ``A = -sum_i w_i ln sum_j v_j phi_ij``.
     ok : bool
         False if some pair covariance is not positive definite.
     """
-    n_i, d = mf.shape
-    n_j = mg.shape[0]
-    C = np.zeros((d, d))
-    L = np.zeros((d, d))
-    inv = np.zeros(d)
-    diff = np.zeros(d)
-    y = np.zeros(d)
-    lff = -np.inf
-    lfg = -np.inf
-    lgg = -np.inf
-    quad = 0.0
-    soft = 0.0
-    for i in range(n_i):
-        if wf[i] <= 0.0:
-            continue
-        lw = math.log(wf[i])
-        for k in range(n_i):
-            if wf[k] <= 0.0:
-                continue
-            lp = log_phi(mf[i], Pf[i], mf[k], Pf[k], C, L, inv, diff, y)
-            if lp != lp:
-                return 0.0, 0.0, 0.0, 0.0, 0.0, False
-            lff = lse_add(lff, lw + math.log(wf[k]) + lp)
-        row = -np.inf
-        for j in range(n_j):
-            if wg[j] <= 0.0:
-                continue
-            lp = log_phi(mf[i], Pf[i], mg[j], Pg[j], C, L, inv, diff, y)
-            if lp != lp:
-                return 0.0, 0.0, 0.0, 0.0, 0.0, False
-            lv = math.log(wg[j])
-            row = lse_add(row, lv + lp)
-            quad -= wf[i] * wg[j] * lp
-        lfg = lse_add(lfg, lw + row)
-        soft -= wf[i] * row
-    for j in range(n_j):
-        if wg[j] <= 0.0:
-            continue
-        for k in range(n_j):
-            if wg[k] <= 0.0:
-                continue
-            lp = log_phi(mg[j], Pg[j], mg[k], Pg[k], C, L, inv, diff, y)
-            if lp != lp:
-                return 0.0, 0.0, 0.0, 0.0, 0.0, False
-            lgg = lse_add(lgg, math.log(wg[j]) + math.log(wg[k]) + lp)
-    return lff, lfg, lgg, quad, soft, True
+    ok, _, lff, lfg, lgg, quad, soft = _reward_pass(wf, mf, Pf, wg, mg, Pg, KIND_L2_QUADRATIC, 0.0)
+    return lff, lfg, lgg, quad, soft, ok
+
+
+@njit(**_NJIT)
+def divergence_value(wf, mf, Pf, wg, mg, Pg, kind, attr):
+    """``(D(f, g), ok)`` of kind ``kind`` (``KIND_*``, the registry's ``spec.kind``) with the
+    attraction weight ``attr`` (``base + attr * extra``), for unbatched mixtures as in
+    :func:`divergence_terms`. Cauchy–Schwarz is not clamped at 0 and needs ``f`` and ``g`` of
+    positive mass."""
+    ok, cost, _, _, _, _, _ = _reward_pass(wf, mf, Pf, wg, mg, Pg, kind, attr)
+    return cost, ok

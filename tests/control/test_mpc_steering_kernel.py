@@ -93,7 +93,7 @@ def test_zero_gains_match_horizon_objective(name, horizon, zero):
     assert prob.log_gg == pytest.approx(log_gg_of(g), rel=1e-12)
     u = rng.normal(scale=0.5, size=(horizon, 4, 2))
     ref_val, ref_grad = mpc.objective(u, f, g, return_grad=True)
-    args = kernel_args(f, g, prob.log_gg)
+    args = kernel_args(f, g, np.asarray(prob.log_gg).reshape(-1)[0])
     val, grad_u, grad_g = evaluate(u, np.zeros_like(u), f, mpc.A, mpc.B, mpc.Q, KINDS[name], args)
     assert val == pytest.approx(ref_val, rel=1e-10)
     np.testing.assert_allclose(grad_u, ref_grad, rtol=1e-10, atol=1e-12 * np.abs(ref_grad).max())

@@ -1,0 +1,117 @@
+"""The one divergence kernel (rfs_swarm_env._kernels.divergence) against the numpy reference
+(rfs_swarm_env.gm.divergence): every registered kind, both pair evaluations, the gradient."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rfs_swarm_env._kernels import divergence as kd
+from rfs_swarm_env.gm.divergence import REGISTRY, quadratic_term, softmin_term
+from rfs_swarm_env.gm.mixture import GaussianMixture
+
+
+def _mixture(rng: np.random.Generator, n: int, d: int, zero: int | None = None) -> GaussianMixture:
+    A = rng.normal(size=(n, d, d)) * 0.4
+    w = rng.uniform(0.5, 2.0, n)
+    if zero is not None:
+        w[zero] = 0.0
+    return GaussianMixture(w, rng.normal(size=(n, d)), A @ A.swapaxes(-1, -2) + 0.3 * np.eye(d))
+
+
+def _arrays(mix: GaussianMixture) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return mix.weights, mix.means, mix.covs
+
+
+@pytest.mark.parametrize("d", [2, 4])
+@pytest.mark.parametrize("name", sorted(REGISTRY))
+def test_divergence_value_matches_the_registry(name, d):
+    rng = np.random.default_rng(d)
+    f, g = _mixture(rng, 4, d, zero=2), _mixture(rng, 3, d)
+    spec = REGISTRY[name]
+    attr = 0.7 if spec.weight else 0.0
+    value, ok = kd.divergence_value(*_arrays(f), *_arrays(g), spec.kind, attr)
+    kw = {spec.weight: attr} if spec.weight else {}
+    assert ok
+    assert value == pytest.approx(float(spec.value(f, g, **kw)), rel=1e-11, abs=1e-13)
+
+
+def test_divergence_terms_and_empty_swarm():
+    rng = np.random.default_rng(5)
+    f, g = _mixture(rng, 3, 2), _mixture(rng, 2, 2)
+    lff, lfg, lgg, quad, soft, ok = kd.divergence_terms(*_arrays(f), *_arrays(g))
+    assert ok
+    assert np.exp(lff) - 2 * np.exp(lfg) + np.exp(lgg) == pytest.approx(
+        float(REGISTRY["l2"].value(f, g)), rel=1e-11
+    )
+    assert quad == pytest.approx(float(quadratic_term(f, g)), rel=1e-12)
+    assert soft == pytest.approx(float(softmin_term(f, g)), rel=1e-12)
+    empty = GaussianMixture(np.zeros(3), f.means, f.covs)
+    lff, lfg, lgg2, quad, soft, ok = kd.divergence_terms(*_arrays(empty), *_arrays(g))
+    assert ok and lff == lfg == -np.inf and lgg2 == lgg and quad == soft == 0.0
+    value, ok = kd.divergence_value(*_arrays(empty), *_arrays(g), kd.KIND_L2, 0.0)
+    assert ok and value == pytest.approx(np.exp(lgg), rel=1e-12)
+
+
+def test_not_positive_definite_pair_is_reported():
+    rng = np.random.default_rng(6)
+    f, g = _mixture(rng, 2, 2), _mixture(rng, 2, 2)
+    bad = f.covs.copy()
+    bad[0] = [[1.0, 0.0], [0.0, -5.0]]
+    _, ok = kd.divergence_value(f.weights, f.means, bad, *_arrays(g), kd.KIND_L2, 0.0)
+    assert not ok
+
+
+def _step(mode, f, g, kind, attr, want_grad=True):
+    """``step_terms`` on unbatched 2-D mixtures (``MODE_GAUSS2`` reads the covariances)."""
+    n_k, d = f.means.shape
+    logw, logv = np.log(f.weights), np.log(g.weights)
+    prec_ff, ln_ff = np.empty((1, n_k, n_k, d, d)), np.empty((1, n_k, n_k))
+    prec_fg, ln_fg = np.empty((1, n_k, g.n_components, d, d)), np.empty((1, n_k, g.n_components))
+    assert kd.pair_precisions(f.covs[None], f.covs[None], prec_ff, ln_ff)
+    assert kd.pair_precisions(f.covs[None], g.covs[None], prec_fg, ln_fg)
+    prec_gg = np.empty((1, g.n_components, g.n_components, d, d))
+    ln_gg = np.empty((1, g.n_components, g.n_components))
+    assert kd.pair_precisions(g.covs[None], g.covs[None], prec_gg, ln_gg)
+    log_gg = kd.log_self_inner(g.means, logv, prec_gg, ln_gg)
+    nch = d if mode == kd.MODE_PRECISION else 5
+    grad = np.zeros((n_k, nch))
+    work = np.zeros((3, n_k, nch + 1))
+    cost = kd.step_terms(
+        mode, f.means, f.covs, logw, f.weights, g.means, g.covs, logv, g.weights, prec_ff, ln_ff,
+        prec_fg, ln_fg, 0, kind, 1.3, attr, log_gg, want_grad, True, False, grad,
+        np.empty(n_k), np.empty(n_k), work[0], work[1], work[2], np.empty(nch + 1),
+        np.empty(nch + 1), np.empty(2),
+    )  # fmt: skip
+    return cost, grad
+
+
+@pytest.mark.parametrize("name", sorted(REGISTRY))
+def test_both_pair_evaluations_agree_and_gradients_match(name):
+    rng = np.random.default_rng(7)
+    f, g = _mixture(rng, 3, 2), _mixture(rng, 3, 2)
+    spec = REGISTRY[name]
+    attr = 0.4 if spec.weight else 0.0
+    c0, g0 = _step(kd.MODE_PRECISION, f, g, spec.kind, attr)
+    c1, g1 = _step(kd.MODE_GAUSS2, f, g, spec.kind, attr)
+    assert c1 == pytest.approx(c0, rel=1e-12)
+    np.testing.assert_allclose(g1[:, :2], g0, rtol=1e-9, atol=1e-12)
+    kw = {spec.weight: attr / 1.3} if spec.weight else {}
+    assert c0 == pytest.approx(1.3 * float(spec.value(f, g, **kw)), rel=1e-11)
+    _, ref = spec.gradient(f, g, **kw)
+    np.testing.assert_allclose(g0, 1.3 * ref.means, rtol=1e-9, atol=1e-12)
+    # covariance channels (00, 01, 11) of MODE_GAUSS2 against central differences
+    eps = 1e-6
+    for c, (r, s) in enumerate(((0, 0), (0, 1), (1, 1))):
+        for i in range(3):
+            covs = [f.covs.copy(), f.covs.copy()]
+            for sign, P in zip((1, -1), covs, strict=True):
+                P[i, r, s] += sign * eps
+                if r != s:
+                    P[i, s, r] += sign * eps
+            cp, _ = _step(kd.MODE_GAUSS2, GaussianMixture(f.weights, f.means, covs[0]), g,
+                          spec.kind, attr, want_grad=False)  # fmt: skip
+            cm, _ = _step(kd.MODE_GAUSS2, GaussianMixture(f.weights, f.means, covs[1]), g,
+                          spec.kind, attr, want_grad=False)  # fmt: skip
+            fd = (cp - cm) / (2 * eps) / (2.0 if r != s else 1.0)
+            assert g1[i, 2 + c] == pytest.approx(fd, rel=1e-5, abs=1e-8)
