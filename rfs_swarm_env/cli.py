@@ -243,14 +243,7 @@ def run_demo(
         ``zero_divergence``: zero control on the same seed, None when not compared).
     """
     out = sys.stdout if out is None else out
-    if steps is not None and steps < 1:
-        raise ValueError(f"steps must be >= 1, got {steps}")
-    if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes}")
-    if video is not None:
-        from rfs_swarm_env.utils.extras import require_extra
-
-        require_extra("video", f"rfs-swarm demo (writing {video}; --no-video skips it)")
+    _check_demo_args(steps, episodes, video)
     gym = _gymnasium()
     kwargs = dict(env_kwargs or {})
     plain_kwargs = {k: v for k, v in kwargs.items() if k != "show_heatmap"}
@@ -282,6 +275,17 @@ def run_demo(
     for s in summaries:
         print(_summary_line(s), file=out)
     return summaries
+
+
+def _check_demo_args(steps: int | None, episodes: int, video: str | Path | None) -> None:
+    if steps is not None and steps < 1:
+        raise ValueError(f"steps must be >= 1, got {steps}")
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if video is not None:
+        from rfs_swarm_env.utils.extras import require_extra
+
+        require_extra("video", f"rfs-swarm demo (writing {video}; --no-video skips it)")
 
 
 def _demo_episode(
