@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from rfs_swarm_env._kernels.divergence import KIND_CS, KIND_L2_QUADRATIC, divergence_terms
+from rfs_swarm_env._kernels.divergence import KIND_CS, divergence_value
 from rfs_swarm_env.gm.divergence import divergence_spec
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.swarm.config import SwarmConfig
@@ -145,8 +145,9 @@ def reward_divergence(f: GaussianMixture, g: GaussianMixture, config: SwarmConfi
 
     ``f`` and ``g`` as :func:`cost_mixtures` returns them. Same value as
     :func:`rfs_swarm_env.gm.divergence.divergence` on the (position marginals of the)
-    mixtures, computed by one compiled pass over the component pairs
-    (:func:`rfs_swarm_env._kernels.world.divergence_terms`). With an empty swarm the L2 family
+    mixtures, computed by the one compiled divergence kernel
+    (:func:`rfs_swarm_env._kernels.divergence.divergence_value`, kind ``spec.kind`` of the
+    registry). With an empty swarm the L2 family
     gives ``<g, g>`` and Cauchy–Schwarz gives ``reward.extinction_divergence``.
     """
     rc = config.reward
@@ -155,24 +156,24 @@ def reward_divergence(f: GaussianMixture, g: GaussianMixture, config: SwarmConfi
         gm, gP = g.means[:, :2], g.covs[:, :2, :2]
     else:
         fm, fP, gm, gP = f.means, f.covs, g.means, g.covs
-    lff, lfg, lgg, quad, soft, ok = divergence_terms(
+    spec = divergence_spec(rc.divergence)
+    if spec.kind == KIND_CS and not np.any(f.weights > 0):
+        return float(rc.extinction_divergence)
+    attr = 0.0 if spec.weight is None else float(getattr(rc, spec.weight))
+    value, ok = divergence_value(
         np.ascontiguousarray(f.weights),
         np.ascontiguousarray(fm),
         np.ascontiguousarray(fP),
         np.ascontiguousarray(g.weights),
         np.ascontiguousarray(gm),
         np.ascontiguousarray(gP),
+        spec.kind,
+        attr,
     )
     if not ok:
         raise ValueError("a pair covariance of the reward's divergence is not positive definite")
-    spec = divergence_spec(rc.divergence)
     if spec.kind == KIND_CS:
-        if lff == -np.inf:
-            return float(rc.extinction_divergence)
-        return max(0.5 * (lff + lgg) - lfg, 0.0)
-    value = np.exp(lff) - 2.0 * np.exp(lfg) + np.exp(lgg)
-    if spec.weight is not None:  # the attraction term of the kernel's pass
-        value += getattr(rc, spec.weight) * (quad if spec.kind == KIND_L2_QUADRATIC else soft)
+        value = max(value, 0.0)
     return float(value)
 
 
