@@ -25,7 +25,9 @@ experiment with :class:`~rfs_swarm_env.RFSMPC`:
 
 Everything can be overridden (``horizon``, ``warm_start``, ``distance="l2_softmin"``,
 ``match_total_weight``, ``gradient="finite_difference"``, ...) for the rows that go beyond the
-paper.
+paper. The numbers of the setup come from the registered ``paper_case*`` configurations
+(:data:`CASE_PRESETS`); :mod:`rfs_swarm_env.experiments.feedback` runs a case closed loop on
+the library's :class:`~rfs_swarm_env.SwarmSimulator`.
 """
 
 from __future__ import annotations
@@ -39,10 +41,12 @@ import numpy as np
 from rfs_swarm_env.control.mpc import RFSMPC, MPCConfig
 from rfs_swarm_env.gm.divergence import REGISTRY
 from rfs_swarm_env.gm.mixture import GaussianMixture
-from rfs_swarm_env.swarm.groups import moment_match
+from rfs_swarm_env.swarm.config import SwarmConfig, make_config
+from rfs_swarm_env.swarm.shapes import SHAPES
 
 __all__ = [
     "CASES",
+    "CASE_PRESETS",
     "DISTANCES",
     "PaperResult",
     "PaperSetup",
@@ -52,13 +56,27 @@ __all__ = [
     "simulate",
 ]
 
+CASE_PRESETS = {"case2": "paper_case2", "case3": "paper_case3", "case4": "paper_case4"}
+"""The registered configuration of each case (:mod:`rfs_swarm_env.swarm.presets`): the one home
+of the authors' numbers; :class:`PaperSetup` takes its defaults from ``paper_case2``."""
+_PAPER: SwarmConfig = make_config(CASE_PRESETS["case2"])
+
+
+def _case_positions(preset: str) -> tuple[tuple[float, float], ...]:
+    form = make_config(preset).formation
+    pos = SHAPES[form.preset](0, form.scale, None)
+    return tuple((float(x), float(y)) for x, y in pos)
+
+
 CASES: dict[str, tuple[tuple[float, float], ...]] = {
-    "case2": ((1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0), (1.0, -1.0)),
-    "case3": ((1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0)),
-    "case4": ((1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0), (1.0, -1.0), (0.0, 0.0)),
+    case: _case_positions(preset) for case, preset in CASE_PRESETS.items()
 }
+"""Target positions of each case (its preset's formation)."""
 DISTANCES = tuple(REGISTRY)  # every registered divergence
-_QUADRANTS = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])
+_QUADRANTS = np.sign(np.asarray(_PAPER.initial.means)[:, :2])  # the components' quadrants
+
+
+_L2_SCALE = _PAPER.reward.scale  # the authors' 600 of the L2 family (Cauchy-Schwarz: 1)
 
 
 @dataclass(frozen=True)
@@ -110,20 +128,20 @@ class PaperSetup:
 
     case: str
     distance: str
-    start: float = 3.0  # m
-    speed: float = 2.0  # m/s
-    dt: float = 0.008  # s
-    steps: int = 50
+    start: float = abs(_PAPER.initial.means[0][0])  # m
+    speed: float = abs(_PAPER.initial.means[0][2])  # m/s
+    dt: float = _PAPER.dt  # s
+    steps: int = _PAPER.max_steps
     horizon: int = 1
     warm_start: bool = False
     gradient: str = "analytic"
     solver: str = "L-BFGS-B"
-    component_var: float = 0.25  # m^2
-    agent_var: float = 0.5  # m^2
-    n_agents: int = 400
+    component_var: float = _PAPER.reward.component_var  # m^2
+    agent_var: float = round(_PAPER.initial.position_std**2, 12)  # m^2
+    n_agents: int = _PAPER.n_agents
     cost_scale: float | None = None
-    attraction_weight: float = 1.0
-    control_weight: float = 8e-7
+    attraction_weight: float = _PAPER.reward.scale * _PAPER.reward.quadratic_weight
+    control_weight: float = _PAPER.reward.control_cost
     dims: tuple[int, ...] | str | None = "auto"
     match_total_weight: bool = False
     max_iterations: int = 200
@@ -150,13 +168,31 @@ class PaperSetup:
             raise ValueError(f"PaperSetup.dims must be a tuple, None or 'auto', got {self.dims!r}")
         self.mpc_config()  # validates every controller setting
 
+    def swarm_config(self, **overrides: Any) -> SwarmConfig:
+        """The case's preset with this experiment's numbers (``overrides`` applied last)."""
+        s, v = self.start, self.speed
+        means = tuple(
+            (float(q[0] * s), float(q[1] * s), float(q[0] * v), float(q[1] * v)) for q in _QUADRANTS
+        )
+        cfg = make_config(
+            CASE_PRESETS[self.case],
+            dynamics={"dt": self.dt},
+            initial={"n_agents": self.n_agents, "means": means,
+                     "position_std": float(np.sqrt(self.agent_var))},
+            formation={"position_var": self.component_var},
+            reward={"divergence": self.distance, "component_var": self.component_var,
+                    "control_cost": self.control_weight},
+            max_steps=self.steps,
+        )  # fmt: skip
+        return cfg.replace(**overrides) if overrides else cfg
+
     def mpc_config(self) -> MPCConfig:
         """The controller's settings for this experiment."""
         cs = self.distance == "cauchy_schwarz"
         dims = self.dims
         if dims == "auto":
             dims = None if cs else (0, 1)
-        scale = self.cost_scale if self.cost_scale is not None else (1.0 if cs else 600.0)
+        scale = self.cost_scale if self.cost_scale is not None else (1.0 if cs else _L2_SCALE)
         return MPCConfig(
             divergence=self.distance,
             horizon=self.horizon,
@@ -386,255 +422,14 @@ def reproduce(case: str, distance: str, *, start: float = 3.0, **overrides: Any)
     return simulate(PaperSetup(case=case, distance=distance, start=start, **overrides))
 
 
-# --------------------------------------------------------------------------- closed loop (ours)
-@dataclass(frozen=True)
-class FeedbackSetup:
-    """A swarm with births, deaths, noisy detection and imperfect actuation (ours).
-
-    The commander either estimates its K groups from a GM-PHD filter over the detections
-    (``feedback=True``) or, like the paper, propagates its own model open loop.
-
-    Attributes
-    ----------
-    feedback : bool
-        Groups from the GM-PHD estimate (else: the commander's open-loop model).
-    survival_prob : float
-        Per-step survival probability of every agent.
-    birth_rate : float
-        Expected newborn agents per step; each joins a random group, drawn around its true mean
-        position (variance ``agent_var``) with its mean velocity.
-    detection_prob : float
-        Probability that an alive agent is detected at a scan.
-    meas_std : float
-        Position measurement noise (m).
-    clutter_rate : float
-        Expected clutter returns per scan, uniform over ``[-region, region]^2``.
-    region : float
-        Half-width of the sensed square (m).
-    actuation_gain : float
-        Fraction of the commanded acceleration the agents realise.
-    accel_noise_std : float
-        Per-agent acceleration noise (m/s^2).
-    max_components : int
-        ``J_max`` of the PHD filter (must exceed the number of agents: one component each).
-    """
-
-    feedback: bool = True
-    survival_prob: float = 0.995
-    birth_rate: float = 2.0
-    detection_prob: float = 0.95
-    meas_std: float = 0.05  # m
-    clutter_rate: float = 10.0
-    region: float = 6.0  # m
-    actuation_gain: float = 0.9
-    accel_noise_std: float = 50.0  # m/s^2
-    max_components: int = 700
-
-    def __post_init__(self) -> None:
-        for name in ("survival_prob", "detection_prob"):
-            val = getattr(self, name)
-            if not 0.0 <= val <= 1.0:
-                raise ValueError(f"FeedbackSetup.{name} must lie in [0, 1], got {val!r}")
-        for name in ("birth_rate", "clutter_rate", "accel_noise_std", "actuation_gain"):
-            val = getattr(self, name)
-            if not (np.isfinite(val) and val >= 0):
-                raise ValueError(f"FeedbackSetup.{name} must be finite and >= 0, got {val!r}")
-        for name in ("meas_std", "region"):
-            val = getattr(self, name)
-            if not (np.isfinite(val) and val > 0):
-                raise ValueError(f"FeedbackSetup.{name} must be finite and > 0, got {val!r}")
-        if self.max_components < 1:
-            raise ValueError("FeedbackSetup.max_components must be >= 1")
+_FEEDBACK = ("FeedbackResult", "FeedbackSetup", "feedback_config", "simulate_feedback")
 
 
-@dataclass(frozen=True)
-class FeedbackResult(PaperResult):
-    """:class:`PaperResult` of a closed-loop run.
+def __getattr__(name: str) -> Any:
+    """The closed-loop runs live in :mod:`rfs_swarm_env.experiments.feedback`; their names
+    resolve here too (``paper.simulate_feedback``)."""
+    if name in _FEEDBACK:
+        from rfs_swarm_env.experiments import feedback
 
-    ``states`` are the **true** group means (mean state of the group's alive agents);
-    ``agent_positions`` are NaN for agents not alive at that step. ``estimates`` holds what the
-    commander used (``(T, K, 4)``), ``group_counts`` the alive agents per group ``(T + 1, K)``
-    and ``estimated_counts`` the PHD's expected number per group ``(T, K)`` (open loop: NaN).
-    """
-
-    feedback_setup: FeedbackSetup = field(default_factory=FeedbackSetup)
-    estimates: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 4)), repr=False)
-    group_counts: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)), repr=False)
-    estimated_counts: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)), repr=False)
-
-
-def _group_means(states: np.ndarray, alive: np.ndarray, groups: np.ndarray, k: int):
-    """Mean state of each group's alive agents ``(K, 4)`` (NaN if empty) and counts ``(K,)``."""
-    nan = np.full((k, states.shape[1]), np.nan)
-    mix = moment_match(groups[alive], states[alive], k, fallback_means=nan)
-    return mix.means, mix.weights
-
-
-def simulate_feedback(setup: PaperSetup, fb: FeedbackSetup | None = None) -> FeedbackResult:
-    """Run a case with births, deaths, noisy detection and actuation error (ours).
-
-    The detections are *marked* with the agent's group (each agent's beacon carries its group
-    id), so the commander runs one GM-PHD filter per group -- a batch of ``K`` filters,
-    :mod:`rfs_swarm_env.gm.phd` batched over observers. Each step: (1) the commander's group
-    estimate -- the moment-matched posterior of each group's filter (expected count, mean),
-    the MPC weight being the expected count over the nominal group size -- or, open loop, its
-    own model; (2) one RFS-MPC solve in the authors' cost; (3) every alive agent applies
-    ``actuation_gain * u_group + noise``; agents die with ``1 - survival_prob``, newborns join
-    random groups; (4) detections (``detection_prob``, ``meas_std``) plus uniform clutter with
-    random marks; (5) GM-PHD prediction with the *commanded* control of the group, one birth
-    component at the group's predicted estimate, update and reduction
-    (:func:`rfs_swarm_env.gm.phd.update_and_reduce`).
-    """
-    from rfs_swarm_env.gm import phd
-
-    fb = FeedbackSetup() if fb is None else fb
-    cfg = setup.mpc_config()
-    mpc = RFSMPC(cfg)
-    A, B = mpc.A, mpc.B
-    comps = initial_components(setup.start, setup.speed, setup.component_var)
-    n_k = comps.n_components
-    total = float(comps.mass) if setup.match_total_weight else None
-    targets = case_targets(setup.case, setup.component_var, total)
-    rng = np.random.default_rng(setup.seed)
-    agents0, groups0 = _draw_agents(rng, comps, setup.n_agents, setup.agent_var)
-    n_t = setup.steps
-    cap = setup.n_agents + int(fb.birth_rate * n_t + 6 * np.sqrt(fb.birth_rate * n_t + 1) + 8)
-    states = np.zeros((cap, 4))
-    groups = np.zeros(cap, dtype=np.intp)
-    alive = np.zeros(cap, dtype=bool)
-    n0 = agents0.shape[0]
-    states[:n0], groups[:n0], alive[:n0] = agents0, groups0, True
-    n_used = n0
-    nominal = max(setup.n_agents / n_k, 1.0)
-    area = (2 * fb.region) ** 2
-    model = phd.PHDModel.constant_velocity(
-        setup.dt,
-        sigma_accel=max(fb.accel_noise_std, 1.0) + (1 - fb.actuation_gain) * 1e4,
-        sigma_meas=fb.meas_std,
-        survival_prob=fb.survival_prob,
-        detection_prob=fb.detection_prob,
-        clutter_intensity=fb.clutter_rate / n_k / area,
-        max_components=fb.max_components,
-    )
-    # initial intensity: one component per agent of each group, padded to a common size
-    init_cov = np.diag([fb.meas_std**2, fb.meas_std**2, 0.25, 0.25])
-    j0 = max(int(np.bincount(groups0, minlength=n_k).max()), 1)
-    w0 = np.zeros((n_k, j0))
-    m0 = np.zeros((n_k, j0, 4))
-    for g in range(n_k):  # K groups (not agents): builds the initial batch once
-        sel = agents0[groups0 == g]
-        w0[g, : sel.shape[0]] = 1.0
-        m0[g, : sel.shape[0]] = sel
-    intensity = GaussianMixture(
-        w0, m0, np.broadcast_to(init_cov, (n_k, j0, 4, 4)).copy(), validate=False
-    )
-    birth_P = np.broadcast_to(
-        np.diag([setup.agent_var, setup.agent_var, 4.0, 4.0]), (n_k, 1, 4, 4)
-    ).copy()
-    est = comps.means.copy()  # commander's group estimate
-    out_states = np.empty((n_t + 1, n_k, 4))
-    out_est = np.empty((n_t, n_k, 4))
-    counts = np.empty((n_t + 1, n_k))
-    est_counts = np.full((n_t, n_k), np.nan)
-    controls = np.empty((n_t, n_k, 2))
-    agent_pos = np.full((n_t + 1, cap, 2), np.nan)
-    solve_times = np.empty(n_t)
-    objectives = np.empty(n_t)
-    statuses: list[str] = []
-    out_states[0], counts[0] = _group_means(states, alive, groups, n_k)
-    agent_pos[0, alive] = states[alive, :2]
-    weights = np.ones(n_k)
-    for k in range(n_t):
-        # (1) commander's estimate
-        if fb.feedback:
-            w, mu = intensity.weights, intensity.means  # (K, J), (K, J, 4)
-            wsum = w.sum(axis=1)
-            ok = wsum > 1e-9
-            mean = np.einsum("kj,kjd->kd", w, mu) / np.where(ok, wsum, 1.0)[:, None]
-            est = np.where(ok[:, None], mean, est)
-            weights = wsum / nominal
-            est_counts[k] = wsum
-        out_est[k] = est
-        res = mpc.solve(GaussianMixture(weights, est, comps.covs, validate=False), targets)
-        u = res.action
-        controls[k], solve_times[k], objectives[k] = u, res.solve_time, res.objective
-        statuses.append(res.status)
-        est_pred = est @ A.T + u @ B.T
-        if not fb.feedback:
-            est = est_pred
-        # (3) truth: actuation, deaths, births
-        idx = np.flatnonzero(alive)
-        acc = fb.actuation_gain * u[groups[idx]] + fb.accel_noise_std * rng.standard_normal(
-            (idx.size, 2)
-        )
-        states[idx] = states[idx] @ A.T + acc @ B.T
-        alive[idx] &= rng.random(idx.size) < fb.survival_prob
-        true_means, _ = _group_means(states, alive, groups, n_k)
-        n_b = min(int(rng.poisson(fb.birth_rate)), cap - n_used)
-        if n_b:
-            g = rng.integers(0, n_k, size=n_b)
-            g = g[np.isfinite(true_means[g, 0])]
-            n_b = g.size
-            pos = true_means[g, :2] + np.sqrt(setup.agent_var) * rng.standard_normal((n_b, 2))
-            sl = slice(n_used, n_used + n_b)
-            states[sl] = np.hstack([pos, true_means[g, 2:]])
-            groups[sl], alive[sl] = g, True
-            n_used += n_b
-        out_states[k + 1], counts[k + 1] = _group_means(states, alive, groups, n_k)
-        agent_pos[k + 1, alive] = states[alive, :2]
-        if not fb.feedback:
-            continue
-        # (4) marked detections + clutter with random marks, padded per group
-        idx = np.flatnonzero(alive)
-        det = idx[rng.random(idx.size) < fb.detection_prob]
-        n_c = int(rng.poisson(fb.clutter_rate))
-        z = np.vstack(
-            [
-                states[det, :2] + fb.meas_std * rng.standard_normal((det.size, 2)),
-                rng.uniform(-fb.region, fb.region, size=(n_c, 2)),
-            ]
-        )
-        mark = np.concatenate([groups[det], rng.integers(0, n_k, size=n_c)])
-        order = np.argsort(mark, kind="stable")
-        z, mark = z[order], mark[order]
-        per = np.bincount(mark, minlength=n_k)
-        slot = np.arange(mark.size) - np.repeat(np.cumsum(per) - per, per)
-        Z = np.zeros((n_k, max(int(per.max(initial=0)), 1), 2))
-        mask = np.zeros(Z.shape[:2], dtype=bool)
-        Z[mark, slot], mask[mark, slot] = z, True
-        # (5) GM-PHD per group: predict with the commanded control, birth, update + reduce
-        pred = phd.predict(model, intensity)
-        shift = (u @ B.T)[:, None, :]  # (K, 1, 4): every component of group g gets u_g
-        pred = GaussianMixture.concatenate(
-            [
-                GaussianMixture(pred.weights, pred.means + shift, pred.covs, validate=False),
-                GaussianMixture(
-                    np.full((n_k, 1), fb.birth_rate / n_k), est_pred[:, None], birth_P,
-                    validate=False,
-                ),
-            ]
-        )  # fmt: skip
-        intensity = phd.update_and_reduce(model, pred, Z, mask)
-        n_keep = max(int((intensity.weights > 0).sum(axis=1).max()), 1)
-        intensity = GaussianMixture(
-            intensity.weights[:, :n_keep],
-            intensity.means[:, :n_keep],
-            intensity.covs[:, :n_keep],
-            validate=False,
-        )
-    return FeedbackResult(
-        setup=setup,
-        times=setup.dt * np.arange(n_t + 1),
-        states=out_states,
-        controls=controls,
-        targets=targets,
-        agent_positions=agent_pos[:, :n_used],
-        agent_groups=groups[:n_used],
-        solve_times=solve_times,
-        objectives=objectives,
-        statuses=tuple(statuses),
-        feedback_setup=fb,
-        estimates=out_est,
-        group_counts=counts,
-        estimated_counts=est_counts,
-    )
+        return getattr(feedback, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -147,22 +147,3 @@ def test_setup_validation():
     assert float(g.mass) == pytest.approx(4.0) and g.n_components == 5
     f = initial_components(3.0, 2.0, 0.25)
     assert np.all(f.means[:, :2] * f.means[:, 2:] > 0)  # velocities point outward
-
-
-def test_phd_feedback_beats_open_loop_on_disturbed_swarm():
-    from rfs_swarm_env.experiments.paper import FeedbackSetup, simulate_feedback
-
-    setup = PaperSetup("case2", "l2_quadratic", n_agents=120, steps=50)
-    kw = {"birth_rate": 1.0, "clutter_rate": 5.0}
-    open_loop = simulate_feedback(setup, FeedbackSetup(feedback=False, **kw))
-    closed = simulate_feedback(setup, FeedbackSetup(feedback=True, **kw))
-    # same truth model: births and deaths happened, agents outside the swarm are NaN
-    assert open_loop.agent_positions.shape[1] > 120
-    assert np.isnan(closed.agent_positions[0, 120:]).all()
-    # the PHD's expected count per group tracks the true count
-    np.testing.assert_allclose(closed.estimated_counts[-1], closed.group_counts[-1], atol=4.0)
-    assert np.isnan(open_loop.estimated_counts).all()
-    # actuation error (90 %) is invisible open loop, corrected with feedback
-    assert closed.worst_distance() < 0.15
-    assert open_loop.worst_distance() > 2 * closed.worst_distance()
-    assert np.all(np.isfinite(closed.controls))
