@@ -119,7 +119,7 @@ def _finite_numbers(info: dict[str, Any]) -> Iterable[tuple[str, float]]:
             yield key, float(value)
 
 
-def _check_obs(rep: Report, where: str, obs: np.ndarray, space: gym.spaces.Box) -> None:
+def check_obs(rep: Report, where: str, obs: np.ndarray, space: gym.spaces.Box) -> None:
     obs = np.asarray(obs)
     if obs.shape != space.shape or obs.dtype != space.dtype:
         rep.defect(where, f"observation shape/dtype {obs.shape}/{obs.dtype}, space {space}")
@@ -133,7 +133,7 @@ def _check_obs(rep: Report, where: str, obs: np.ndarray, space: gym.spaces.Box) 
         rep.defect(where, f"observation outside its space at entries {bad}")
 
 
-def _check_info_numbers(rep: Report, where: str, info: dict[str, Any]) -> None:
+def check_info_numbers(rep: Report, where: str, info: dict[str, Any]) -> None:
     for key, value in _finite_numbers(info):
         if not math.isfinite(value):
             rep.defect(where, f"info[{key!r}] = {value}")
@@ -196,8 +196,8 @@ def soak_gym(seconds: float, seed: int, env_id: str, **kwargs: Any) -> Report:
         nonlocal rng_seed
         obs, info = env.reset(seed=rng_seed)
         rng_seed += 1
-        _check_obs(rep, "reset", obs, env.observation_space)
-        _check_info_numbers(rep, "reset", info)
+        check_obs(rep, "reset", obs, env.observation_space)
+        check_info_numbers(rep, "reset", info)
         alive = _sim_alive(env)
         return _Ledger(range(info["n_alive"]) if alive is None else alive, info["n_alive"])
 
@@ -211,10 +211,10 @@ def soak_gym(seconds: float, seed: int, env_id: str, **kwargs: Any) -> Report:
             ledger = reset()
             continue
         rep.steps += 1
-        _check_obs(rep, "step", obs, env.observation_space)
+        check_obs(rep, "step", obs, env.observation_space)
         if not math.isfinite(float(reward)):
             rep.defect("step", f"reward {reward}")
-        _check_info_numbers(rep, "step", info)
+        check_info_numbers(rep, "step", info)
         ledger.check(rep, "step", info)
         alive = _sim_alive(env)
         if alive is not None and set(alive) != ledger.alive:
@@ -252,7 +252,7 @@ def soak_vector(seconds: float, seed: int, env_id: str, num_envs: int, **kwargs:
             rep.defect(where, f"batched observation shape {obs.shape}")
             return
         for b in range(num_envs):
-            _check_obs(rep, f"{where}[{b}]", obs[b], single)
+            check_obs(rep, f"{where}[{b}]", obs[b], single)
 
     check_all_obs("reset", obs)
     ledgers = [
@@ -273,7 +273,7 @@ def soak_vector(seconds: float, seed: int, env_id: str, num_envs: int, **kwargs:
         for b in range(num_envs):
             where = f"step[{b}]"
             ib = sub(info, b)
-            _check_info_numbers(rep, where, ib)
+            check_info_numbers(rep, where, ib)
             if not math.isfinite(float(reward[b])):
                 rep.defect(where, f"reward {reward[b]}")
             if resetting[b]:
@@ -312,7 +312,7 @@ def soak_pettingzoo(seconds: float, seed: int, **kwargs: Any) -> Report:
         if set(observations) != agents or set(infos) != agents:
             rep.defect("reset", "observation/info keys differ from agents")
         for a in agents:
-            _check_obs(rep, f"reset {a}", observations[a], env.observation_space(a))
+            check_obs(rep, f"reset {a}", observations[a], env.observation_space(a))
         n = next(iter(infos.values()))["n_alive"] if infos else 0
         if n != len(agents):
             rep.defect("reset", f"n_alive {n} but {len(agents)} agents")
@@ -347,14 +347,14 @@ def soak_pettingzoo(seconds: float, seed: int, **kwargs: Any) -> Report:
             rep.defect("step", f"names {sorted(reused)[:5]} reused within the episode")
         seen |= newborn
         for a in keys:
-            _check_obs(rep, f"step {a}", observations[a], env.observation_space(a))
+            check_obs(rep, f"step {a}", observations[a], env.observation_space(a))
             if not math.isfinite(float(rewards[a])):
                 rep.defect(f"step {a}", f"reward {rewards[a]}")
             if a in newborn and rewards[a] != 0:
                 rep.defect(f"step {a}", f"newborn reward {rewards[a]} != 0")
             if infos[a].get("id") is not None and f"agent_{infos[a]['id']}" != a:
                 rep.defect(f"step {a}", f"info id {infos[a]['id']} for agent {a}")
-            _check_info_numbers(rep, f"step {a}", infos[a])
+            check_info_numbers(rep, f"step {a}", infos[a])
         shared = {
             k: {infos[a][k] for a in keys}
             for k in ("n_alive", "births", "deaths", "births_dropped")

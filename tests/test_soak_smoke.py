@@ -63,7 +63,7 @@ def test_soak_checks_report_non_finite_observations(value):
     soak = _load_soak()
     rep = soak.Report("unit")
     space = spaces.Box(-1.0, 1.0, (3,), np.float32)
-    soak._check_obs(rep, "obs", np.array([0.0, value, 0.0], np.float32), space)
-    soak._check_obs(rep, "obs", np.array([0.0, 2.0, 0.0], np.float32), space)
-    soak._check_info_numbers(rep, "info", {"ospa": value, "n_alive": 3})
+    soak.check_obs(rep, "obs", np.array([0.0, value, 0.0], np.float32), space)
+    soak.check_obs(rep, "obs", np.array([0.0, 2.0, 0.0], np.float32), space)
+    soak.check_info_numbers(rep, "info", {"ospa": value, "n_alive": 3})
     assert rep.defects == 3
