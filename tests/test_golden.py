@@ -28,6 +28,10 @@ _ONE_DIV_KERNEL = (
 # {fixture name: (rtol, reason)}; empty: every fixture bit for bit
 RTOL: dict[str, tuple[float, str]] = {
     **{n: (1e-12, "reward: one divergence kernel, summation order") for n in _ONE_DIV_KERNEL},
+    # H1a: phd.update_and_reduce now runs the simulator's GM-PHD scan (one kernel): its
+    # denominator log-sum-exp and merge moments in the simulator's order; states and controls
+    # move <= 4e-14 relative, one agent position of -3e-4 m by 1.1e-15 m (3.6e-12 relative)
+    "paper_feedback": (1e-11, "GM-PHD: one scan kernel, summation order (near-zero position)"),
 }
 
 

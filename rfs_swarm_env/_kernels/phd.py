@@ -1,19 +1,21 @@
-"""Compiled GM-PHD kernels (numba, cached on disk), parallel over observers.
+"""The compiled GM-PHD scan (numba, cached on disk): the one fused predict + update + prune +
+merge + cap kernel, batched over ``B`` independent filters (Vo & Ma 2006).
 
-Two kernels, both ``prange`` over the batch of ``B`` independent observers:
+- :data:`scan` runs one scan per filter. Its source components carry a *kind*
+  (:data:`SURVIVOR`, :data:`NEWBORN`, :data:`PREDICTED`, :data:`PREDICTED_NEWBORN`), so one
+  call covers the simulator's filters (posterior + measurement-driven births + static birth,
+  predicted in the kernel with ``F, Q``) and :func:`rfs_swarm_env.gm.phd.update_and_reduce`
+  (an intensity already predicted in numpy). Detection probability ``p_D(x) = pd_j
+  1{|H m_j - s|^2 <= r^2}`` per filter (``r = inf``: the given ``pd_j``), any linear Gaussian
+  ``H, R`` (closed-form 2 x 2 innovation inverse for ``m = 2``), and optionally measurement
+  gating (pairs with squared Mahalanobis innovation above ``gate`` are treated as zero).
+- :data:`prune_merge` prunes, merges and caps arbitrary mixtures (:func:`reduce`).
 
-- :func:`prune_merge` implements Vo & Ma (2006), Table II (prune ``w <= T``, greedy merge within
-  squared Mahalanobis distance ``U`` of the heaviest remaining component, cap at ``J_max``) for
-  arbitrary mixtures. Components refer to their covariance through an index into a covariance
-  table, so that the fused kernel can share one posterior covariance among all the measurement
-  updates of a predicted component.
-- :func:`update_reduce` fuses the GM-PHD measurement update with pruning and merging. The
-  Kalman gain and posterior covariance of predicted component ``j`` do not depend on the
-  measurement, so they are computed once per component; the ``J * M`` updated weights are
-  computed in the log domain, and only components that survive pruning ever get a mean. No
-  ``(B, J (M + 1), d, d)`` array is built.
-
-Both return ``False`` (per observer) when a covariance that must be positive definite is not.
+Both merge with :func:`merge`: greedy, heaviest component first (lowest index on ties), every
+remaining component within squared Mahalanobis distance ``U`` (its own covariance) joins the
+cluster, moment matching, then the ``jmax`` heaviest clusters (Vo & Ma 2006, Table II). The
+posterior covariance of a predicted component is shared by all of its measurement updates (a
+covariance table indexed per component), so no ``(B, J (M + 1), d, d)`` array is built.
 """
 
 from __future__ import annotations
@@ -23,243 +25,262 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from rfs_swarm_env._kernels.linalg import half_logdet, inverse2, lse_add, spd_inverse
 from rfs_swarm_env._kernels.threads import parallel_kernel
 
 _LOG_2PI = math.log(2.0 * math.pi)
 _NJIT = {"cache": True, "error_model": "numpy"}
 
+SURVIVOR = 0
+"""Source kind: posterior of the last scan, predicted with survival ``p_S`` (missed term)."""
+NEWBORN = 1
+"""Source kind: measurement-driven birth of the last scan, predicted without ``p_S``, no
+missed-detection term (a newborn target exists only because it was detected)."""
+PREDICTED = 2
+"""Source kind: already in the predicted space (static birth, a predicted intensity)."""
+PREDICTED_NEWBORN = 3
+"""Source kind: already predicted, no missed-detection term."""
 
-@njit(**_NJIT)
-def _cholesky_inverse(A, out, L):
-    """``out = A^{-1}`` for a symmetric positive-definite ``A (d, d)``; returns ``(ok, ln det A)``.
+OK, BAD_INNOVATION, BAD_COMPONENT = 0, 1, 2  # status codes per filter
 
-    ``L`` is a ``(d, d)`` scratch array (receives the Cholesky factor).
-    """
-    d = A.shape[0]
-    logdet = 0.0
-    for i in range(d):
-        for j in range(i + 1):
-            s = A[i, j]
-            for k in range(j):
-                s -= L[i, k] * L[j, k]
-            if i == j:
-                if not s > 0.0:
-                    return False, 0.0
-                L[i, i] = math.sqrt(s)
-                logdet += 2.0 * math.log(L[i, i])
-            else:
-                L[i, j] = s / L[j, j]
-        for j in range(i + 1, d):
-            L[i, j] = 0.0
-    # out = L^{-T} L^{-1}: first invert L (lower triangular) into out's lower triangle.
-    for j in range(d):
-        for i in range(d):
-            out[i, j] = 0.0
-    for j in range(d):
-        out[j, j] = 1.0 / L[j, j]
-        for i in range(j + 1, d):
-            s = 0.0
-            for k in range(j, i):
-                s -= L[i, k] * out[k, j]
-            out[i, j] = s / L[i, i]
-    # Linv is lower triangular in out; A^{-1} = Linv^T Linv, computed in place row by row.
-    for i in range(d):
-        for j in range(i, d):
-            s = 0.0
-            for k in range(j, d):
-                s += out[k, i] * out[k, j]
-            L[i, j] = s  # reuse L's upper triangle (incl. diagonal) as a buffer
-    for i in range(d):
-        for j in range(i, d):
-            out[i, j] = L[i, j]
-            out[j, i] = L[i, j]
-    return True, logdet
+_SKIP = 800.0  # exp(-800) underflows to 0: such terms change no sum and no pruned weight
+
+
+# --------------------------------------------------------------------------- merge
+@njit(inline="always", **_NJIT)
+def _merge_candidate(e, best, alive, pos, U, trace, ec, rank, cand, n_cand):
+    """Append ``rank[e]`` to ``cand`` if component ``e`` is alive and within the merge gate of
+    ``best`` (squared position distance ``<= U trace``); returns the new count."""
+    if not alive[e]:
+        return n_cand
+    d0 = pos[e, 0] - pos[best, 0]
+    d1 = pos[e, 1] - pos[best, 1]
+    if e != best and d0 * d0 + d1 * d1 > U * trace[ec[e]]:
+        return n_cand
+    cand[n_cand] = rank[e]
+    return n_cand + 1
 
 
 @njit(**_NJIT)
-def _cholesky_factor(A, L):
-    """Cholesky factor of a symmetric ``A (d, d)`` into the lower triangle of ``L``, with the
-    *reciprocals* of the diagonal on the diagonal; returns False if ``A`` is not positive
-    definite. :func:`_mahalanobis` uses it."""
-    d = A.shape[0]
-    for i in range(d):
-        for j in range(i + 1):
-            s = A[i, j]
-            for k in range(j):
-                s -= L[i, k] * L[j, k]
-            if i == j:
-                if not s > 0.0:
-                    return False
-                L[i, i] = 1.0 / math.sqrt(s)
-            else:
-                L[i, j] = s * L[j, j]
-    return True
+def _merge_grid(pos, ne, ec, trace, U):
+    """Cell lists for the greedy merge: entry ``e`` (position ``pos[e]``) is listed in every
+    cell of side ``h`` that its disc of radius ``sqrt(U trace[ec[e]])`` (slightly widened
+    against rounding) touches; entries touching more than 64 cells go to one shared list.
+    Returns ``x0, y0, h, nx, ny, start (nx ny + 1), items, big, n_big``."""
+    rho = np.empty(ne)
+    x0, y0, x1, y1 = np.inf, np.inf, -np.inf, -np.inf
+    for e in range(ne):
+        rho[e] = math.sqrt(max(U * trace[ec[e]], 0.0)) * (1.0 + 1e-9) + 1e-12
+        x0 = min(x0, pos[e, 0])
+        x1 = max(x1, pos[e, 0])
+        y0 = min(y0, pos[e, 1])
+        y1 = max(y1, pos[e, 1])
+    if ne == 0:
+        x0, y0, x1, y1 = 0.0, 0.0, 0.0, 0.0
+    # cell side: the median radius, at least extent / sqrt(4 ne) (at most ~4 ne cells)
+    h = np.median(rho) if ne else 1.0
+    h = max(h, max(x1 - x0, y1 - y0) / math.sqrt(4.0 * ne + 1.0), 1e-9)
+    nx = int((x1 - x0) / h) + 1
+    ny = int((y1 - y0) / h) + 1
+    counts = np.zeros(nx * ny + 1, dtype=np.int64)
+    big = np.empty(ne, dtype=np.int64)
+    n_big = 0
+    lox = np.empty(ne, dtype=np.int64)
+    hix = np.empty(ne, dtype=np.int64)
+    loy = np.empty(ne, dtype=np.int64)
+    hiy = np.empty(ne, dtype=np.int64)
+    for e in range(ne):
+        lox[e] = min(max(math.floor((pos[e, 0] - rho[e] - x0) / h), 0), nx - 1)
+        hix[e] = min(max(math.floor((pos[e, 0] + rho[e] - x0) / h), 0), nx - 1)
+        loy[e] = min(max(math.floor((pos[e, 1] - rho[e] - y0) / h), 0), ny - 1)
+        hiy[e] = min(max(math.floor((pos[e, 1] + rho[e] - y0) / h), 0), ny - 1)
+        if (hix[e] - lox[e] + 1) * (hiy[e] - loy[e] + 1) > 64:
+            big[n_big] = e
+            n_big += 1
+            lox[e] = 1
+            hix[e] = 0  # empty range: not listed in cells
+            continue
+        for ix in range(lox[e], hix[e] + 1):
+            for iy in range(loy[e], hiy[e] + 1):
+                counts[ix * ny + iy + 1] += 1
+    start = np.cumsum(counts)
+    fill = start[:-1].copy()
+    items = np.empty(start[-1], dtype=np.int64)
+    for e in range(ne):
+        for ix in range(lox[e], hix[e] + 1):
+            for iy in range(loy[e], hiy[e] + 1):
+                items[fill[ix * ny + iy]] = e
+                fill[ix * ny + iy] += 1
+    return x0, y0, h, nx, ny, start, items, big[:n_big], n_big
 
 
 @njit(**_NJIT)
-def _mahalanobis(L, diff, y):
-    """``diff^T A^{-1} diff = |L^{-1} diff|^2`` by forward substitution (``L`` from
-    :func:`_cholesky_factor`; ``y (d,)`` is scratch)."""
+def _mahalanobis(G, diff):
+    """``diff^T G diff`` for a symmetric ``G (d, d)``: the diagonal terms, then twice the
+    strict upper triangle (row-major)."""
     d = diff.shape[0]
-    total = 0.0
-    for i in range(d):
-        s = diff[i]
-        for k in range(i):
-            s -= L[i, k] * y[k]
-        y[i] = s * L[i, i]
-        total += y[i] * y[i]
-    return total
+    q = 0.0
+    for a in range(d):
+        q += G[a, a] * diff[a] * diff[a]
+    off = 0.0
+    for a in range(d):
+        for c in range(a + 1, d):
+            off += G[a, c] * diff[a] * diff[c]
+    return q + 2.0 * off
 
 
 @njit(**_NJIT)
-def _merge_one(w, mu, cidx, ctab, cfac, n, U, jmax, out_w, out_m, out_P):
-    """Greedy Vo & Ma merge of the ``n`` (already pruned) components of one observer.
+def merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P):
+    """Greedy Vo & Ma merge of ``ne`` pruned components, then the ``jmax`` heaviest clusters.
 
-    ``w (n,)``, ``mu (n, d)``, ``cidx (n,)`` index the covariance table ``ctab (C, d, d)``;
-    ``cfac (C, d, d)`` receives the Cholesky factors of the used covariances. The
-    heaviest unassigned component (lowest index on ties) leads; every unassigned ``i`` with
-    ``(m_i - m_lead)^T P_i^{-1} (m_i - m_lead) <= U`` joins its cluster; the cluster is replaced
-    by its moment-matched Gaussian (total weight, weighted mean, weighted covariance plus the
-    spread of the means). The exact pre-test ``|m_i - m_lead|^2 > U tr(P_i)`` (which implies a
-    Mahalanobis distance ``> U``) skips most pairs, and only the components within
-    ``max_i sqrt(U tr(P_i))`` of the leader in the first coordinate are visited (window in the
-    components sorted by that coordinate). The ``min(#clusters, jmax)`` heaviest
-    clusters are written, sorted by decreasing weight (stable), to ``out_*``; the remaining
-    slots are zero padded (zero mean, identity covariance).
+    Components ``ew (ne,)``, ``em (ne, d)`` refer to their covariance by ``ec (ne,)`` into the
+    table ``ctab (C, d, d)``. The heaviest unassigned component (lowest index on ties) leads;
+    every unassigned ``e`` with ``(m_e - m_lead)^T P_e^{-1} (m_e - m_lead) <= U`` joins, the
+    cluster becomes its moment match ``(sum w, sum w m / sum w, sum w (P + (m~ - m)(m~ - m)^T)
+    / sum w)``. A candidate lies within ``sqrt(U tr P_pp)`` of the leader in the first two
+    coordinates (``d^T P^{-1} d >= d_p^T P_pp^{-1} d_p >= |d_p|^2 / tr P_pp``, a Schur
+    complement), so each entry is listed in the grid cells its disc touches and a leader looks
+    at one cell; candidates are visited in increasing first coordinate. Inverse covariances are
+    computed on demand. Exact early stop: once ``jmax`` clusters exist and the weight not yet
+    merged is below the ``jmax``-th heaviest cluster, no later cluster can enter the output.
 
-    Returns the number of written components, or -1 if a surviving covariance is not positive
-    definite.
+    Writes ``out_* (jmax, ...)`` sorted by decreasing weight (stable), zero padded (zero mean,
+    identity covariance). Returns False if a needed covariance is not positive definite.
     """
-    d = mu.shape[1]
+    d = em.shape[1]
     C = ctab.shape[0]
-    state = np.zeros(C, dtype=np.int8)  # 0: unchecked, 1: factorised, 2: not PD
-    bound = np.empty(C)
+    inv = np.zeros((C, d, d))
+    trace = np.zeros(C)
+    have = np.zeros(C, dtype=np.bool_)
+    L = np.zeros((d, d))
+    Li = np.zeros((d, d))
     for c in range(C):
-        t = 0.0
-        for a in range(d):
-            t += ctab[c, a, a]
-        bound[c] = U * t
-    for i in range(n):  # every surviving covariance must be positive definite
-        c = cidx[i]
-        if state[c] == 0:
-            state[c] = 1 if _cholesky_factor(ctab[c], cfac[c]) else 2
-        if state[c] == 2:
-            return -1
-    order = np.argsort(-w[:n], kind="mergesort")  # heaviest first, lowest index on ties
-    # Candidates of a leader lie within sqrt(max bound) of it in the first coordinate: scan
-    # only that window of the components sorted by it.
-    radius2 = 0.0
-    for i in range(n):
-        radius2 = max(radius2, bound[cidx[i]])
-    radius = math.sqrt(radius2)
-    x0 = np.empty(n)
-    for i in range(n):
-        x0[i] = mu[i, 0]
-    xorder = np.argsort(x0)
-    xsorted = x0[xorder]
-    assigned = np.zeros(n, dtype=np.bool_)
-    members = np.empty(n, dtype=np.int64)
-    cl_w = np.empty(n)
-    cl_m = np.empty((n, d))
-    cl_P = np.empty((n, d, d))
-    single = np.empty(n, dtype=np.int64)  # cluster -> its only member, or -1
-    diff = np.empty(d)
-    ybuf = np.empty(d)
-    n_cl = 0
-    for oi in range(n):
-        lead = order[oi]
-        if assigned[lead]:
+        trace[c] = ctab[c, 0, 0] + (ctab[c, 1, 1] if d > 1 else 0.0)  # position block
+    pos = np.zeros((ne, 2))
+    for e in range(ne):
+        pos[e, 0] = em[e, 0]
+        pos[e, 1] = em[e, 1] if d > 1 else 0.0
+    alive = np.ones(ne, dtype=np.bool_)
+    by_weight = np.argsort(-ew[:ne], kind="mergesort")
+    cw = np.zeros(ne)
+    cm = np.zeros((ne, d))
+    cP = np.zeros((ne, d, d))
+    members = np.zeros(ne, dtype=np.int64)
+    mu = np.zeros(d)
+    diff = np.zeros(d)
+    by_x = np.argsort(em[:ne, 0])
+    rank = np.empty(ne, dtype=np.int64)
+    for t in range(ne):
+        rank[by_x[t]] = t
+    g_x0, g_y0, g_h, g_nx, g_ny, g_start, g_items, g_big, n_big = _merge_grid(pos, ne, ec, trace, U)
+    cand = np.empty(ne, dtype=np.int64)
+    rem = 0.0
+    for e in range(ne):
+        rem += ew[e]
+    slack = 1e-9 * rem  # covers the rounding of the running difference
+    top = np.full(jmax, -np.inf)  # the jmax heaviest cluster weights, ascending
+    n_c = 0
+    for r in range(ne):
+        best = by_weight[r]
+        if not alive[best]:
             continue
-        lo = np.searchsorted(xsorted, mu[lead, 0] - radius, side="left")
-        hi = np.searchsorted(xsorted, mu[lead, 0] + radius, side="right")
+        tw = 0.0
         n_mem = 0
-        for t in range(lo, hi):
-            i = xorder[t]
-            if assigned[i]:
-                continue
-            join = i == lead
-            if not join:
-                e2 = 0.0
-                for a in range(d):
-                    diff[a] = mu[i, a] - mu[lead, a]
-                    e2 += diff[a] * diff[a]
-                c = cidx[i]
-                if e2 <= bound[c]:
-                    join = _mahalanobis(cfac[c], diff, ybuf) <= U
-            if join:
-                members[n_mem] = i
+        for a in range(d):
+            mu[a] = 0.0
+        n_cand = 0
+        ix = min(max(math.floor((pos[best, 0] - g_x0) / g_h), 0), g_nx - 1)
+        iy = min(max(math.floor((pos[best, 1] - g_y0) / g_h), 0), g_ny - 1)
+        cell = ix * g_ny + iy
+        for t in range(g_start[cell], g_start[cell + 1]):
+            n_cand = _merge_candidate(
+                g_items[t], best, alive, pos, U, trace, ec, rank, cand, n_cand
+            )
+        for t in range(n_big):
+            n_cand = _merge_candidate(g_big[t], best, alive, pos, U, trace, ec, rank, cand, n_cand)
+        if n_cand > 32:
+            cand[:n_cand].sort()
+        else:  # insertion sort: the usual handful of candidates
+            for t in range(1, n_cand):
+                cv = cand[t]
+                k = t - 1
+                while k >= 0 and cand[k] > cv:
+                    cand[k + 1] = cand[k]
+                    k -= 1
+                cand[k + 1] = cv
+        for t in range(n_cand):
+            e = by_x[cand[t]]
+            c = ec[e]
+            for a in range(d):
+                diff[a] = em[e, a] - em[best, a]
+            if not have[c]:  # inverse covariances on demand
+                if not spd_inverse(ctab[c], inv[c], L, Li):
+                    return False
+                have[c] = True
+            if _mahalanobis(inv[c], diff) <= U:
+                members[n_mem] = e
                 n_mem += 1
-                assigned[i] = True
-        if n_mem == 1:  # a lone component is its own moment match: copied at output time
-            cl_w[n_cl] = w[lead]
-            single[n_cl] = lead
-            n_cl += 1
-            continue
-        single[n_cl] = -1
-        tot = 0.0
+                alive[e] = False
+                tw += ew[e]
+                for a in range(d):
+                    mu[a] += ew[e] * em[e, a]
         for a in range(d):
-            cl_m[n_cl, a] = 0.0
-        for k in range(n_mem):
-            i = members[k]
-            tot += w[i]
+            mu[a] /= tw
+        for t in range(n_mem):
+            e = members[t]
+            c = ec[e]
             for a in range(d):
-                cl_m[n_cl, a] += w[i] * mu[i, a]
-        for a in range(d):
-            cl_m[n_cl, a] /= tot
-            for b in range(d):
-                cl_P[n_cl, a, b] = 0.0
-        for k in range(n_mem):
-            i = members[k]
-            c = cidx[i]
-            wi = w[i] / tot
-            for a in range(d):
-                diff[a] = mu[i, a] - cl_m[n_cl, a]
-            for a in range(d):
+                da = mu[a] - em[e, a]
                 for b in range(a + 1):
-                    cl_P[n_cl, a, b] += wi * (ctab[c, a, b] + diff[a] * diff[b])
+                    cP[n_c, a, b] += ew[e] * (ctab[c, a, b] + da * (mu[b] - em[e, b]))
         for a in range(d):
-            for b in range(a):
-                cl_P[n_cl, b, a] = cl_P[n_cl, a, b]
-        cl_w[n_cl] = tot
-        n_cl += 1
-    order_cl = np.argsort(-cl_w[:n_cl], kind="mergesort")
-    n_out = min(n_cl, jmax)
-    for k in range(n_out):
-        src = order_cl[k]
-        out_w[k] = cl_w[src]
-        i = single[src]
-        if i >= 0:
-            c = cidx[i]
+            for b in range(a + 1):
+                v = cP[n_c, a, b] / tw
+                cP[n_c, a, b] = v
+                cP[n_c, b, a] = v
+            cm[n_c, a] = mu[a]
+        cw[n_c] = tw
+        n_c += 1
+        rem -= tw
+        if tw > top[0]:
+            k = 0
+            while k + 1 < jmax and top[k + 1] < tw:
+                top[k] = top[k + 1]
+                k += 1
+            top[k] = tw
+        if n_c >= jmax and rem + slack < top[0]:
+            break
+    order = np.argsort(-cw[:n_c], kind="mergesort")
+    keep = min(n_c, jmax)
+    for r in range(jmax):
+        if r < keep:
+            k = order[r]
+            out_w[r] = cw[k]
             for a in range(d):
-                out_m[k, a] = mu[i, a]
+                out_m[r, a] = cm[k, a]
                 for b in range(d):
-                    out_P[k, a, b] = ctab[c, a, b]
+                    out_P[r, a, b] = cP[k, a, b]
         else:
+            out_w[r] = 0.0
             for a in range(d):
-                out_m[k, a] = cl_m[src, a]
+                out_m[r, a] = 0.0
                 for b in range(d):
-                    out_P[k, a, b] = cl_P[src, a, b]
-    for k in range(n_out, jmax):
-        out_w[k] = 0.0
-        for a in range(d):
-            out_m[k, a] = 0.0
-            for b in range(d):
-                out_P[k, a, b] = 1.0 if a == b else 0.0
-    return n_out
+                    out_P[r, a, b] = 1.0 if a == b else 0.0
+    return True
 
 
 @parallel_kernel(**_NJIT)
 def prune_merge(weights, means, covs, T, U, jmax, out_w, out_m, out_P, ok):
-    """Prune + merge + cap for a batch of mixtures ``weights (B, N)``, ``means (B, N, d)``,
-    ``covs (B, N, d, d)``; writes ``out_* (B, jmax, ...)`` and ``ok (B,)`` (False: a needed
-    covariance is not positive definite)."""
+    """Prune (``w <= T``) + :func:`merge` + cap for a batch of mixtures ``weights (B, N)``,
+    ``means (B, N, d)``, ``covs (B, N, d, d)``; writes ``out_* (B, jmax, ...)`` and ``ok (B,)``
+    (False: a needed covariance is not positive definite)."""
     for bb in prange(weights.shape[0]):
-        ok[bb] = _prune_merge_observer(bb, weights, means, covs, T, U, jmax, out_w, out_m, out_P)
+        ok[bb] = _prune_merge_one(bb, weights, means, covs, T, U, jmax, out_w, out_m, out_P)
 
 
 @njit(**_NJIT)
-def _prune_merge_observer(bb, weights, means, covs, T, U, jmax, out_w, out_m, out_P):
-    """Observer ``bb`` of :func:`prune_merge`; returns False on a non-PD covariance."""
+def _prune_merge_one(bb, weights, means, covs, T, U, jmax, out_w, out_m, out_P):
+    """Mixture ``bb`` of :func:`prune_merge`."""
     N = weights.shape[1]
     d = means.shape[2]
     n = 0
@@ -270,7 +291,6 @@ def _prune_merge_observer(bb, weights, means, covs, T, U, jmax, out_w, out_m, ou
     mu = np.empty((n, d))
     cidx = np.empty(n, dtype=np.int64)
     ctab = np.empty((n, d, d))
-    cfac = np.empty((n, d, d))
     k = 0
     for i in range(N):
         if weights[bb, i] > T:
@@ -281,298 +301,268 @@ def _prune_merge_observer(bb, weights, means, covs, T, U, jmax, out_w, out_m, ou
                     ctab[k, a, b] = covs[bb, i, a, b]
             cidx[k] = k
             k += 1
-    return _merge_one(w, mu, cidx, ctab, cfac, n, U, jmax, out_w[bb], out_m[bb], out_P[bb]) >= 0
+    return merge(w, mu, cidx, ctab, n, U, jmax, out_w[bb], out_m[bb], out_P[bb])
+
+
+# --------------------------------------------------------------------------- scan
+@njit(**_NJIT)
+def _predict(w, m, P, kind, pd, n_src, F, Q, ps):
+    """The predicted components of one filter, zero weights dropped: ``pw (n,)``, ``pm (n, d)``,
+    ``pP (n, d, d)``, ``born (n,)`` (no missed-detection term), ``ppd (n,)`` and ``n``.
+    :data:`SURVIVOR`: ``(p_S w, F m, F P F^T + Q)``; :data:`NEWBORN`: ``(w, F m, F P F^T + Q)``;
+    the predicted kinds are copied."""
+    d = m.shape[1]
+    pw = np.zeros(n_src)
+    pm = np.zeros((n_src, d))
+    pP = np.zeros((n_src, d, d))
+    born = np.zeros(n_src, dtype=np.bool_)
+    ppd = np.zeros(n_src)
+    tmp = np.zeros((d, d))
+    n = 0
+    for i in range(n_src):
+        if not w[i] > 0.0:
+            continue
+        k = kind[i]
+        if k >= PREDICTED:
+            pw[n] = w[i]
+            for a in range(d):
+                pm[n, a] = m[i, a]
+                for b in range(d):
+                    pP[n, a, b] = P[i, a, b]
+        else:
+            pw[n] = w[i] * (ps if k == SURVIVOR else 1.0)
+            for a in range(d):
+                s = 0.0
+                for b in range(d):
+                    s += F[a, b] * m[i, b]
+                pm[n, a] = s
+            for a in range(d):
+                for b in range(d):
+                    s = 0.0
+                    for c in range(d):
+                        s += F[a, c] * P[i, c, b]
+                    tmp[a, b] = s
+            for a in range(d):
+                for b in range(a + 1):
+                    s = Q[a, b]
+                    for c in range(d):
+                        s += tmp[a, c] * F[b, c]
+                    pP[n, a, b] = s
+                    pP[n, b, a] = s
+        born[n] = k == NEWBORN or k == PREDICTED_NEWBORN
+        ppd[n] = pd[i]
+        n += 1
+    return pw, pm, pP, born, ppd, n
 
 
 @njit(**_NJIT)
-def _innovation(P, mean, H, R, S, Lm, PHt, Sinv_a, K_a, eta_a, post):
-    """Per-component innovation: ``eta = H m``, ``S = H P H^T + R``, ``S^{-1}``,
-    ``K = P H^T S^{-1}``, ``post = P - K H P`` (symmetrised). Returns ``(ok, ln det S)``."""
-    d = P.shape[0]
-    m = H.shape[0]
-    for r in range(m):
-        s = 0.0
-        for c in range(d):
-            s += H[r, c] * mean[c]
-        eta_a[r] = s
-    for r in range(d):
-        for c in range(m):
+def _innovations(pw, pm, pP, ppd, n, H, R, sensor, rng2):
+    """Per predicted component: ``eta = H m``, ``p_D`` (0 beyond the range), ``ln(p_D w)``,
+    ``S^{-1}``, ``-ln det(2 pi S) / 2``, the gain ``K = P H^T S^{-1}`` and the covariance table
+    ``ctab (2n, d, d)`` = [predicted ``P`` | posterior ``P - K H P`` (symmetrised)].
+    Returns those and ``ok`` (False: an ``S`` is not positive definite)."""
+    d = pm.shape[1]
+    md = H.shape[0]
+    eta = np.zeros((n, md))
+    pdj = np.zeros(n)
+    lpw = np.zeros(n)
+    Sinv = np.zeros((n, md, md))
+    lnorm = np.zeros(n)
+    K = np.zeros((n, d, md))
+    ctab = np.zeros((2 * n, d, d))
+    PHt = np.zeros((d, md))
+    S = np.zeros((md, md))
+    L = np.zeros((md, md))
+    Li = np.zeros((md, md))
+    for j in range(n):
+        dist = 0.0
+        for r in range(md):
             s = 0.0
-            for q in range(d):
-                s += P[r, q] * H[c, q]
-            PHt[r, c] = s
-    for r in range(m):
-        for c in range(r + 1):
-            s = R[r, c]
-            t = R[c, r]
-            for q in range(d):
-                s += H[r, q] * PHt[q, c]
-                t += H[c, q] * PHt[q, r]
-            S[r, c] = 0.5 * (s + t)
-            S[c, r] = S[r, c]
-    res, logdet = _cholesky_inverse(S, Sinv_a, Lm)
-    if not res:
-        return False, 0.0
-    for r in range(d):
-        for c in range(m):
-            s = 0.0
-            for q in range(m):
-                s += PHt[r, q] * Sinv_a[q, c]
-            K_a[r, c] = s
-    for r in range(d):
-        for c in range(r + 1):
-            s = P[r, c]
-            t = P[c, r]
-            for q in range(m):
-                s -= K_a[r, q] * PHt[c, q]
-                t -= K_a[c, q] * PHt[r, q]
-            post[r, c] = 0.5 * (s + t)
-            post[c, r] = post[r, c]
-    return True, logdet
+            for c in range(d):
+                s += H[r, c] * pm[j, c]
+            eta[j, r] = s
+            dr = s - sensor[r]
+            dist += dr * dr
+        pdj[j] = ppd[j] if dist <= rng2 else 0.0
+        v = pdj[j] * pw[j]
+        lpw[j] = math.log(v) if v > 0.0 else -np.inf
+        for r in range(d):
+            for c in range(md):
+                s = 0.0
+                for q in range(d):
+                    s += pP[j, r, q] * H[c, q]
+                PHt[r, c] = s
+        for r in range(md):
+            for c in range(r + 1):
+                s = R[r, c]
+                for q in range(d):
+                    s += H[r, q] * PHt[q, c]
+                S[r, c] = s
+                S[c, r] = s
+        if md == 2:
+            ok, det, i00, i01, i11 = inverse2(S[0, 0], S[1, 0], S[1, 1], False)
+            if not ok:
+                return eta, pdj, lpw, Sinv, lnorm, K, ctab, False
+            Sinv[j, 0, 0], Sinv[j, 0, 1], Sinv[j, 1, 0], Sinv[j, 1, 1] = i00, i01, i01, i11
+            logdet = math.log(det)
+        else:
+            if not spd_inverse(S, Sinv[j], L, Li):
+                return eta, pdj, lpw, Sinv, lnorm, K, ctab, False
+            logdet = 2.0 * half_logdet(L)
+        lnorm[j] = -0.5 * logdet - 0.5 * md * _LOG_2PI
+        for a in range(d):
+            for c in range(md):
+                s = 0.0
+                for q in range(md):
+                    s += PHt[a, q] * Sinv[j, q, c]
+                K[j, a, c] = s
+        for a in range(d):
+            for b in range(d):
+                ctab[j, a, b] = pP[j, a, b]
+        for a in range(d):
+            for b in range(a + 1):
+                v = pP[j, a, b]
+                v2 = pP[j, b, a]
+                for r in range(md):
+                    v -= K[j, a, r] * PHt[b, r]
+                    v2 -= K[j, b, r] * PHt[a, r]
+                ctab[n + j, a, b] = 0.5 * (v + v2)
+                ctab[n + j, b, a] = 0.5 * (v + v2)
+    return eta, pdj, lpw, Sinv, lnorm, K, ctab, True
 
 
 @njit(inline="always", **_NJIT)
-def _innovation2(covs, means, bb, j, a, n_act, H, R, Sinv, K, eta, ctab, PHt):
-    """:func:`_innovation` for ``m = 2`` in closed form (2 x 2 inverse), writing row ``a`` of
-    ``Sinv, K, eta`` and the posterior covariance into ``ctab[n_act + a]``."""
-    d = covs.shape[2]
-    h0 = 0.0
-    h1 = 0.0
-    for c in range(d):
-        h0 += H[0, c] * means[bb, j, c]
-        h1 += H[1, c] * means[bb, j, c]
-    eta[a, 0] = h0
-    eta[a, 1] = h1
-    for r in range(d):
-        p0 = 0.0
-        p1 = 0.0
-        for q in range(d):
-            p0 += covs[bb, j, r, q] * H[0, q]
-            p1 += covs[bb, j, r, q] * H[1, q]
-        PHt[r, 0] = p0
-        PHt[r, 1] = p1
-    t00 = R[0, 0]
-    t01 = 0.5 * (R[0, 1] + R[1, 0])
-    t11 = R[1, 1]
-    for q in range(d):
-        t00 += H[0, q] * PHt[q, 0]
-        t01 += 0.5 * (H[0, q] * PHt[q, 1] + H[1, q] * PHt[q, 0])
-        t11 += H[1, q] * PHt[q, 1]
-    det = t00 * t11 - t01 * t01
-    if not (t00 > 0.0 and det > 0.0):
-        return False, 0.0
-    i00 = t11 / det
-    i01 = -t01 / det
-    i11 = t00 / det
-    Sinv[a, 0, 0] = i00
-    Sinv[a, 0, 1] = i01
-    Sinv[a, 1, 0] = i01
-    Sinv[a, 1, 1] = i11
-    for r in range(d):
-        k0 = PHt[r, 0] * i00 + PHt[r, 1] * i01
-        k1 = PHt[r, 0] * i01 + PHt[r, 1] * i11
-        K[a, r, 0] = k0
-        K[a, r, 1] = k1
-    for r in range(d):
-        for c in range(r + 1):
-            v = covs[bb, j, r, c] - (K[a, r, 0] * PHt[c, 0] + K[a, r, 1] * PHt[c, 1])
-            v2 = covs[bb, j, c, r] - (K[a, c, 0] * PHt[r, 0] + K[a, c, 1] * PHt[r, 1])
-            ctab[n_act + a, r, c] = 0.5 * (v + v2)
-            ctab[n_act + a, c, r] = 0.5 * (v + v2)
-    return True, math.log(det)
+def _innovation_quad(Z, z, eta, j, Sinv, nu):
+    """``nu = z - H m_j`` into ``nu`` and ``nu^T S_j^{-1} nu``."""
+    md = eta.shape[1]
+    for r in range(md):
+        nu[r] = Z[z, r] - eta[j, r]
+    if md == 2:
+        return (
+            Sinv[j, 0, 0] * nu[0] * nu[0]
+            + 2.0 * Sinv[j, 0, 1] * nu[0] * nu[1]
+            + Sinv[j, 1, 1] * nu[1] * nu[1]
+        )
+    q = 0.0
+    for r in range(md):
+        s = 0.0
+        for c in range(md):
+            s += Sinv[j, r, c] * nu[c]
+        q += nu[r] * s
+    return q
 
 
 @parallel_kernel(**_NJIT)
-def update_reduce(
-    weights, means, covs, pd, newborn, kappa, Z, zmask, H, R, T, U, jmax,
-    out_w, out_m, out_P, out_u, status,
-):  # fmt: skip
-    """Fused GM-PHD update + prune + merge + cap, parallel over observers.
+def scan(src, n_src, model, sensing, meas, params, jmax, out):
+    """One fused GM-PHD scan (predict, update, prune, merge, cap) for ``B`` filters.
 
-    Inputs: predicted ``weights (B, J)``, ``means (B, J, d)``, ``covs (B, J, d, d)``,
-    ``pd (B, J)`` detection probabilities at the means, ``newborn (B, J)`` (no missed-detection
-    term), ``kappa (B,)`` clutter intensities, ``Z (B, M, m)`` with ``zmask (B, M)``, model ``H, R``
-    and the reduction parameters. Outputs: reduced mixture ``out_* (B, jmax, ...)``,
-    ``out_u (B, M)`` the probability that each measurement is not explained by the predicted
-    components, ``kappa / L(z)``, and ``status (B,)``: 0 ok, 1 an innovation covariance is not
-    positive definite, 2 a surviving covariance is not positive definite.
+    Parameters (tuples)
+    -------------------
+    src : ``(w (B, S), m (B, S, d), P (B, S, d, d), kind (B, S) int, pd (B, S))``
+        Source components (the first ``n_src[b]`` used; zero weights skipped) with their kind
+        (module constants) and peak detection probability.
+    model : ``(F (d, d), Q (d, d), H (m, d), R (m, m))``
+    sensing : ``(sensors (B, m), rng2 (B,))``
+        ``p_D = pd`` where ``|H m_j - sensors[b]|^2 <= rng2[b]`` (``inf``: everywhere), else 0.
+    meas : ``(Z (B, M, m), zmask (B, M) bool, kappa (B,))``
+    params : ``(p_S, T, U, gate)``
+        Survival, prune and merge thresholds; pairs with ``nu^T S^{-1} nu > gate`` are zero.
+    out : ``(out_w (B, jmax), out_m (B, jmax, d), out_P (B, jmax, d, d), out_u (B, M),
+    status (B,))``
+        The reduced posterior (sorted, padded), ``u(z) = kappa / L(z)`` (1 if nothing explains
+        ``z``, 0 for masked slots) and :data:`OK` / :data:`BAD_INNOVATION` /
+        :data:`BAD_COMPONENT`.
 
-    Weights are computed in the log domain, ``ln w_j(z) = ln(p_D w_j) + ln q_j(z) - ln L(z)``;
-    terms more than 40 nats below the largest term of ``L(z)`` are dropped from its sum
-    (relative contribution < 5e-18). The component order of the survivors (missed detections,
-    then measurement-major updates) is that of the reference ``update`` output, so ties in the
-    merge resolve identically.
+    The updated weight is ``exp(ln(p_D w_j) - q / 2 - ln det(2 pi S_j) / 2 - ln L(z))`` with
+    ``ln L(z) = ln(kappa + sum_j ...)`` accumulated term by term (:func:`lse_add`). Survivors
+    of pruning come in the order of the reference ``update``: missed detections, then
+    measurement-major updates.
     """
-    for bb in prange(weights.shape[0]):
-        _update_reduce_observer(
-            bb, weights, means, covs, pd, newborn, kappa, Z, zmask, H, R, T, U, jmax,
-            out_w, out_m, out_P, out_u, status,
-        )  # fmt: skip
+    for b in prange(src[0].shape[0]):
+        out[4][b] = _scan_one(b, src, n_src[b], model, sensing, meas, params, jmax, out)
 
 
 @njit(**_NJIT)
-def _update_reduce_observer(
-    bb, weights, means, covs, pd, newborn, kappa, Z, zmask, H, R, T, U, jmax,
-    out_w, out_m, out_P, out_u, status,
-):  # fmt: skip
-    """Observer ``bb`` of :func:`update_reduce` (a serial function: keeps the parallel
-    kernel's compilation short)."""
-    J = weights.shape[1]
-    M = Z.shape[1]
-    d = means.shape[2]
-    m = H.shape[0]
-    log_T = math.log(T) if T > 0.0 else -np.inf
-    const = 0.5 * m * _LOG_2PI
-    status[bb] = 0
-    # ---- active predicted components (zero weight contributes nothing anywhere)
-    n_act = 0
-    for j in range(J):
-        if weights[bb, j] > 0.0:
-            n_act += 1
-    act = np.empty(n_act, dtype=np.int64)
-    k = 0
-    for j in range(J):
-        if weights[bb, j] > 0.0:
-            act[k] = j
-            k += 1
-    # ---- per-component innovation quantities (independent of z)
-    eta = np.empty((n_act, m))
-    Sinv = np.empty((n_act, m, m))
-    K = np.empty((n_act, d, m))
-    logc = np.empty(n_act)
-    ctab = np.empty((2 * n_act, d, d))  # [predicted P_j | posterior P_j]
-    S = np.empty((m, m))
-    Lm = np.empty((m, m))
-    PHt = np.empty((d, m))
-    good = True
-    for a in range(n_act):
-        j = act[a]
-        for r in range(d):
-            for c in range(d):
-                ctab[a, r, c] = covs[bb, j, r, c]
-        if m == 2:
-            res, logdet = _innovation2(covs, means, bb, j, a, n_act, H, R, Sinv, K, eta, ctab, PHt)
-        else:
-            res, logdet = _innovation(
-                covs[bb, j], means[bb, j], H, R, S, Lm, PHt, Sinv[a], K[a], eta[a],
-                ctab[n_act + a],
-            )  # fmt: skip
-        if not res:
-            good = False
-            break
-        pw = pd[bb, j] * weights[bb, j]
-        logc[a] = (math.log(pw) if pw > 0.0 else -np.inf) - 0.5 * logdet - const
-    if not good:
-        status[bb] = 1
-        for i in range(jmax):
-            out_w[bb, i] = 0.0
-        for i in range(M):
-            out_u[bb, i] = 0.0
-        return
-    # ---- weights of every (z, j): lw[i, a] = ln w_j(z_i), then w_j(z_i) where it survives
-    logk = math.log(kappa[bb]) if kappa[bb] > 0.0 else -np.inf
-    lw = np.empty((M, n_act))
-    n_surv = 0
-    nu = np.empty(m)
-    e0 = np.empty(n_act)  # structure-of-arrays copies for the m = 2 inner loop
-    e1 = np.empty(n_act)
-    s00 = np.empty(n_act)
-    s01 = np.empty(n_act)
-    s11 = np.empty(n_act)
-    if m == 2:
-        for a in range(n_act):
-            e0[a] = eta[a, 0]
-            e1[a] = eta[a, 1]
-            s00[a] = Sinv[a, 0, 0]
-            s01[a] = Sinv[a, 0, 1]
-            s11[a] = Sinv[a, 1, 1]
-    for i in range(M):
-        if not zmask[bb, i]:
-            out_u[bb, i] = 0.0
+def _scan_one(b, src, n_src, model, sensing, meas, params, jmax, out):
+    """Filter ``b`` of :data:`scan`; returns its status."""
+    F, Q, H, R = model
+    Z, zmask, kappa = meas[0][b], meas[1][b], meas[2][b]
+    ps, T, U, gate = params
+    out_w, out_m, out_P, out_u = out[0][b], out[1][b], out[2][b], out[3][b]
+    pw, pm, pP, born, ppd, n = _predict(
+        src[0][b], src[1][b], src[2][b], src[3][b], src[4][b], n_src, F, Q, ps
+    )
+    eta, pdj, lpw, Sinv, lnorm, K, ctab, ok = _innovations(
+        pw, pm, pP, ppd, n, H, R, sensing[0][b], sensing[1][b]
+    )
+    n_z = Z.shape[0]
+    if not ok:
+        out_w[:] = 0.0
+        out_u[:] = 0.0
+        return BAD_INNOVATION
+    d = pm.shape[1]
+    nu = np.zeros(H.shape[0])
+    # ---- log denominators per measurement
+    lk = math.log(kappa) if kappa > 0.0 else -np.inf
+    lden = np.full(n_z, -np.inf)
+    n_pairs = 0
+    for z in range(n_z):
+        if not zmask[z]:
+            out_u[z] = 0.0
             continue
-        top = logk
-        if m == 2:
-            z0 = Z[bb, i, 0]
-            z1 = Z[bb, i, 1]
-            for a in range(n_act):
-                n0 = z0 - e0[a]
-                n1 = z1 - e1[a]
-                v = logc[a] - 0.5 * (s00[a] * n0 * n0 + 2.0 * s01[a] * n0 * n1 + s11[a] * n1 * n1)
-                lw[i, a] = v
-                top = max(top, v)
-        else:
-            for a in range(n_act):
-                for r in range(m):
-                    nu[r] = Z[bb, i, r] - eta[a, r]
-                maha = 0.0
-                for r in range(m):
-                    s = 0.0
-                    for c in range(m):
-                        s += Sinv[a, r, c] * nu[c]
-                    maha += nu[r] * s
-                v = logc[a] - 0.5 * maha
-                lw[i, a] = v
-                top = max(top, v)
-        if top == -np.inf:  # nothing explains z (no clutter, no intensity)
-            out_u[bb, i] = 1.0
-            for a in range(n_act):
-                lw[i, a] = -1.0
-            continue
-        s = math.exp(logk - top)
-        for a in range(n_act):
-            e = lw[i, a] - top
-            if e > -40.0:
-                s += math.exp(e)
-        logL = top + math.log(s)
-        out_u[bb, i] = math.exp(logk - logL)
-        for a in range(n_act):
-            # exp only where the weight can survive (an unconditional exp of the far
-            # components' hugely negative arguments is slow, they underflow)
-            e = lw[i, a] - logL
-            lw[i, a] = -1.0
-            if e > log_T:
-                wz = math.exp(e)
-                if wz > T:
-                    lw[i, a] = wz
-                    n_surv += 1
-    # ---- survivors of pruning (same order as the reference update output)
-    for a in range(n_act):
-        j = act[a]
-        if not newborn[bb, j] and (1.0 - pd[bb, j]) * weights[bb, j] > T:
-            n_surv += 1
-    sw = np.empty(n_surv)
-    smu = np.empty((n_surv, d))
-    scid = np.empty(n_surv, dtype=np.int64)
-    k = 0
-    for a in range(n_act):
-        j = act[a]
-        wm = (1.0 - pd[bb, j]) * weights[bb, j]
-        if not newborn[bb, j] and wm > T:
-            sw[k] = wm
-            for r in range(d):
-                smu[k, r] = means[bb, j, r]
-            scid[k] = a
-            k += 1
-    for i in range(M):
-        if not zmask[bb, i]:
-            continue
-        for a in range(n_act):
-            if lw[i, a] < 0.0:
+        acc = lk
+        for j in range(n):
+            if lpw[j] == -np.inf:
                 continue
-            j = act[a]
-            sw[k] = lw[i, a]
-            for r in range(m):
-                nu[r] = Z[bb, i, r] - eta[a, r]
-            for r in range(d):
-                s = means[bb, j, r]
-                for c in range(m):
-                    s += K[a, r, c] * nu[c]
-                smu[k, r] = s
-            scid[k] = n_act + a
-            k += 1
-    cfac = np.empty((2 * n_act, d, d))
-    res_m = _merge_one(sw, smu, scid, ctab, cfac, n_surv, U, jmax, out_w[bb], out_m[bb], out_P[bb])
-    if res_m < 0:
-        status[bb] = 2
-        for i in range(jmax):
-            out_w[bb, i] = 0.0
+            q = _innovation_quad(Z, z, eta, j, Sinv, nu)
+            if q > gate:
+                continue
+            n_pairs += 1
+            t = lpw[j] - 0.5 * q + lnorm[j]
+            if acc - t < _SKIP:
+                acc = lse_add(acc, t)
+        lden[z] = acc
+        out_u[z] = math.exp(lk - acc) if acc > -np.inf else 1.0
+    # ---- survivors of pruning (w > T); covariance by table index
+    cap = n + n_pairs
+    ew = np.zeros(cap)
+    em = np.zeros((cap, d))
+    ec = np.zeros(cap, dtype=np.int64)
+    ne = 0
+    for j in range(n):
+        if born[j]:
+            continue
+        v = (1.0 - pdj[j]) * pw[j]
+        if v > T:
+            ew[ne] = v
+            for a in range(d):
+                em[ne, a] = pm[j, a]
+            ec[ne] = j
+            ne += 1
+    log_T = math.log(T) - 1e-6 if T > 0.0 else -np.inf  # exp(e) <= T below it
+    for z in range(n_z):
+        if not zmask[z] or lden[z] == -np.inf:
+            continue
+        for j in range(n):
+            if lpw[j] == -np.inf:
+                continue
+            q = _innovation_quad(Z, z, eta, j, Sinv, nu)
+            if q > gate:
+                continue
+            e = lpw[j] - 0.5 * q + lnorm[j] - lden[z]
+            if e <= log_T:
+                continue
+            v = math.exp(e)
+            if v > T:
+                ew[ne] = v
+                for a in range(d):
+                    s = pm[j, a]
+                    for r in range(nu.shape[0]):
+                        s += K[j, a, r] * nu[r]
+                    em[ne, a] = s
+                ec[ne] = n + j
+                ne += 1
+    if not merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P):
+        out_w[:] = 0.0
+        return BAD_COMPONENT
+    return OK

@@ -47,7 +47,7 @@ from typing import Any
 
 import numpy as np
 
-from rfs_swarm_env._kernels.world import phd_step, phd_step_serial
+from rfs_swarm_env.gm import phd
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.swarm.config import SwarmConfig
 from rfs_swarm_env.swarm.dynamics import DoubleIntegrator
@@ -94,12 +94,6 @@ __all__ = [
     "reward_divergence_batch",
 ]
 
-PARALLEL_MIN_OBSERVERS: int | None = None
-"""Batches of at least this many observers use the threaded GM-PHD kernel (None: never).
-
-Threads pay off only on an otherwise idle multi-core machine; on a shared machine the serial
-kernel was faster (benchmarks/bench_parallel_env.py)."""
-
 
 def fused_phd_step(
     model: Any,
@@ -113,100 +107,19 @@ def fused_phd_step(
     clutter_intensity: float | None = None,
     gate: float = 50.0,
 ) -> tuple[GaussianMixture, np.ndarray]:
-    """One GM-PHD scan (predict, update, prune, merge, cap) for ``B`` observers, compiled.
-
-    Equivalent (up to the gate) to ``phd.predict`` → append ``phd.predict_newborn(newborn)`` →
-    ``phd.update_and_reduce(..., detection_prob=phd.detection_prob_in_range(...),
-    newborn=..., return_unexplained=True)`` for the planar constant-velocity
-    :class:`~rfs_swarm_env.gm.phd.PHDModel` (``H = [I 0]``), fused into one parallel kernel
-    (:func:`rfs_swarm_env._kernels.world.phd_step`). Pairs whose squared Mahalanobis innovation
-    exceeds ``gate`` (default 50: relative contribution ``< e^-25``) are skipped.
-
-    Parameters
-    ----------
-    model : PHDModel
-        Supplies F, Q, R, p_S, peak p_D, kappa, static birth, thresholds, ``max_components``.
-    intensity : GaussianMixture, batch (B,), J components
-        Posteriors of the last scan.
-    measurements : array, shape (B, M, 2); mask : bool array, shape (B, M)
-    newborn : GaussianMixture, batch (B,), optional
-        Measurement-driven birth components of the last scan (no survival, no missed term).
-    sensors : array, shape (B, 2), optional
-        Observer positions for the range-limited detection probability (``sensing_range``).
-    clutter_intensity : float, optional
-        kappa (default ``model.clutter_intensity``).
-
-    Returns
-    -------
-    posterior : GaussianMixture, batch (B,), ``model.max_components`` slots (sorted, padded)
-    unexplained : array, shape (B, M)
-    """
-    B = intensity.weights.shape[0]
-    parts_w = [intensity.weights]
-    parts_m = [intensity.means]
-    parts_P = [intensity.covs]
-    kinds = [np.zeros(intensity.weights.shape, dtype=np.int64)]
-    if newborn is not None and newborn.n_components:
-        parts_w.append(newborn.weights)
-        parts_m.append(newborn.means)
-        parts_P.append(newborn.covs)
-        kinds.append(np.ones(newborn.weights.shape, dtype=np.int64))
-    birth = model.birth
-    if birth.n_components:
-        jb = birth.n_components
-        parts_w.append(np.broadcast_to(birth.weights, (B, jb)))
-        parts_m.append(np.broadcast_to(birth.means, (B, jb, 4)))
-        parts_P.append(np.broadcast_to(birth.covs, (B, jb, 4, 4)))
-        kinds.append(np.full((B, jb), 2, dtype=np.int64))
-    w = np.ascontiguousarray(np.concatenate(parts_w, axis=1))
-    m = np.ascontiguousarray(np.concatenate(parts_m, axis=1))
-    P = np.ascontiguousarray(np.concatenate(parts_P, axis=1))
-    kind = np.ascontiguousarray(np.concatenate(kinds, axis=1))
-    n_src = np.full(B, w.shape[1], dtype=np.int64)
-    Z = np.ascontiguousarray(measurements, dtype=np.float64)
-    mk = np.ascontiguousarray(mask, dtype=np.bool_)
-    if Z.shape[:2] != mk.shape or Z.ndim != 3 or Z.shape[0] != B:
-        raise ValueError(f"measurements {Z.shape} and mask {mk.shape} do not match B = {B}")
-    s = np.zeros((B, 2)) if sensors is None else np.ascontiguousarray(sensors, dtype=np.float64)
-    kappa = model.clutter_intensity if clutter_intensity is None else clutter_intensity
-    jmax = model.max_components
-    out_w = np.empty((B, jmax))
-    out_m = np.empty((B, jmax, 4))
-    out_P = np.empty((B, jmax, 4, 4))
-    out_u = np.zeros(Z.shape[:2])
-    ok = np.ones(B, dtype=np.bool_)
-    rng2 = float(sensing_range) ** 2 if np.isfinite(sensing_range) else np.inf
-    threaded = PARALLEL_MIN_OBSERVERS is not None and B >= PARALLEL_MIN_OBSERVERS
-    kernel = phd_step if threaded else phd_step_serial
-    kernel(
-        w,
-        m,
-        P,
-        n_src,
-        kind,
-        np.ascontiguousarray(model.F),
-        np.ascontiguousarray(model.Q),
-        float(model.survival_prob),
-        float(model.detection_prob),
-        rng2,
-        s,
-        np.ascontiguousarray(model.R),
-        Z,
-        mk,
-        np.full(B, float(kappa)),
-        float(model.prune_threshold),
-        float(model.merge_threshold),
-        float(gate),
-        jmax,
-        out_w,
-        out_m,
-        out_P,
-        out_u,
-        ok,
+    """One GM-PHD scan of ``B`` observers: :func:`rfs_swarm_env.gm.phd.scan` (``births`` =
+    ``newborn``) with the observers' gate (default 50: relative contribution ``< e^-25``)."""
+    return phd.scan(
+        model,
+        intensity,
+        measurements,
+        mask,
+        births=newborn,
+        sensors=sensors,
+        sensing_range=sensing_range,
+        clutter_intensity=clutter_intensity,
+        gate=gate,
     )
-    if not np.all(ok):
-        raise ValueError(f"a covariance is not positive definite (observers {np.flatnonzero(~ok)})")
-    return GaussianMixture(out_w, out_m, out_P, validate=False), out_u
 
 
 # --------------------------------------------------------------------------- results

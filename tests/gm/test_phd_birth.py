@@ -1,0 +1,60 @@
+"""Measurement-driven birth (rfs_swarm_env.gm.phd_birth)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from phd_loops import vo_ma_model
+
+from rfs_swarm_env.gm import phd
+from rfs_swarm_env.gm.mixture import GaussianMixture
+
+
+def test_birth_from_measurements_weights_means_covariances():
+    model = vo_ma_model(
+        adaptive_birth=True, adaptive_birth_rate=0.5, adaptive_birth_velocity_std=7.0
+    )
+    Z = np.array([[[1.0, 2.0], [3.0, 4.0], [9.0, 9.0]]])
+    mask = np.array([[True, True, False]])
+    u = np.array([[0.9, 0.3, 0.7]])
+    birth = phd.birth_from_measurements(model, Z, mask, u)
+    np.testing.assert_allclose(birth.weights, [[0.9 * 0.5 / 1.2, 0.3 * 0.5 / 1.2, 0.0]])
+    np.testing.assert_allclose(birth.means[0, :2], [[1.0, 2.0, 0, 0], [3.0, 4.0, 0, 0]])
+    np.testing.assert_allclose(birth.covs[0, 0], np.diag([100.0, 100.0, 49.0, 49.0]))
+    # sum u below nu_b: capped by u itself
+    low = phd.birth_from_measurements(model, Z, mask, np.array([[0.1, 0.05, 0.0]]))
+    np.testing.assert_allclose(low.weights, [[0.1, 0.05, 0.0]])
+
+
+def test_empty_filters_take_every_measurement_as_a_birth():
+    model = vo_ma_model(adaptive_birth=True, adaptive_birth_rate=0.1)
+    Z = np.zeros((2, 3, 2))
+    mask = np.array([[True, True, False], [True, True, True]])
+    u = np.array([[0.9, 0.3, 0.7], [0.5, 0.5, 0.5]])
+    birth = phd.birth_from_measurements(model, Z, mask, u, empty=np.array([True, False]))
+    np.testing.assert_array_equal(birth.weights[0], [0.9, 0.3, 0.0])
+    np.testing.assert_allclose(birth.weights[1], 0.5 * 0.1 / 1.5)
+    with pytest.raises(ValueError, match="empty"):
+        phd.birth_from_measurements(model, Z, mask, u, empty=np.ones(3, bool))
+
+
+def test_compact_births_keeps_order_and_pads():
+    w = np.array([[0.0, 0.2, 1e-9, 0.3], [0.5, 0.0, 0.0, 0.0]])
+    means = np.arange(2 * 4 * 4, dtype=float).reshape(2, 4, 4)
+    covs = np.broadcast_to(2.0 * np.eye(4), (2, 4, 4, 4)).copy()
+    out = phd.compact_births(GaussianMixture(w, means, covs), 1e-6)
+    np.testing.assert_array_equal(out.weights, [[0.2, 0.3], [0.5, 0.0]])
+    np.testing.assert_array_equal(out.means[0], means[0, [1, 3]])
+    np.testing.assert_array_equal(out.means[1, 1], np.zeros(4))
+    np.testing.assert_array_equal(out.covs[1, 1], np.eye(4))
+
+
+def test_births_for_rows_reindexes_and_zeroes_the_missing():
+    w = np.array([[0.1, 0.2], [0.3, 0.4]])
+    means = np.arange(16, dtype=float).reshape(2, 2, 4)
+    births = GaussianMixture(w, means, np.broadcast_to(np.eye(4), (2, 2, 4, 4)).copy())
+    out = phd.births_for_rows(births, np.array([2, 5]), np.array([1, 2, 5, 7]))
+    np.testing.assert_array_equal(out.weights, [[0, 0], [0.1, 0.2], [0.3, 0.4], [0, 0]])
+    np.testing.assert_array_equal(out.means[2], means[1])
+    with pytest.raises(ValueError, match="rows"):
+        phd.births_for_rows(births, np.array([2]), np.array([2]))
