@@ -1,5 +1,6 @@
-"""Configurable OSPA diagnostics in ``info``, the dense merge of the fused GM-PHD kernel (cell
-lists, early stop at the cap) and the neighbours-per-agent warning (issue 13, classes 2 and 3)."""
+"""Tests of rfs_swarm_env.swarm.observers: the observer registry, the OSPA diagnostics in
+``info``, the dense merge of the fused GM-PHD kernel (cell lists, early stop at the cap) and the
+neighbours-per-agent warning (issue 13, classes 2 and 3)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from rfs_swarm_env.gm import phd
 from rfs_swarm_env.gm.metrics import ospa
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.swarm.config import ObserverConfig, SwarmConfig, expected_neighbours
-from rfs_swarm_env.swarm.observers import disc_ospa
+from rfs_swarm_env.swarm.observers import Observer, disc_ospa, observers_for
 from rfs_swarm_env.swarm.simulator import SwarmSimulator, fused_phd_step
 
 
@@ -122,3 +123,49 @@ def test_fused_step_dense_scene_matches_the_reference(jmax: int) -> None:
     live = ref.weights > 1e-6
     np.testing.assert_allclose(got.means[live], ref.means[live], atol=1e-6)
     np.testing.assert_allclose(got.covs[live], ref.covs[live], atol=1e-6)
+
+
+# --------------------------------------------------------------------------- the registry
+@pytest.mark.parametrize(
+    ("mode", "names"),
+    [
+        ("none", ["truth"]),
+        ("central", ["truth", "central"]),
+        ("per_agent", ["truth", "per_agent"]),
+        ("both", ["truth", "central", "per_agent"]),
+    ],
+)
+def test_observers_of_each_mode(mode: str, names: list[str]) -> None:
+    cfg = SwarmConfig().replace(observer=mode)
+    assert [o.name for o in observers_for(cfg)] == names
+    sim = SwarmSimulator(cfg)
+    assert list(sim.observers) == names
+    sim.reset(np.random.default_rng(0))
+    assert (sim.central_intensity is None) == ("central" not in names)
+    assert (sim.agent_intensity is None) == ("per_agent" not in names)
+
+
+def test_a_new_observer_is_one_class() -> None:
+    from rfs_swarm_env.swarm import observers as obs_module
+
+    class CountingObserver(Observer):
+        name = "counting"
+        modes = ("none",)
+
+        def reset(self, sim, prior, n0):
+            self.seen = [n0]
+
+        def observe(self, sim):
+            self.seen.append(sim.n_alive)
+
+        def diagnostics(self, sim):
+            return {"counted": float(len(self.seen))}
+
+    try:
+        sim = SwarmSimulator(SwarmConfig().replace(observer="none"))
+        sim.reset(np.random.default_rng(1))
+        sim.step(np.zeros((sim.n_groups, 2)))
+        counter = sim.observers["counting"]
+        assert counter.seen == [sim.config.n_agents, sim.n_alive]
+    finally:
+        obs_module._REGISTRY.remove(CountingObserver)
