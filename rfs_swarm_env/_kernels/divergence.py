@@ -135,11 +135,12 @@ def _pair(mode, x, i, y, j, Px, Py, prec, lnorm, slot, a, b, diff, t, curv):
 
 
 @njit(inline="always", **_NJIT)
-def _self_pass(mode, x, Px, logw, prec, lnorm, slot, want_grad, nmean, nch, gff, diff, t):
+def _self_pass(mode, x, Px, logw, prec, lnorm, slot, want_grad, nmean, nch, gff, diag, diff, t):
     """``<f, f> = exp(shift) * total`` over unordered pairs; returns ``(ok, shift, total)``.
 
     If ``want_grad``, adds ``d<f,f>/d theta / exp(shift)`` to ``gff (K, nch)`` (zeroed by the
     caller; the first ``nmean`` channels are the means, the rest covariance entries).
+    ``diag (K,)`` is scratch (the diagonal log-terms ``2 ln w_i + ln phi_ii``).
     """
     n_k = logw.shape[0]
     share = prec.shape[1] == 1
@@ -151,18 +152,18 @@ def _self_pass(mode, x, Px, logw, prec, lnorm, slot, want_grad, nmean, nch, gff,
         ok, base, q = _pair(mode, x, i, x, i, Px, Px, prec, lnorm, slot, a, a, diff, t, False)
         if not ok:
             return False, 0.0, 0.0
-        e = 2.0 * logw[i] + base - 0.5 * q
-        if e > shift:
-            shift = e
+        diag[i] = 2.0 * logw[i] + base - 0.5 * q
+        if diag[i] > shift:
+            shift = diag[i]
     total = 0.0
     for i in range(n_k):
         if logw[i] == -np.inf:
             continue
         a = 0 if share else i
-        ok, base, q = _pair(mode, x, i, x, i, Px, Px, prec, lnorm, slot, a, a, diff, t, False)
-        e = math.exp(2.0 * logw[i] + base - 0.5 * q - shift)
+        e = math.exp(diag[i] - shift)
         total += e
-        if want_grad:  # C = 2 P_i: only the covariance channels move (dC/dP_i = 2)
+        if want_grad and nch > nmean:  # C = 2 P_i: only the covariance channels (dC/dP_i = 2)
+            _pair(mode, x, i, x, i, Px, Px, prec, lnorm, slot, a, a, diff, t, False)
             for c in range(nmean, nch):
                 gff[i, c] -= 2.0 * e * t[c]
         for m in range(i + 1, n_k):
@@ -245,7 +246,7 @@ def step_terms(
                 for c in range(nch):
                     gff[i, c] = 0.0
         ok, shift, sum_ff = _self_pass(
-            mode, x, Px, logw, prec_ff, lnorm_ff, slot, want_grad, nmean, nch, gff, diff, t
+            mode, x, Px, logw, prec_ff, lnorm_ff, slot, want_grad, nmean, nch, gff, rows, diff, t
         )
         if not ok:
             return np.inf
@@ -339,7 +340,7 @@ def log_self_inner(x, logw, prec, lnorm):
     gff = np.zeros((1, dd))
     _, shift, total = _self_pass(
         MODE_PRECISION, x, gff.reshape((1, 1, dd)), logw, prec, lnorm, 0, False, dd, dd, gff,
-        diff, t,
+        np.empty(x.shape[0]), diff, t,
     )  # fmt: skip
     if total > 0.0:
         return shift + math.log(total)

@@ -211,13 +211,16 @@ def attraction_curvature(
 
 
 @njit(**_NJIT)
-def _steered_forward(u, gains, m0, P0, A, B, Qn, means, covs, MP):
-    """Fill ``means (H+1, K, n)``, ``covs (H+1, K, n, n)`` and ``MP[k, i] = M_{k,i} P_{k,i}``.
+def _steered_forward(u, gains, m0, P0, A, B, Qn):
+    """``means (H+1, K, n)``, ``covs (H+1, K, n, n)`` and ``MP[k, i] = M_{k,i} P_{k,i}``.
 
     ``P_{k+1}`` is evaluated on its upper triangle and mirrored, so it is exactly symmetric.
     """
     n_h, n_k, _ = u.shape
     n = m0.shape[1]
+    means = np.empty((n_h + 1, n_k, n))
+    covs = np.empty((n_h + 1, n_k, n, n))
+    MP = np.empty((n_h, n_k, n, n))
     M = np.empty((n, n))
     for i in range(n_k):
         for a in range(n):
@@ -240,6 +243,7 @@ def _steered_forward(u, gains, m0, P0, A, B, Qn, means, covs, MP):
                         acc += MP[k, i, a, c] * M[b, c]
                     covs[k + 1, i, a, b] = acc
                     covs[k + 1, i, b, a] = acc
+    return means, covs, MP
 
 
 @njit(**_NJIT)
@@ -253,12 +257,7 @@ def steered_rollout(u, gains, m0, P0, A, B, Qn):
     ``A (4, 4)``, ``B (4, 2)``, ``Qn (4, 4)`` -> ``means (H + 1, K, 4)``,
     ``covs (H + 1, K, 4, 4)`` (index 0: the current ``m0``, ``P0``).
     """
-    n_h, n_k, _ = u.shape
-    n = m0.shape[1]
-    means = np.empty((n_h + 1, n_k, n))
-    covs = np.empty((n_h + 1, n_k, n, n))
-    MP = np.empty((n_h, n_k, n, n))
-    _steered_forward(u, gains, m0, P0, A, B, Qn, means, covs, MP)
+    means, covs, _ = _steered_forward(u, gains, m0, P0, A, B, Qn)
     return means, covs
 
 
@@ -341,10 +340,7 @@ def steered_objective(
     """
     n_h, n_k, n_u = u.shape
     n = m0.shape[1]
-    means = np.empty((n_h + 1, n_k, n))
-    covs = np.empty((n_h + 1, n_k, n, n))
-    MP = np.empty((n_h, n_k, n, n))
-    _steered_forward(u, gains, m0, P0, A, B, Qn, means, covs, MP)
+    means, covs, MP = _steered_forward(u, gains, m0, P0, A, B, Qn)
     total = 0.0
     for k in range(n_h):
         for i in range(n_k):

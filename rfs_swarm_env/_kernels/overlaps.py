@@ -47,6 +47,12 @@ def _pair(A, B, a, b, n, i, j, C, L, inv, diff, y, x):
     return True, -0.5 * (maha + d * _LOG_2PI) - half_logdet(L)
 
 
+@njit(inline="always", **_NJIT)
+def _pair_scratch(d):
+    """Scratch of :func:`_pair`: ``C, L (d, d)``, ``inv, diff, y, x (d,)``."""
+    return np.empty((d, d)), np.empty((d, d)), np.empty(d), np.empty(d), np.empty(d), np.empty(d)
+
+
 def _pair_log_overlap(a, A, b, B, out_log, out_sol, want_sol):
     """Fill ``out_log[n, i, j] = l_ij`` and, if ``want_sol``, ``out_sol[n, i, j] = s_ij``.
 
@@ -61,12 +67,7 @@ def _pair_log_overlap(a, A, b, B, out_log, out_sol, want_sol):
     for flat in prange(total):
         n = flat // n_i
         i = flat % n_i
-        C = np.empty((d, d))
-        L = np.empty((d, d))
-        inv = np.empty(d)
-        diff = np.empty(d)
-        y = np.empty(d)
-        x = np.empty(d)
+        C, L, inv, diff, y, x = _pair_scratch(d)
         for j in range(n_j):
             good, l_ij = _pair(A, B, a, b, n, i, j, C, L, inv, diff, y, x)
             if not good:
@@ -101,12 +102,7 @@ def _pair_row_stats(a, A, b, B, log_v, lse, gbar, qsum, hsum, want_grad, want_qu
     for flat in prange(total):
         n = flat // n_i
         i = flat % n_i
-        C = np.empty((d, d))
-        L = np.empty((d, d))
-        inv = np.empty(d)
-        diff = np.empty(d)
-        y = np.empty(d)
-        x = np.empty(d)
+        C, L, inv, diff, y, x = _pair_scratch(d)
         g_acc = np.zeros(d)
         h_acc = np.zeros(d)
         run_max = -np.inf
