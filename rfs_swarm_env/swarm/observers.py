@@ -22,7 +22,10 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
+from rfs_swarm_env.gm.metrics import ospa
 from rfs_swarm_env.gm.mixture import GaussianMixture
+from rfs_swarm_env.gm.phd import PHDFilter, PHDModel, extract
+from rfs_swarm_env.gm.phd import scan as phd_scan
 from rfs_swarm_env.swarm.config import SwarmConfig
 from rfs_swarm_env.swarm.footprint import expected_neighbours
 from rfs_swarm_env.swarm.groups import assign_by_likelihood, moment_match, present
@@ -43,6 +46,10 @@ __all__ = [
 ]
 
 _REGISTRY: list[type[Observer]] = []
+
+SCAN_GATE = 50.0
+"""Gate of the observers' GM-PHD scans: pairs whose squared Mahalanobis innovation exceeds it
+(relative contribution ``< e^-25``) are skipped (:func:`rfs_swarm_env.gm.phd.scan`)."""
 
 
 class Observer:
@@ -133,8 +140,6 @@ class CentralPHDObserver(Observer):
         self.last_scan = None
 
     def observe(self, sim: SwarmSimulator) -> None:
-        from rfs_swarm_env.swarm.simulator import fused_phd_step
-
         cfg, sen = self.config, self.config.sensing
         scan = global_scan(
             sim.positions(),
@@ -148,7 +153,7 @@ class CentralPHDObserver(Observer):
         prev = self.intensity
         means = self.known_input_means(sim, prev.means)
         batch = GaussianMixture(prev.weights[None], means[None], prev.covs[None], validate=False)
-        post, _ = fused_phd_step(self.model, batch, scan.measurements, scan.mask)
+        post, _ = phd_scan(self.model, batch, scan.measurements, scan.mask, gate=SCAN_GATE)
         self.intensity = post[0]
 
     def known_input_means(self, sim: SwarmSimulator, means: np.ndarray) -> np.ndarray:
@@ -227,8 +232,6 @@ class CentralPHDObserver(Observer):
 
     def diagnostics(self, sim: SwarmSimulator) -> dict[str, float]:
         """``{"ospa": ...}``: OSPA of the extracted estimate vs the true positions."""
-        from rfs_swarm_env.gm.phd import extract
-
         obs = self.config.observer
         est, mask = extract(self.intensity, obs.extract_threshold)
         truth = sim.positions()
@@ -261,44 +264,30 @@ class AgentPHDObservers(Observer):
     def __init__(self, config: SwarmConfig) -> None:
         super().__init__(config)
         self.model = agent_model(config)
-        self.intensity: GaussianMixture | None = None
+        self.filter = PHDFilter(
+            self.model,
+            config.max_agents,
+            birth_threshold=config.observer.birth_threshold,
+            seed_empty=True,
+        )
         self.last_scan = None
-        self._pending: GaussianMixture | None = None
-        self._pending_rows: np.ndarray | None = None
+
+    @property
+    def intensity(self) -> GaussianMixture:
+        """The posteriors of every agent id, batch (capacity,)."""
+        return self.filter.intensity
 
     def reset(self, sim: SwarmSimulator, prior: GaussianMixture, n0: int) -> None:
-        cap, jmax = sim.capacity, self.config.observer.per_agent_max_components
-        self.intensity = GaussianMixture(
-            np.zeros((cap, jmax)),
-            np.zeros((cap, jmax, 4)),
-            np.broadcast_to(np.eye(4), (cap, jmax, 4, 4)).copy(),
-            validate=False,
-        )
-        self._pending = self._pending_rows = None
-        self._scan(sim, initial=True)
+        self.filter.reset()
+        self.observe(sim)
 
     def observe(self, sim: SwarmSimulator) -> None:
-        self._scan(sim, initial=False)
-
-    def _newborn(self, ids: np.ndarray) -> GaussianMixture | None:
-        """Pending births of the observers still alive, re-indexed to the rows of ``ids``."""
-        if self._pending is None:
-            return None
-        pend, rows = self._pending, self._pending_rows
-        pos = np.minimum(np.searchsorted(rows, ids), rows.size - 1)
-        has = rows[pos] == ids
-        w = np.where(has[:, None], pend.weights[pos], 0.0)
-        return GaussianMixture(w, pend.means[pos], pend.covs[pos], validate=False)
-
-    def _scan(self, sim: SwarmSimulator, *, initial: bool) -> None:
-        from rfs_swarm_env.gm import phd
-        from rfs_swarm_env.swarm.simulator import fused_phd_step
-
+        """Scan with every alive agent's sensor and step their filters (one batched scan)."""
         sen = self.config.sensing
         ids = sim.alive_ids()
         self.last_scan = None
         if ids.size == 0:
-            self._pending = None
+            self.filter.pending_birth = self.filter.pending_rows = None
             return
         sensors = sim.states[ids, :2]
         scan = agent_scan(
@@ -310,39 +299,15 @@ class AgentPHDObservers(Observer):
             clutter_rate=sen.clutter_rate,
         )
         self.last_scan = scan
-        all_int = self.intensity
-        prev = all_int[ids]
-        if initial:
-            unexplained = scan.mask.astype(np.float64)
-        else:
-            post, unexplained = fused_phd_step(
-                self.model,
-                prev,
-                scan.measurements,
-                scan.mask,
-                newborn=self._newborn(ids),
-                sensors=sensors,
-                sensing_range=sen.sensing_range,
-            )
-            all_int.weights[ids] = post.weights
-            all_int.means[ids] = post.means
-            all_int.covs[ids] = post.covs
-        # measurement-driven birth for the next scan; an observer without any estimate yet
-        # (first scan, or a newborn agent) may take every measurement as a new target
-        births = phd.birth_from_measurements(self.model, scan.measurements, scan.mask, unexplained)
-        fresh = prev.weights.sum(axis=1) <= 0
-        if np.any(fresh):
-            # birth weight u(z) min(1, nu_b / sum u) with nu_b -> infinity: u(z) itself
-            births = GaussianMixture(
-                np.where(fresh[:, None] & scan.mask, unexplained, births.weights),
-                births.means,
-                births.covs,
-                validate=False,
-            )
-        self._pending = compact(births, self.config.observer.birth_threshold)
-        self._pending_rows = ids
-        dead = ~sim.alive[: sim.n_ids]
-        all_int.weights[: sim.n_ids][dead] = 0.0
+        self.filter.step(
+            scan.measurements,
+            scan.mask,
+            rows=ids,
+            sensors=sensors,
+            sensing_range=sen.sensing_range,
+            gate=SCAN_GATE,
+        )
+        self.filter.clear(np.flatnonzero(~sim.alive[: sim.n_ids]))
 
     def diagnostics(self, sim: SwarmSimulator) -> dict[str, float]:
         """``{"ospa_agents": ...}``: mean OSPA of the ``observer.ospa_observers`` lowest alive
@@ -350,8 +315,6 @@ class AgentPHDObservers(Observer):
         obs = self.config.observer
         if obs.ospa_observers == 0 or sim.n_alive == 0:
             return {"ospa_agents": 0.0}
-        from rfs_swarm_env.gm.phd import extract
-
         ids = sim.alive_ids()[: obs.ospa_observers]
         r = self.config.sensing.sensing_range
         est, mask = extract(self.intensity[ids], obs.extract_threshold)
@@ -377,11 +340,9 @@ def core_weights(
     return (np.einsum("nd,nd->n", d, d) <= r * r).astype(np.float64)
 
 
-def central_model(config: SwarmConfig) -> Any:
+def central_model(config: SwarmConfig) -> PHDModel:
     """The central filter's :class:`~rfs_swarm_env.gm.phd.PHDModel` (global sensor, the true
     birth intensity)."""
-    from rfs_swarm_env.gm.phd import PHDModel
-
     cfg, obs, sen = config, config.observer, config.sensing
     a = cfg.dynamics.arena
     area = (a[1] - a[0]) * (a[3] - a[2])
@@ -401,11 +362,9 @@ def central_model(config: SwarmConfig) -> Any:
     )
 
 
-def agent_model(config: SwarmConfig) -> Any:
+def agent_model(config: SwarmConfig) -> PHDModel:
     """A per-agent filter's :class:`~rfs_swarm_env.gm.phd.PHDModel` (own sensor, clutter
     density over the sensing disc, adaptive birth)."""
-    from rfs_swarm_env.gm.phd import PHDModel
-
     cfg, obs, sen = config, config.observer, config.sensing
     return PHDModel.constant_velocity(
         cfg.dt,
@@ -423,28 +382,6 @@ def agent_model(config: SwarmConfig) -> Any:
         adaptive_birth=True,
         adaptive_birth_velocity_std=obs.birth_velocity_std,
     )
-
-
-def compact(mix: GaussianMixture, threshold: float) -> GaussianMixture:
-    """Drop components with ``w <= threshold`` of a batch (B, J) and repack to the longest row.
-
-    Used on measurement-driven birth components: one per measurement, most of them explained by
-    existing components and with negligible weight.
-    """
-    keep = mix.weights > threshold
-    counts = keep.sum(axis=1)
-    width = int(counts.max(initial=0))
-    b, _ = mix.weights.shape
-    d = mix.dim
-    w = np.zeros((b, width))
-    m = np.zeros((b, width, d))
-    P = np.broadcast_to(np.eye(d), (b, width, d, d)).copy()
-    rows, cols = np.nonzero(keep)
-    slot = np.arange(rows.size) - (np.cumsum(counts) - counts)[rows]
-    w[rows, slot] = mix.weights[rows, cols]
-    m[rows, slot] = mix.means[rows, cols]
-    P[rows, slot] = mix.covs[rows, cols]
-    return GaussianMixture(w, m, P, validate=False)
 
 
 def warn_neighbours(config: SwarmConfig) -> None:
@@ -472,8 +409,6 @@ def disc_ospa(truth: np.ndarray, est: np.ndarray, centre: np.ndarray, radius: fl
     many points of either set (the ``K``-th smallest distance of each set bounds it).
     With ``radius = inf`` and both sets within the limit this is the plain OSPA.
     """
-    from rfs_swarm_env.gm.metrics import ospa
-
     cap = obs.ospa_max_points
     r2 = radius * radius
     dt = np.sum((truth - centre) ** 2, axis=1)

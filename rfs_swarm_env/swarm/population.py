@@ -6,12 +6,21 @@ Pure functions of the configuration (and the episode's generator), used by
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.swarm.config import SwarmConfig
 
-__all__ = ["as_prior", "birth_intensity", "draw_agents", "initial_mixture", "inside_arena"]
+__all__ = [
+    "as_prior",
+    "birth_intensity",
+    "draw_agents",
+    "initial_mixture",
+    "initial_states",
+    "inside_arena",
+]
 
 _MIN_VAR = 1e-6
 """A tiny variance keeps a covariance positive definite when a configured std is zero."""
@@ -66,6 +75,30 @@ def draw_agents(prior: GaussianMixture, n: int, rng: np.random.Generator) -> np.
     L = np.linalg.cholesky(prior.covs)
     z = rng.standard_normal((n, 4))
     return prior.means[comp] + np.einsum("nij,nj->ni", L[comp], z)
+
+
+def initial_states(
+    options: dict[str, Any], config: SwarmConfig, rng: np.random.Generator
+) -> tuple[GaussianMixture, np.ndarray]:
+    """The prior (K, 4) and the initial states (n, 4) of ``reset(options=...)``:
+    ``"initial_states"`` (n, 4) / (n, 2) as given, else ``"n_agents"`` (default
+    ``initial.n_agents``) drawn from ``"initial_swarm"`` (default the configured prior)."""
+    prior = initial_mixture(config)
+    if options.get("initial_states") is not None:
+        x0 = np.asarray(options["initial_states"], dtype=np.float64)
+        if x0.ndim != 2 or x0.shape[1] not in (2, 4):
+            raise ValueError(f"initial_states must have shape (n, 2) or (n, 4), got {x0.shape}")
+        if not np.all(np.isfinite(x0)):
+            raise ValueError("initial_states must be finite")
+        if x0.shape[1] == 2:
+            x0 = np.concatenate([x0, np.zeros_like(x0)], axis=1)
+        return prior, x0
+    if options.get("initial_swarm") is not None:
+        prior = as_prior(options["initial_swarm"], config)
+    n0 = options.get("n_agents", config.n_agents)
+    if isinstance(n0, bool) or not isinstance(n0, (int, np.integer)) or n0 < 0:
+        raise ValueError(f"n_agents must be a non-negative integer, got {n0!r}")
+    return prior, draw_agents(prior, int(n0), rng)
 
 
 def inside_arena(x: np.ndarray, config: SwarmConfig, dynamics) -> np.ndarray:

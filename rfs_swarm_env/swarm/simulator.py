@@ -47,79 +47,18 @@ from typing import Any
 
 import numpy as np
 
-from rfs_swarm_env.gm import phd
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.swarm.config import SwarmConfig
 from rfs_swarm_env.swarm.dynamics import DoubleIntegrator
 from rfs_swarm_env.swarm.formation import as_formation, make_formation
-from rfs_swarm_env.swarm.groups import (
-    assign_by_likelihood,
-    assign_groups,
-    leave_one_out_groups,
-    moment_match,
-    present,
-)
-from rfs_swarm_env.swarm.observers import (
-    Observer,
-    core_weights,
-    observers_for,
-    warn_neighbours,
-)
-from rfs_swarm_env.swarm.population import (
-    as_prior,
-    birth_intensity,
-    draw_agents,
-    initial_mixture,
-    inside_arena,
-)
-from rfs_swarm_env.swarm.reward import (
-    control_cost,
-    cost_mixtures,
-    reward_divergence,
-    reward_divergence_batch,
-    scale_targets,
-)
+from rfs_swarm_env.swarm.groups import assign_groups, moment_match, present
+from rfs_swarm_env.swarm.observers import Observer, core_weights, observers_for, warn_neighbours
+from rfs_swarm_env.swarm.population import birth_intensity, initial_states, inside_arena
+from rfs_swarm_env.swarm.reward import control_cost, cost_mixtures, reward_divergence, scale_targets
 from rfs_swarm_env.swarm.steering import clipped_command, feedback_accelerations, join_radii
 from rfs_swarm_env.utils.validation import real_array
 
-__all__ = [
-    "StepResult",
-    "SwarmSimulator",
-    "assign_by_likelihood",
-    "assign_groups",
-    "fused_phd_step",
-    "leave_one_out_groups",
-    "moment_match",
-    "reward_divergence",
-    "reward_divergence_batch",
-]
-
-
-def fused_phd_step(
-    model: Any,
-    intensity: GaussianMixture,
-    measurements: np.ndarray,
-    mask: np.ndarray,
-    *,
-    newborn: GaussianMixture | None = None,
-    sensors: np.ndarray | None = None,
-    sensing_range: float = np.inf,
-    clutter_intensity: float | None = None,
-    gate: float = 50.0,
-) -> tuple[GaussianMixture, np.ndarray]:
-    """One GM-PHD scan of ``B`` observers: :func:`rfs_swarm_env.gm.phd.scan` (``births`` =
-    ``newborn``) with the observers' gate (default 50: relative contribution ``< e^-25``)."""
-    return phd.scan(
-        model,
-        intensity,
-        measurements,
-        mask,
-        births=newborn,
-        sensors=sensors,
-        sensing_range=sensing_range,
-        clutter_intensity=clutter_intensity,
-        gate=gate,
-    )
+__all__ = ["RESET_OPTIONS", "StepResult", "SwarmSimulator"]
 
 
 # --------------------------------------------------------------------------- results
@@ -424,7 +363,7 @@ class SwarmSimulator:
             self.formation = make_formation(cfg.formation, rng)
         self.targets = self.formation.at(0.0)
 
-        prior, x0 = self._initial_states(options)
+        prior, x0 = initial_states(options, cfg, rng)
         n0 = x0.shape[0]
         if n0 > cap:
             raise ValueError(f"{n0} initial agents exceed the capacity {cap} (config.capacity)")
@@ -449,25 +388,6 @@ class SwarmSimulator:
                 self, self.group_truth, predict=False
             )
         return self._info(0, 0, np.zeros(0, np.int64), np.zeros(0, np.int64), 0, 0.0)
-
-    def _initial_states(self, options: dict[str, Any]) -> tuple[GaussianMixture, np.ndarray]:
-        """The prior (K, 4) and the initial states (n, 4) of :meth:`reset`'s ``options``."""
-        prior = initial_mixture(self.config)
-        if options.get("initial_states") is not None:
-            x0 = np.asarray(options["initial_states"], dtype=np.float64)
-            if x0.ndim != 2 or x0.shape[1] not in (2, 4):
-                raise ValueError(f"initial_states must have shape (n, 2) or (n, 4), got {x0.shape}")
-            if not np.all(np.isfinite(x0)):
-                raise ValueError("initial_states must be finite")
-            if x0.shape[1] == 2:
-                x0 = np.concatenate([x0, np.zeros_like(x0)], axis=1)
-            return prior, x0
-        if options.get("initial_swarm") is not None:
-            prior = as_prior(options["initial_swarm"], self.config)
-        n0 = options.get("n_agents", self.config.n_agents)
-        if isinstance(n0, bool) or not isinstance(n0, (int, np.integer)) or n0 < 0:
-            raise ValueError(f"n_agents must be a non-negative integer, got {n0!r}")
-        return prior, draw_agents(prior, int(n0), self.rng)
 
     # ------------------------------------------------------------------ step
     def step(

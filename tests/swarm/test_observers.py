@@ -14,7 +14,7 @@ from rfs_swarm_env.gm.metrics import ospa
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.swarm.config import ObserverConfig, SwarmConfig, expected_neighbours
 from rfs_swarm_env.swarm.observers import Observer, disc_ospa, observers_for
-from rfs_swarm_env.swarm.simulator import SwarmSimulator, fused_phd_step
+from rfs_swarm_env.swarm.simulator import SwarmSimulator
 
 
 def _run(observer: dict, n: int = 60, steps: int = 8) -> tuple[SwarmSimulator, list[dict]]:
@@ -117,7 +117,7 @@ def test_fused_step_dense_scene_matches_the_reference(jmax: int) -> None:
     ref, u_ref = phd.update_and_reduce(
         model, phd.predict(model, prior), z, mask, return_unexplained=True
     )
-    got, u = fused_phd_step(model, prior, z, mask, gate=np.inf)
+    got, u = phd.scan(model, prior, z, mask, gate=np.inf)
     np.testing.assert_allclose(u, u_ref, atol=1e-9)
     np.testing.assert_allclose(got.weights, ref.weights, atol=1e-9)
     live = ref.weights > 1e-6
