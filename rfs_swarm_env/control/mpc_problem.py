@@ -55,34 +55,27 @@ CONTROL_DIM = 2  # [a_x, a_y], m/s^2
 @njit(cache=True)
 def _batch_objective(
     u, m0, A, B, dims, r, logw, w, tx, logv, v, prec_ff, lnorm_ff, prec_fg, lnorm_fg, kind,
-    scale, attr, log_gg, want_grad, grad, values,
+    scale, attr, log_gg, want_grad, grad, values, threaded,
 ):  # fmt: skip
-    """``sum_b J_b(u_b)``; ``values[b] = J_b`` and (``want_grad``) ``grad[b] = dJ_b/du_b``."""
+    """``sum_b J_b(u_b)``; ``values[b] = J_b`` and (``want_grad``) ``grad[b] = dJ_b/du_b``.
+
+    ``threaded``: each problem's horizon steps in parallel threads
+    (``horizon_objective_parallel``, same result).
+    """
     total = 0.0
     for b in range(u.shape[0]):
-        val = kern.horizon_objective(
-            u[b], m0[b], A, B, dims, r, logw[b], w[b], tx[b], logv[b], v[b], prec_ff[b],
-            lnorm_ff[b], prec_fg[b], lnorm_fg[b], kind, scale, attr, log_gg[b], want_grad,
-            grad[b],
-        )  # fmt: skip
-        values[b] = val
-        total += val
-    return total
-
-
-@njit(cache=True)
-def _batch_objective_threaded(
-    u, m0, A, B, dims, r, logw, w, tx, logv, v, prec_ff, lnorm_ff, prec_fg, lnorm_fg, kind,
-    scale, attr, log_gg, want_grad, grad, values,
-):  # fmt: skip
-    """:func:`_batch_objective` with each problem's horizon steps in parallel threads."""
-    total = 0.0
-    for b in range(u.shape[0]):
-        val = kern.horizon_objective_parallel(
-            u[b], m0[b], A, B, dims, r, logw[b], w[b], tx[b], logv[b], v[b], prec_ff[b],
-            lnorm_ff[b], prec_fg[b], lnorm_fg[b], kind, scale, attr, log_gg[b], want_grad,
-            grad[b],
-        )  # fmt: skip
+        if threaded:
+            val = kern.horizon_objective_parallel(
+                u[b], m0[b], A, B, dims, r, logw[b], w[b], tx[b], logv[b], v[b], prec_ff[b],
+                lnorm_ff[b], prec_fg[b], lnorm_fg[b], kind, scale, attr, log_gg[b], want_grad,
+                grad[b],
+            )  # fmt: skip
+        else:
+            val = kern.horizon_objective(
+                u[b], m0[b], A, B, dims, r, logw[b], w[b], tx[b], logv[b], v[b], prec_ff[b],
+                lnorm_ff[b], prec_fg[b], lnorm_fg[b], kind, scale, attr, log_gg[b], want_grad,
+                grad[b],
+            )  # fmt: skip
         values[b] = val
         total += val
     return total
@@ -226,11 +219,10 @@ class MPCProblem:
         n = self.shape[0]
         grad = np.empty(self.shape) if want_grad else np.empty((n, 1, 1, CONTROL_DIM))
         values = np.empty(n)
-        loop = _batch_objective_threaded if self.parallel else _batch_objective
-        total = loop(
+        total = _batch_objective(
             u, self.m0, self.A, self.B, self.dims, self.r, self.logw, self.w, self.tx, self.logv,
             self.v, self.prec_ff, self.lnorm_ff, self.prec_fg, self.lnorm_fg, self.kind,
-            self.scale, self.attr, self.log_gg, want_grad, grad, values,
+            self.scale, self.attr, self.log_gg, want_grad, grad, values, self.parallel,
         )  # fmt: skip
         return float(total), values, grad
 

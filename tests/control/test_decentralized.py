@@ -4,24 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from mpc_fixtures import random_problems
 
 from rfs_swarm_env.control.decentralized import DecentralizedRFSMPCPolicy, batched_objective
 from rfs_swarm_env.control.mpc import RFSMPC, MPCConfig
 from rfs_swarm_env.envs.pettingzoo_env import RFSSwarmParallelEnv
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.swarm.groups import assign_groups, present
-
-
-def random_problems(rng, n, k, t):
-    w = rng.uniform(0.5, 30.0, (n, k))
-    w[0, -1] = 0.0  # an empty group
-    m = rng.normal(0.0, 3.0, (n, k, 4))
-    L = rng.normal(0.0, 0.3, (n, k, 4, 4))
-    P = L @ np.swapaxes(L, -1, -2) + 0.2 * np.eye(4)
-    v = rng.uniform(0.5, 2.0, (n, t))
-    tm = rng.normal(0.0, 2.0, (n, t, 4))
-    S = np.broadcast_to(0.25 * np.eye(4), (n, t, 4, 4)).copy()
-    return w, m, P, v, tm, S
 
 
 @pytest.mark.parametrize("divergence", ["l2", "l2_quadratic", "l2_softmin", "cauchy_schwarz"])
@@ -33,7 +22,7 @@ def test_batched_objective_matches_single_problems(divergence, horizon):
         MPCConfig(divergence=divergence, horizon=horizon, dt=0.1, control_weight=1e-3,
                   cost_scale=1.0, attraction_weight=0.05, max_accel=2.0)
     )  # fmt: skip
-    w, m, P, v, tm, S = random_problems(rng, n, k, t)
+    (w, m, P), (v, tm, S) = random_problems(rng, n, k, t)
     u = rng.normal(0.0, 1.0, (n, horizon, k, 2))
     values, grads = batched_objective(mpc, u, w, m, P, v, tm, S)
     for a in range(n):

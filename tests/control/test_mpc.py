@@ -6,6 +6,7 @@ import sys
 
 import numpy as np
 import pytest
+from mpc_fixtures import paper_mixtures
 
 import rfs_swarm_env.gm.divergence  # noqa: F401
 from rfs_swarm_env._kernels.threads import use_threads
@@ -21,17 +22,6 @@ def random_mixture(rng: np.random.Generator, n: int, spread: float = 2.0) -> Gau
     L = rng.normal(scale=0.3, size=(n, 4, 4))
     covs = L @ np.swapaxes(L, -1, -2) + 0.2 * np.eye(4)
     return GaussianMixture(rng.uniform(0.5, 2.0, size=n), means, covs)
-
-
-def paper_mixtures() -> tuple[GaussianMixture, GaussianMixture]:
-    q = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]], dtype=float)
-    comps = GaussianMixture(
-        np.ones(4), np.hstack([3 * q, 2 * q]), np.broadcast_to(0.25 * np.eye(4), (4, 4, 4))
-    )
-    targets = GaussianMixture(
-        np.ones(4), np.hstack([q, 0 * q]), np.broadcast_to(0.25 * np.eye(4), (4, 4, 4))
-    )
-    return comps, targets
 
 
 def reference_objective(

@@ -4,21 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from mpc_fixtures import random_problems
 
 from rfs_swarm_env.control.mpc import RFSMPC, double_integrator
 from rfs_swarm_env.control.mpc_problem import build_problem, response_gram
 from rfs_swarm_env.gm.mixture import GaussianMixture
-
-
-def problems(rng: np.random.Generator, n: int, k: int, t: int) -> tuple[tuple, tuple]:
-    w = rng.uniform(0.5, 3.0, (n, k))
-    m = rng.normal(0.0, 2.0, (n, k, 4))
-    L = rng.normal(0.0, 0.3, (n, k, 4, 4))
-    P = L @ np.swapaxes(L, -1, -2) + 0.2 * np.eye(4)
-    v = rng.uniform(0.5, 2.0, (n, t))
-    tm = rng.normal(0.0, 2.0, (n, t, 4))
-    S = np.broadcast_to(0.25 * np.eye(4), (n, t, 4, 4)).copy()
-    return (w, m, P), (v, tm, S)
 
 
 @pytest.mark.parametrize("propagate", [False, True])
@@ -28,7 +18,7 @@ def test_batch_equals_its_problems_one_by_one(propagate, steer):
     opts = {"steer_covariance": True, "max_accel": 3.0} if steer else {}
     mpc = RFSMPC(horizon=3, dt=0.2, control_weight=0.01, propagate_covariance=propagate,
                  accel_noise_std=0.3, **opts)  # fmt: skip
-    comps, tgts = problems(rng, 4, 3, 2)
+    comps, tgts = random_problems(rng, 4, 3, 2, max_weight=3.0, spread=2.0, empty=False)
     prob = mpc.prepare_batch(comps, tgts)
     assert prob.shape == (4, 3, 3, 4 if steer else 2)
     u = rng.normal(size=prob.shape)
@@ -46,7 +36,7 @@ def test_batch_equals_its_problems_one_by_one(propagate, steer):
 
 def test_shared_covariances_are_factorised_once():
     rng = np.random.default_rng(5)
-    (w, m, _), (v, tm, S) = problems(rng, 3, 4, 2)
+    (w, m, _), (v, tm, S) = random_problems(rng, 3, 4, 2, max_weight=3.0, spread=2.0, empty=False)
     P = np.broadcast_to(0.3 * np.eye(4), (3, 4, 4, 4)).copy()
     mpc = RFSMPC()
     shared = mpc.prepare_batch((w, m, P), (v, tm, S))
@@ -61,7 +51,7 @@ def test_shared_covariances_are_factorised_once():
 
 def test_bad_pair_covariance_names_the_pair():
     rng = np.random.default_rng(6)
-    (w, m, P), (v, tm, S) = problems(rng, 2, 2, 2)
+    (w, m, P), (v, tm, S) = random_problems(rng, 2, 2, 2, max_weight=3.0, spread=2.0, empty=False)
     S[1, 0] = -np.eye(4)
     mpc = RFSMPC()
     with pytest.raises(ValueError, match="P_i \\+ S_j"):

@@ -4,29 +4,18 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from mpc_fixtures import random_problems
 
 from rfs_swarm_env.control.mpc import RFSMPC
 from rfs_swarm_env.control.mpc_solver import BoxScaling, Preconditioner, solve_batch
 from rfs_swarm_env.gm.mixture import GaussianMixture
 
 
-def problems(rng: np.random.Generator, n: int, k: int, t: int) -> tuple[tuple, tuple]:
-    w = rng.uniform(0.5, 30.0, (n, k))
-    w[0, -1] = 0.0  # an empty group
-    m = rng.normal(0.0, 6.0, (n, k, 4))
-    L = rng.normal(0.0, 0.3, (n, k, 4, 4))
-    P = L @ np.swapaxes(L, -1, -2) + 0.2 * np.eye(4)
-    v = rng.uniform(0.5, 2.0, (n, t))
-    tm = rng.normal(0.0, 2.0, (n, t, 4))
-    S = np.broadcast_to(0.25 * np.eye(4), (n, t, 4, 4)).copy()
-    return (w, m, P), (v, tm, S)
-
-
 @pytest.mark.parametrize("horizon", [1, 3])
 def test_batch_solve_matches_individual_solves(horizon):
     rng = np.random.default_rng(2)
     mpc = RFSMPC(horizon=horizon, max_accel=2.0e4, gtol=1e-9, ftol=1e-15, warm_start=False)
-    comps, tgts = problems(rng, 6, 4, 4)
+    comps, tgts = random_problems(rng, 6, 4, 4, spread=6.0)
     prob = mpc.prepare_batch(comps, tgts)
     sol = solve_batch(prob, np.zeros(prob.shape), mpc.config, mpc.response_gram)
     assert sol.controls.shape == prob.shape and np.all(np.abs(sol.controls) <= 2.0e4)
@@ -46,7 +35,7 @@ def test_variables_round_trip(kind):
     opts = {"bounded": {"max_accel": 5.0}, "diagonal": {"preconditioner": "diagonal"},
             "steer": {"steer_covariance": True, "max_accel": 5.0}}.get(kind, {})  # fmt: skip
     mpc = RFSMPC(horizon=3, **opts)
-    prob = mpc.prepare_batch(*problems(rng, 2, 3, 2))
+    prob = mpc.prepare_batch(*random_problems(rng, 2, 3, 2, spread=6.0))
     u = rng.uniform(0.0, 1.0, prob.shape)
     if kind == "steer":
         u[:, 1:, :, 2:] = u[:, :1, :, 2:]  # the gains are held over the horizon
@@ -66,7 +55,7 @@ def test_a_worse_iterate_keeps_the_initial_guess(monkeypatch):
 
     rng = np.random.default_rng(4)
     mpc = RFSMPC(max_accel=10.0)
-    prob = mpc.prepare_batch(*problems(rng, 3, 2, 2))
+    prob = mpc.prepare_batch(*random_problems(rng, 3, 2, 2, spread=6.0))
     u0 = np.zeros(prob.shape)
 
     class Far:

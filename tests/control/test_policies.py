@@ -5,22 +5,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from mpc_fixtures import paper_mixtures
 
 from rfs_swarm_env.control.mpc import RFSMPC, double_integrator
 from rfs_swarm_env.control.policies import RFSMPCPolicy
 from rfs_swarm_env.gm import divergence as dv
 from rfs_swarm_env.gm.mixture import GaussianMixture
-
-
-def paper_mixtures() -> tuple[GaussianMixture, GaussianMixture]:
-    q = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]], dtype=float)
-    comps = GaussianMixture(
-        np.ones(4), np.hstack([3 * q, 2 * q]), np.broadcast_to(0.25 * np.eye(4), (4, 4, 4))
-    )
-    targets = GaussianMixture(
-        np.ones(4), np.hstack([q, 0 * q]), np.broadcast_to(0.25 * np.eye(4), (4, 4, 4))
-    )
-    return comps, targets
 
 
 # --------------------------------------------------------------------------- policy
