@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rfs_swarm_env._kernels.world import cholesky_lower
+from rfs_swarm_env._kernels.linalg import cholesky_batch
 from rfs_swarm_env.gm.mixture import GaussianMixture
 
 __all__ = ["DecodedObservation", "ObservationLayout"]
@@ -145,7 +145,7 @@ class ObservationLayout:
             raise ValueError(f"{name} has {mix.n_components} components, the layout {n}")
         mix = mix.pad(n)
         L = np.empty((n, 4, 4))
-        if not cholesky_lower(np.ascontiguousarray(mix.covs), L):
+        if not cholesky_batch(np.ascontiguousarray(mix.covs), L):
             raise ValueError(f"{name} covariances must be positive definite")
         chol = L[:, _TRIL[0], _TRIL[1]]
         return np.concatenate([mix.weights, mix.means.ravel(), chol.ravel()])

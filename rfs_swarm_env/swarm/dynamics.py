@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rfs_swarm_env._kernels.world import integrate
+from rfs_swarm_env._kernels.dynamics import integrate
 from rfs_swarm_env.gm.motion import transition_matrices
 from rfs_swarm_env.swarm.config_world import DynamicsConfig
 

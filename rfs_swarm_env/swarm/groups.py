@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rfs_swarm_env._kernels.world import group_moments
+from rfs_swarm_env._kernels.groups import group_moments
 from rfs_swarm_env.gm.mixture import GaussianMixture, log_overlap
 
 __all__ = [
