@@ -1,6 +1,6 @@
 """Tests of rfs_swarm_env.swarm.observers: the observer registry, the OSPA diagnostics in
-``info``, the dense merge of the fused GM-PHD kernel (cell lists, early stop at the cap) and the
-neighbours-per-agent warning (issue 13, classes 2 and 3)."""
+``info`` and the neighbours-per-agent warning (issue 13, classes 2 and 3; the scan kernel's
+dense-scene test is tests/gm/test_phd_scan.py)."""
 
 from __future__ import annotations
 
@@ -9,9 +9,7 @@ import warnings
 import numpy as np
 import pytest
 
-from rfs_swarm_env.gm import phd
 from rfs_swarm_env.gm.metrics import ospa
-from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.swarm.config import ObserverConfig, SwarmConfig, expected_neighbours
 from rfs_swarm_env.swarm.observers import Observer, disc_ospa, observers_for
 from rfs_swarm_env.swarm.simulator import SwarmSimulator
@@ -91,38 +89,6 @@ def test_neighbours_warning() -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error", UserWarning)
         SwarmSimulator(big)
-
-
-@pytest.mark.parametrize("jmax", [4, 30, 400])
-def test_fused_step_dense_scene_matches_the_reference(jmax: int) -> None:
-    """Many targets, broad and narrow components (shared list and cell lists of the merge) and
-    a small cap (early stop): fused kernel == independent numpy filter."""
-    rng = np.random.default_rng(5)
-    b, j, n_t = 3, 40, 120
-    targets = rng.uniform(-3, 3, (b, n_t, 2))
-    means = np.zeros((b, j, 4))
-    means[:, :, :2] = targets[:, :j] + 0.05 * rng.normal(size=(b, j, 2))
-    var = np.where(rng.random((b, j)) < 0.2, 2.0, 0.01)  # a few broad components
-    covs = np.zeros((b, j, 4, 4))
-    covs[:, :, 0, 0] = covs[:, :, 1, 1] = var
-    covs[:, :, 2, 2] = covs[:, :, 3, 3] = 0.1
-    prior = GaussianMixture(rng.uniform(0.3, 1.0, (b, j)), means, covs, validate=False)
-    birth = GaussianMixture(np.full(1, 0.05), np.zeros((1, 4)), np.eye(4)[None] * 4.0)
-    model = phd.PHDModel.constant_velocity(
-        0.1, 1.0, 0.1, 0.97, 0.9, 0.05, birth,
-        prune_threshold=1e-3, merge_threshold=4.0, max_components=jmax,
-    )  # fmt: skip
-    z = targets + 0.1 * rng.normal(size=targets.shape)
-    mask = rng.random((b, n_t)) < 0.9
-    ref, u_ref = phd.update_and_reduce(
-        model, phd.predict(model, prior), z, mask, return_unexplained=True
-    )
-    got, u = phd.scan(model, prior, z, mask, gate=np.inf)
-    np.testing.assert_allclose(u, u_ref, atol=1e-9)
-    np.testing.assert_allclose(got.weights, ref.weights, atol=1e-9)
-    live = ref.weights > 1e-6
-    np.testing.assert_allclose(got.means[live], ref.means[live], atol=1e-6)
-    np.testing.assert_allclose(got.covs[live], ref.covs[live], atol=1e-6)
 
 
 # --------------------------------------------------------------------------- the registry
