@@ -179,34 +179,51 @@ def use_parallel(option: bool | None, n_h: int, n_k: int, n_j: int) -> bool:
 
 # --------------------------------------------------------------------------- problems
 @dataclass(frozen=True)
-class MPCProblem:
-    """``n`` MPC problems, every pair covariance factorised once (arrays with a batch axis).
-
-    Shapes: ``m0 (n, K, 4)``, ``logw, w (n, K)``, ``tx (n, J, dd)``, ``logv, v (n, J)``, pair
-    data ``prec_ff (n, S, K', K', dd, dd)``, ``prec_fg (n, S, K', J', dd, dd)`` (``S = 1`` or
-    ``H`` horizon slots; ``K' = 1`` / ``J' = 1`` when all components / targets share one
-    covariance), ``log_gg (n,)``.
-    """
+class _Batch:
+    """What every batch of problems holds (arrays with a leading batch axis ``n``): current
+    means ``m0 (n, K, 4)``, dynamics ``A, B``, control weight ``r``, component weights
+    ``logw, w (n, K)``, target means ``tx (n, J, dd)`` and weights ``logv, v (n, J)``, the
+    divergence's kernel ``kind``, ``scale`` and ``attr`` weights, ``log_gg = ln <g, g> (n,)``
+    and the horizon."""
 
     m0: np.ndarray
     A: np.ndarray
     B: np.ndarray
-    dims: np.ndarray
     r: float
     logw: np.ndarray
     w: np.ndarray
     tx: np.ndarray
     logv: np.ndarray
     v: np.ndarray
-    prec_ff: np.ndarray
-    lnorm_ff: np.ndarray
-    prec_fg: np.ndarray
-    lnorm_fg: np.ndarray
     kind: int
     scale: float
     attr: float
     log_gg: np.ndarray
     horizon: int
+
+    def rollout(self, u: np.ndarray) -> np.ndarray:
+        """Predicted means ``(n, H + 1, K, 4)`` under the accelerations of ``u``."""
+        n, h, k = u.shape[:3]
+        out = np.empty((n, h + 1, k, self.m0.shape[2]))
+        _batch_rollout(np.ascontiguousarray(u[..., :CONTROL_DIM]), self.m0, self.A, self.B, out)
+        return out
+
+
+@dataclass(frozen=True)
+class MPCProblem(_Batch):
+    """``n`` MPC problems, every pair covariance factorised once.
+
+    Beyond :class:`_Batch`: the cost dimensions ``dims (dd,)`` and the pair data
+    ``prec_ff (n, S, K', K', dd, dd)``, ``prec_fg (n, S, K', J', dd, dd)`` with their
+    log-normalisers (``S = 1`` or ``H`` horizon slots; ``K' = 1`` / ``J' = 1`` when all
+    components / targets share one covariance); ``parallel``: threads over the horizon.
+    """
+
+    dims: np.ndarray
+    prec_ff: np.ndarray
+    lnorm_ff: np.ndarray
+    prec_fg: np.ndarray
+    lnorm_fg: np.ndarray
     parallel: bool = False
 
     @property
@@ -236,40 +253,19 @@ class MPCProblem:
         )  # fmt: skip
         return np.where(np.isfinite(out), np.maximum(out, 0.0), 0.0)
 
-    def rollout(self, u: np.ndarray) -> np.ndarray:
-        """Predicted means ``(n, H + 1, K, 4)`` under the accelerations of ``u``."""
-        n, h, k, _ = self.shape
-        out = np.empty((n, h + 1, k, self.m0.shape[2]))
-        _batch_rollout(np.ascontiguousarray(u[..., :CONTROL_DIM]), self.m0, self.A, self.B, out)
-        return out
-
 
 @dataclass(frozen=True)
-class SteeredProblem:
+class SteeredProblem(_Batch):
     """``n`` covariance-steering problems: controls ``(n, H, K, 4)`` = ``(u_x, u_y, k_p, k_v)``.
 
     The pair covariances change with the gains, so nothing is factorised ahead: the kernel
-    inverts every 2 x 2 pair covariance per evaluation. Shapes as :class:`MPCProblem`, plus
-    ``P0 (n, K, 4, 4)`` and the target position covariances ``S (n, J, 2, 2)``.
+    inverts every 2 x 2 pair covariance per evaluation. Beyond :class:`_Batch`: ``P0 (n, K, 4,
+    4)``, the process noise ``Qn`` and the target position covariances ``S (n, J, 2, 2)``.
     """
 
-    m0: np.ndarray
     P0: np.ndarray
-    A: np.ndarray
-    B: np.ndarray
     Qn: np.ndarray
-    r: float
-    logw: np.ndarray
-    w: np.ndarray
-    tx: np.ndarray
-    logv: np.ndarray
-    v: np.ndarray
     S: np.ndarray
-    kind: int
-    scale: float
-    attr: float
-    log_gg: np.ndarray
-    horizon: int
 
     @property
     def shape(self) -> tuple[int, int, int, int]:
@@ -291,13 +287,6 @@ class SteeredProblem:
         )  # fmt: skip
         grad = np.concatenate([gu, gk], axis=-1) if want_grad else gu
         return float(total), values, grad
-
-    def rollout(self, c: np.ndarray) -> np.ndarray:
-        """Predicted means ``(n, H + 1, K, 4)`` under the accelerations of ``c``."""
-        n, h, k, _ = self.shape
-        out = np.empty((n, h + 1, k, self.m0.shape[2]))
-        _batch_rollout(np.ascontiguousarray(c[..., :CONTROL_DIM]), self.m0, self.A, self.B, out)
-        return out
 
 
 def build_problem(
