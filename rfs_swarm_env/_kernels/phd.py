@@ -43,7 +43,10 @@ PREDICTED_NEWBORN = 3
 
 OK, BAD_INNOVATION, BAD_COMPONENT = 0, 1, 2  # status codes per filter
 
-_SKIP = 800.0  # exp(-800) underflows to 0: such terms change no sum and no pruned weight
+# lse_add(acc, t) == acc in floating point when t <= acc and exp(t - acc) < |acc| 2^-56 (a
+# quarter of half the spacing of doubles next to acc): such a term is skipped (exact)
+_LN2 = math.log(2.0)
+_NO_OP = 56.0 * _LN2
 
 
 # --------------------------------------------------------------------------- merge
@@ -114,11 +117,10 @@ def _merge_grid(pos, ne, ec, trace, U):
     return x0, y0, h, nx, ny, start, items, big[:n_big], n_big
 
 
-@njit(**_NJIT)
-def _mahalanobis(G, diff):
+@njit(inline="always", **_NJIT)
+def _mahalanobis(G, diff, d):
     """``diff^T G diff`` for a symmetric ``G (d, d)``: the diagonal terms, then twice the
     strict upper triangle (row-major)."""
-    d = diff.shape[0]
     q = 0.0
     for a in range(d):
         q += G[a, a] * diff[a] * diff[a]
@@ -131,6 +133,15 @@ def _mahalanobis(G, diff):
 
 @njit(**_NJIT)
 def merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P):
+    """:func:`_merge` of ``d = em.shape[1]``-dimensional components (``d = 4`` passed as a
+    constant: numba compiles that build with unrolled loops)."""
+    if em.shape[1] == 4:
+        return _merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P, 4)
+    return _merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P, em.shape[1])
+
+
+@njit(**_NJIT)
+def _merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P, d):
     """Greedy Vo & Ma merge of ``ne`` pruned components, then the ``jmax`` heaviest clusters.
 
     Components ``ew (ne,)``, ``em (ne, d)`` refer to their covariance by ``ec (ne,)`` into the
@@ -147,7 +158,6 @@ def merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P):
     Writes ``out_* (jmax, ...)`` sorted by decreasing weight (stable), zero padded (zero mean,
     identity covariance). Returns False if a needed covariance is not positive definite.
     """
-    d = em.shape[1]
     C = ctab.shape[0]
     inv = np.zeros((C, d, d))
     trace = np.zeros(C)
@@ -217,7 +227,7 @@ def merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P):
                 if not spd_inverse(ctab[c], inv[c], L, Li):
                     return False
                 have[c] = True
-            if _mahalanobis(inv[c], diff) <= U:
+            if _mahalanobis(inv[c], diff, d) <= U:
                 members[n_mem] = e
                 n_mem += 1
                 alive[e] = False
@@ -306,12 +316,11 @@ def _prune_merge_one(bb, weights, means, covs, T, U, jmax, out_w, out_m, out_P):
 
 # --------------------------------------------------------------------------- scan
 @njit(**_NJIT)
-def _predict(w, m, P, kind, pd, n_src, F, Q, ps):
+def _predict(w, m, P, kind, pd, n_src, F, Q, ps, d):
     """The predicted components of one filter, zero weights dropped: ``pw (n,)``, ``pm (n, d)``,
     ``pP (n, d, d)``, ``born (n,)`` (no missed-detection term), ``ppd (n,)`` and ``n``.
     :data:`SURVIVOR`: ``(p_S w, F m, F P F^T + Q)``; :data:`NEWBORN`: ``(w, F m, F P F^T + Q)``;
     the predicted kinds are copied."""
-    d = m.shape[1]
     pw = np.zeros(n_src)
     pm = np.zeros((n_src, d))
     pP = np.zeros((n_src, d, d))
@@ -356,13 +365,11 @@ def _predict(w, m, P, kind, pd, n_src, F, Q, ps):
 
 
 @njit(**_NJIT)
-def _innovations(pw, pm, pP, ppd, n, H, R, sensor, rng2):
+def _innovations(pw, pm, pP, ppd, n, H, R, sensor, rng2, d, md):
     """Per predicted component: ``eta = H m``, ``p_D`` (0 beyond the range), ``ln(p_D w)``,
     ``S^{-1}``, ``-ln det(2 pi S) / 2``, the gain ``K = P H^T S^{-1}`` and the covariance table
     ``ctab (2n, d, d)`` = [predicted ``P`` | posterior ``P - K H P`` (symmetrised)].
     Returns those and ``ok`` (False: an ``S`` is not positive definite)."""
-    d = pm.shape[1]
-    md = H.shape[0]
     eta = np.zeros((n, md))
     pdj = np.zeros(n)
     lpw = np.zeros(n)
@@ -432,17 +439,20 @@ def _innovations(pw, pm, pP, ppd, n, H, R, sensor, rng2):
 
 
 @njit(inline="always", **_NJIT)
+def _cut(acc):
+    """Terms ``t < _cut(acc)`` leave ``lse_add(acc, t) == acc`` (``-inf``: none do)."""
+    if acc == -np.inf or acc == 0.0:
+        return -np.inf
+    e = math.frexp(acc)[1]  # |acc| >= 2^(e - 1): ln|acc| >= (e - 1) ln 2, no log needed
+    return acc + min(0.0, (e - 1) * _LN2 - _NO_OP)
+
+
+@njit(inline="always", **_NJIT)
 def _innovation_quad(Z, z, eta, j, Sinv, nu):
-    """``nu = z - H m_j`` into ``nu`` and ``nu^T S_j^{-1} nu``."""
+    """``nu = z - H m_j`` into ``nu`` and ``nu^T S_j^{-1} nu`` (any ``m``)."""
     md = eta.shape[1]
     for r in range(md):
         nu[r] = Z[z, r] - eta[j, r]
-    if md == 2:
-        return (
-            Sinv[j, 0, 0] * nu[0] * nu[0]
-            + 2.0 * Sinv[j, 0, 1] * nu[0] * nu[1]
-            + Sinv[j, 1, 1] * nu[1] * nu[1]
-        )
     q = 0.0
     for r in range(md):
         s = 0.0
@@ -484,43 +494,66 @@ def scan(src, n_src, model, sensing, meas, params, jmax, out):
 
 @njit(**_NJIT)
 def _scan_one(b, src, n_src, model, sensing, meas, params, jmax, out):
-    """Filter ``b`` of :data:`scan`; returns its status."""
+    """Filter ``b`` of :data:`scan`; returns its status. The planar constant-velocity
+    dimensions (``d = 4``, ``m = 2``) are passed as constants: numba compiles that build of
+    :func:`_scan_filter` and its helpers with unrolled loops."""
+    d, md = src[1].shape[2], model[2].shape[0]
+    if d == 4 and md == 2:
+        return _scan_filter(b, src, n_src, model, sensing, meas, params, jmax, out, 4, 2)
+    return _scan_filter(b, src, n_src, model, sensing, meas, params, jmax, out, d, md)
+
+
+@njit(**_NJIT)
+def _scan_filter(b, src, n_src, model, sensing, meas, params, jmax, out, d, md):
+    """:func:`_scan_one` for state dimension ``d`` and measurement dimension ``md``."""
     F, Q, H, R = model
     Z, zmask, kappa = meas[0][b], meas[1][b], meas[2][b]
     ps, T, U, gate = params
     out_w, out_m, out_P, out_u = out[0][b], out[1][b], out[2][b], out[3][b]
     pw, pm, pP, born, ppd, n = _predict(
-        src[0][b], src[1][b], src[2][b], src[3][b], src[4][b], n_src, F, Q, ps
+        src[0][b], src[1][b], src[2][b], src[3][b], src[4][b], n_src, F, Q, ps, d
     )
     eta, pdj, lpw, Sinv, lnorm, K, ctab, ok = _innovations(
-        pw, pm, pP, ppd, n, H, R, sensing[0][b], sensing[1][b]
+        pw, pm, pP, ppd, n, H, R, sensing[0][b], sensing[1][b], d, md
     )
     n_z = Z.shape[0]
     if not ok:
         out_w[:] = 0.0
         out_u[:] = 0.0
         return BAD_INNOVATION
-    d = pm.shape[1]
-    nu = np.zeros(H.shape[0])
-    # ---- log denominators per measurement
+    nu = np.zeros(md)
+    # ---- per-pair log numerators t = ln(p_D w) - q / 2 + ln N-normaliser (-inf: gated out)
+    # and log denominators per measurement, ln L(z) = lse(ln kappa, t_1, t_2, ...) in order
     lk = math.log(kappa) if kappa > 0.0 else -np.inf
     lden = np.full(n_z, -np.inf)
+    lt = np.full((n_z, n), -np.inf)
     n_pairs = 0
+    e0, e1 = eta[:, 0].copy(), eta[:, min(1, md - 1)].copy()  # contiguous copies (m = 2 loop)
+    s00, s01, s11 = Sinv[:, 0, 0].copy(), Sinv[:, 0, -1].copy(), Sinv[:, -1, -1].copy()
     for z in range(n_z):
         if not zmask[z]:
             out_u[z] = 0.0
             continue
         acc = lk
+        cut = _cut(acc)
+        z0, z1 = Z[z, 0], Z[z, min(1, md - 1)]
         for j in range(n):
             if lpw[j] == -np.inf:
                 continue
-            q = _innovation_quad(Z, z, eta, j, Sinv, nu)
+            if md == 2:
+                n0 = z0 - e0[j]
+                n1 = z1 - e1[j]
+                q = s00[j] * n0 * n0 + 2.0 * s01[j] * n0 * n1 + s11[j] * n1 * n1
+            else:
+                q = _innovation_quad(Z, z, eta, j, Sinv, nu)
             if q > gate:
                 continue
             n_pairs += 1
             t = lpw[j] - 0.5 * q + lnorm[j]
-            if acc - t < _SKIP:
+            lt[z, j] = t
+            if t >= cut:
                 acc = lse_add(acc, t)
+                cut = _cut(acc)
         lden[z] = acc
         out_u[z] = math.exp(lk - acc) if acc > -np.inf else 1.0
     # ---- survivors of pruning (w > T); covariance by table index
@@ -544,25 +577,22 @@ def _scan_one(b, src, n_src, model, sensing, meas, params, jmax, out):
         if not zmask[z] or lden[z] == -np.inf:
             continue
         for j in range(n):
-            if lpw[j] == -np.inf:
-                continue
-            q = _innovation_quad(Z, z, eta, j, Sinv, nu)
-            if q > gate:
-                continue
-            e = lpw[j] - 0.5 * q + lnorm[j] - lden[z]
-            if e <= log_T:
+            e = lt[z, j] - lden[z]
+            if e <= log_T or lt[z, j] == -np.inf:
                 continue
             v = math.exp(e)
             if v > T:
                 ew[ne] = v
+                for r in range(md):
+                    nu[r] = Z[z, r] - eta[j, r]
                 for a in range(d):
                     s = pm[j, a]
-                    for r in range(nu.shape[0]):
+                    for r in range(md):
                         s += K[j, a, r] * nu[r]
                     em[ne, a] = s
                 ec[ne] = n + j
                 ne += 1
-    if not merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P):
+    if not _merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P, d):
         out_w[:] = 0.0
         return BAD_COMPONENT
     return OK

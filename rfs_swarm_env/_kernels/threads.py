@@ -6,9 +6,11 @@ amount of *work* (the number of innermost evaluations, e.g. component pairs or
 component-measurement pairs) and its number of independent *tasks* (the ``prange`` length);
 the policy (:func:`use_threads`) is:
 
-- run the **serial** build when numba has a single thread, when there is a single task, or
-  when ``work < PARALLEL_MIN_WORK`` (waking numba's thread pool costs tens of microseconds per
-  call, far more on a loaded machine, which small problems do not win back);
+- run the **serial** build when numba has a single thread, when there is a single task, when
+  ``work < PARALLEL_MIN_WORK`` (waking numba's thread pool costs tens of microseconds per
+  call, which small problems do not win back), or when the machine has no idle core (the
+  1-minute load average is at least ``cpu_count - 1``: the threads would wait for cores that
+  other processes hold, and the call is slower than serial);
 - otherwise run the **threaded** build, in dynamic chunks of about ``tasks / (8 threads)``
   tasks, so that a thread that the OS descheduled (shared machine) does not hold up the call.
 
@@ -18,6 +20,8 @@ Results are identical either way (the tasks are independent); only the wall time
 
 from __future__ import annotations
 
+import os
+import time
 import types
 from collections.abc import Callable
 from typing import Any
@@ -25,7 +29,14 @@ from typing import Any
 import numba
 from numba import njit
 
-__all__ = ["PARALLEL_MIN_WORK", "ParallelKernel", "parallel_kernel", "set_policy", "use_threads"]
+__all__ = [
+    "PARALLEL_MIN_WORK",
+    "ParallelKernel",
+    "machine_busy",
+    "parallel_kernel",
+    "set_policy",
+    "use_threads",
+]
 
 PARALLEL_MIN_WORK: int | None = 50_000
 """Calls with at least this much work run threaded (None: never)."""
@@ -41,10 +52,28 @@ def set_policy(min_work: int | None) -> int | None:
     return previous
 
 
+_LOAD = [-1.0, 0.0]  # [time of the last reading, whether the machine was busy]
+
+
+def machine_busy() -> bool:
+    """Whether no core is idle: 1-minute load average ``>= cpu_count - 1`` (read at most once
+    a second; False where the load average is not available)."""
+    now = time.monotonic()
+    if now - _LOAD[0] > 1.0:
+        try:
+            busy = os.getloadavg()[0] >= (os.cpu_count() or 1) - 1
+        except (AttributeError, OSError):  # pragma: no cover - platform dependent
+            busy = False
+        _LOAD[0], _LOAD[1] = now, float(busy)
+    return bool(_LOAD[1])
+
+
 def use_threads(work: float, tasks: int) -> bool:
     """Whether a call with ``work`` innermost evaluations over ``tasks`` tasks runs threaded."""
     limit = PARALLEL_MIN_WORK
-    return limit is not None and tasks > 1 and work >= limit and numba.get_num_threads() > 1
+    if limit is None or tasks <= 1 or work < limit or numba.get_num_threads() <= 1:
+        return False
+    return not machine_busy()
 
 
 class ParallelKernel:
