@@ -14,7 +14,8 @@ is the PettingZoo factory, and the module is :mod:`rfs_swarm_env.envs.pettingzoo
 
 from rfs_swarm_env.control.decentralized import DecentralizedRFSMPCPolicy
 from rfs_swarm_env.control.density_policy import DensityGradientPolicy
-from rfs_swarm_env.control.mpc import RFSMPC, MPCConfig, RFSMPCPolicy
+from rfs_swarm_env.control.mpc import RFSMPC, MPCConfig
+from rfs_swarm_env.control.policies import RFSMPCPolicy
 from rfs_swarm_env.envs import rfs_swarm_v0  # PettingZoo module; registers with pettingzoo
 from rfs_swarm_env.envs.agent_observation import AgentObservationLayout
 from rfs_swarm_env.envs.gymnasium_env import RFSSwarmEnv

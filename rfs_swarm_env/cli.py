@@ -149,7 +149,7 @@ def make_policy(name: str, env: Any, seed: int | None = None) -> tuple[str, Poli
     space = env.action_space
     if name in ("auto", "mpc"):
         try:
-            from rfs_swarm_env.control.mpc import RFSMPCPolicy
+            from rfs_swarm_env.control.policies import RFSMPCPolicy
         except ImportError as exc:
             if name == "mpc":
                 raise RuntimeError(f"the MPC policy is not available: {exc}") from exc

@@ -171,11 +171,10 @@ def paper_rollout(case: str, distance: str, start: float, **kw: Any) -> dict[str
 
 
 def paper_feedback_rollout() -> dict[str, np.ndarray]:
-    from rfs_swarm_env.experiments import paper
+    from rfs_swarm_env.experiments.feedback import simulate_feedback
+    from rfs_swarm_env.experiments.paper import PaperSetup
 
-    r = paper.simulate_feedback(
-        paper.PaperSetup(case="case2", distance="l2_quadratic", steps=12, n_agents=150)
-    )
+    r = simulate_feedback(PaperSetup(case="case2", distance="l2_quadratic", steps=12, n_agents=150))
     return {
         "states": r.states,
         "controls": r.controls,

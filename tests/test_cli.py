@@ -81,7 +81,7 @@ def test_demo_auto_picks_the_mpc_policy_and_is_reproducible() -> None:
     first = run_demo(ENV_ID, steps=3, seed=7, video=None, out=sink)
     second = run_demo(ENV_ID, steps=3, seed=7, video=None, out=sink)
     try:
-        from rfs_swarm_env.control.mpc import RFSMPCPolicy  # noqa: F401
+        from rfs_swarm_env.control.policies import RFSMPCPolicy  # noqa: F401
 
         expected = "mpc"
     except ImportError:
