@@ -20,6 +20,7 @@ One step of :meth:`DoubleIntegrator.step`, in order:
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,7 +43,7 @@ class DoubleIntegrator:
 
     config: DynamicsConfig
 
-    @property
+    @functools.cached_property
     def matrices(self) -> tuple[np.ndarray, np.ndarray]:
         """``(A (4, 4), B (4, 2))`` (:func:`rfs_swarm_env.gm.motion.transition_matrices`)."""
         return transition_matrices(self.config.dt)

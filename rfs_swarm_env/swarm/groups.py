@@ -182,35 +182,78 @@ def moment_match(
     -------
     GaussianMixture, batch (...), K components of dimension d.
     """
-    x = np.asarray(means, dtype=np.float64)
-    batch, (n, d) = x.shape[:-2], x.shape[-2:]
-    lab = np.asarray(labels, dtype=np.int64)
-    w = np.ones(x.shape[:-1]) if weights is None else np.asarray(weights, dtype=np.float64)
+    x = np.ascontiguousarray(means, dtype=np.float64)
+    batch, d = x.shape[:-2], x.shape[-1]
+    lab = np.ascontiguousarray(labels, dtype=np.int64)
+    w = (
+        np.ones(x.shape[:-1])
+        if weights is None
+        else np.ascontiguousarray(weights, dtype=np.float64)
+    )
     if lab.shape != x.shape[:-1] or w.shape != x.shape[:-1]:
         raise ValueError(f"labels and weights must have shape {x.shape[:-1]}")
     if lab.size and (lab.min() < 0 or lab.max() >= n_groups):
         raise ValueError(f"labels must lie in [0, {n_groups})")
+    if not batch:  # one member set (the simulator's case): the kernel as is
+        C = (
+            np.ascontiguousarray(covs, dtype=np.float64)
+            if covs is not None
+            else np.zeros((1, d, d))
+        )
+        fm = np.zeros((n_groups, d)) if fallback_means is None else fallback_means
+        fc = (
+            np.broadcast_to(floor * np.eye(d), (n_groups, d, d))
+            if fallback_covs is None
+            else fallback_covs
+        )
+        W, mu, cov = group_moments(
+            lab,
+            x,
+            n_groups,
+            np.ascontiguousarray(w),
+            C,
+            covs is not None,
+            float(floor),
+            np.ascontiguousarray(fm, dtype=np.float64),
+            np.ascontiguousarray(fc, dtype=np.float64),
+        )
+        return GaussianMixture(W, mu, cov, validate=False)
+    return _batched_moments(lab, x, n_groups, w, covs, floor, fallback_means, fallback_covs)
+
+
+def _batched_moments(
+    lab: np.ndarray,
+    x: np.ndarray,
+    n_groups: int,
+    w: np.ndarray,
+    covs: np.ndarray | None,
+    floor: float,
+    fallback_means: np.ndarray | None,
+    fallback_covs: np.ndarray | None,
+) -> GaussianMixture:
+    """:func:`moment_match` of a batch (...) of member sets in one kernel pass."""
+    batch, (n, d) = x.shape[:-2], x.shape[-2:]
     nb = int(np.prod(batch, dtype=np.int64))
-    if batch:  # member sets side by side: set b's group k is group b K + k of one pass
-        lab = lab.reshape(nb, n) + (np.arange(nb) * n_groups)[:, None]
-    use_covs = covs is not None
-    C = np.asarray(covs, dtype=np.float64).reshape(-1, d, d) if use_covs else np.zeros((1, d, d))
-    fm = np.zeros((nb * n_groups, d)) if fallback_means is None else fallback_means
-    fc = (
-        np.broadcast_to(floor * np.eye(d), (nb * n_groups, d, d))
-        if fallback_covs is None
-        else fallback_covs
-    )
+    # member sets side by side: set b's group k is group b K + k of one pass
+    lab = lab.reshape(nb, n) + (np.arange(nb) * n_groups)[:, None]
+    if fallback_means is not None:
+        fallback_means = np.broadcast_to(fallback_means, batch + (n_groups, d))
+    if fallback_covs is not None:
+        fallback_covs = np.broadcast_to(fallback_covs, batch + (n_groups, d, d))
+    k = nb * n_groups
+    C = np.zeros((1, d, d)) if covs is None else np.asarray(covs, dtype=np.float64)
+    fm = np.zeros((k, d)) if fallback_means is None else fallback_means
+    fc = np.broadcast_to(floor * np.eye(d), (k, d, d)) if fallback_covs is None else fallback_covs
     W, mu, cov = group_moments(
         np.ascontiguousarray(lab.reshape(-1)),
         np.ascontiguousarray(x.reshape(-1, d)),
-        nb * n_groups,
+        k,
         np.ascontiguousarray(w.reshape(-1)),
-        np.ascontiguousarray(C),
-        use_covs,
+        np.ascontiguousarray(C.reshape(-1, d, d)),
+        covs is not None,
         float(floor),
-        np.ascontiguousarray(np.broadcast_to(fm, batch + (n_groups, d)).reshape(-1, d)),
-        np.ascontiguousarray(np.broadcast_to(fc, batch + (n_groups, d, d)).reshape(-1, d, d)),
+        np.ascontiguousarray(np.reshape(fm, (k, d)), dtype=np.float64),
+        np.ascontiguousarray(np.reshape(fc, (k, d, d)), dtype=np.float64),
     )
     shape = batch + (n_groups,)
     return GaussianMixture(

@@ -78,11 +78,11 @@ def scale_targets(targets: GaussianMixture, mass: float | np.ndarray) -> Gaussia
     A formation of zero total weight is returned unchanged.
     """
     v = targets.weights
-    m = np.asarray(mass, dtype=np.float64)
-    if v.ndim == 1 and m.ndim == 0:
+    if v.ndim == 1 and np.ndim(mass) == 0:
         total = float(v.sum())
         w = v * (mass / total) if total > 0 else v
         return GaussianMixture(w, targets.means, targets.covs, validate=False)
+    m = np.asarray(mass, dtype=np.float64)
     tot = v.sum(axis=-1, keepdims=True)
     w = np.where(tot > 0, v * (m[..., None] / np.where(tot > 0, tot, 1.0)), v)
     if v.ndim == 1:
