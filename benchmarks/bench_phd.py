@@ -4,7 +4,9 @@ Cases (issue 2 goals): one observer, predict + update + reduce with J = 10, 100,
 components and 20 measurements (goal: J = 100 in <= 2 ms); B = 1000 observers with J = 30
 predicted components and M = 30 measurements each, update + reduce (goal: <= 50 ms).
 The fused compiled path (``update_and_reduce``) is timed against the numpy reference
-(``reduce(update(...))``). Median and minimum wall time of several repeats after a warm-up
+(``reduce(update(...))``). The simulator's per-agent case: ``phd.scan`` of B = 100 and 1000
+filters from their posteriors (prediction in the kernel, range-limited detection, gate 50), no
+numpy reference. Median and minimum wall time of several repeats after a warm-up
 call (numba compilation excluded); the header line gives the CPU count and load average,
 since on a shared machine the median mostly measures the other processes.
 Model: Vo & Ma (2006) Section VI. Measurements: 2/3 of them near components (target returns),
@@ -81,6 +83,41 @@ def timings_ms(fn, repeats: int) -> tuple[float, float]:
     return 1e3 * float(np.median(times)), 1e3 * float(np.min(times))
 
 
+def per_agent_rows(repeats: int) -> list[tuple]:
+    """``phd.scan`` as the simulator's per-agent observers call it (B filters, 20 slots, 4
+    pending births, 8 measurement slots, sensing range 2 m, gate 50)."""
+    model = phd.PHDModel.constant_velocity(
+        0.1, 1.0, 0.1, 0.97, 0.9, 0.05, None, max_components=20, adaptive_birth=True
+    )
+    rng = np.random.default_rng(1)
+    rows = []
+    for B in (100, 1000):
+        A = rng.normal(size=(B, 20, 4, 4)) * 0.15
+        covs = A @ np.swapaxes(A, -1, -2) + np.diag([0.02, 0.02, 0.2, 0.2])
+        prior = GaussianMixture(
+            rng.uniform(0.05, 1, (B, 20)), rng.uniform(-3, 3, (B, 20, 4)), covs, validate=False
+        )
+        births = GaussianMixture(
+            rng.uniform(0, 0.1, (B, 4)),
+            rng.uniform(-3, 3, (B, 4, 4)),
+            np.broadcast_to(np.diag([0.01, 0.01, 1.0, 1.0]), (B, 4, 4, 4)).copy(),
+            validate=False,
+        )
+        z = rng.uniform(-3, 3, (B, 8, 2))
+        mask = rng.random((B, 8)) < 0.8
+        sensors = rng.uniform(-3, 3, (B, 2))
+
+        def run(prior=prior, births=births, z=z, mask=mask, sensors=sensors):
+            return phd.scan(
+                model, prior, z, mask, births=births, sensors=sensors, sensing_range=2.0,
+                gate=50.0,
+            )  # fmt: skip
+
+        rows.append((f"B = {B}, J = 20 + 4, M = 8: scan (per-agent observers)",
+                     *timings_ms(run, repeats), float("nan"), ""))  # fmt: skip
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=15)
@@ -128,6 +165,7 @@ def main() -> None:
             "<= 50 ms",
         )
     )
+    rows.extend(per_agent_rows(args.repeats))
     threads = numba.get_num_threads()
     numba.set_num_threads(1)
     rows.append(

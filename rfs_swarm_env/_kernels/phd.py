@@ -166,10 +166,11 @@ def _merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P, d):
     Li = np.zeros((d, d))
     for c in range(C):
         trace[c] = ctab[c, 0, 0] + (ctab[c, 1, 1] if d > 1 else 0.0)  # position block
-    pos = np.zeros((ne, 2))
-    for e in range(ne):
-        pos[e, 0] = em[e, 0]
-        pos[e, 1] = em[e, 1] if d > 1 else 0.0
+    pos = em  # the first two coordinates (a zero second one for d = 1)
+    if d == 1:
+        pos = np.zeros((ne, 2))
+        for e in range(ne):
+            pos[e, 0] = em[e, 0]
     alive = np.ones(ne, dtype=np.bool_)
     by_weight = np.argsort(-ew[:ne], kind="mergesort")
     cw = np.zeros(ne)
@@ -528,8 +529,6 @@ def _scan_filter(b, src, n_src, model, sensing, meas, params, jmax, out, d, md):
     lden = np.full(n_z, -np.inf)
     lt = np.full((n_z, n), -np.inf)
     n_pairs = 0
-    e0, e1 = eta[:, 0].copy(), eta[:, min(1, md - 1)].copy()  # contiguous copies (m = 2 loop)
-    s00, s01, s11 = Sinv[:, 0, 0].copy(), Sinv[:, 0, -1].copy(), Sinv[:, -1, -1].copy()
     for z in range(n_z):
         if not zmask[z]:
             out_u[z] = 0.0
@@ -541,9 +540,13 @@ def _scan_filter(b, src, n_src, model, sensing, meas, params, jmax, out, d, md):
             if lpw[j] == -np.inf:
                 continue
             if md == 2:
-                n0 = z0 - e0[j]
-                n1 = z1 - e1[j]
-                q = s00[j] * n0 * n0 + 2.0 * s01[j] * n0 * n1 + s11[j] * n1 * n1
+                n0 = z0 - eta[j, 0]
+                n1 = z1 - eta[j, 1]
+                q = (
+                    Sinv[j, 0, 0] * n0 * n0
+                    + 2.0 * Sinv[j, 0, 1] * n0 * n1
+                    + Sinv[j, 1, 1] * n1 * n1
+                )
             else:
                 q = _innovation_quad(Z, z, eta, j, Sinv, nu)
             if q > gate:
