@@ -449,18 +449,11 @@ def _cut(acc):
 
 
 @njit(inline="always", **_NJIT)
-def _innovation_quad(Z, z, eta, j, Sinv, nu):
-    """``nu = z - H m_j`` into ``nu`` and ``nu^T S_j^{-1} nu`` (any ``m``)."""
-    md = eta.shape[1]
+def _innovation_quad(Z, z, eta, j, Sinv, nu, md):
+    """``nu = z - H m_j`` into ``nu`` and ``nu^T S_j^{-1} nu`` (:func:`_mahalanobis`)."""
     for r in range(md):
         nu[r] = Z[z, r] - eta[j, r]
-    q = 0.0
-    for r in range(md):
-        s = 0.0
-        for c in range(md):
-            s += Sinv[j, r, c] * nu[c]
-        q += nu[r] * s
-    return q
+    return _mahalanobis(Sinv[j], nu, md)
 
 
 @parallel_kernel(**_NJIT)
@@ -548,7 +541,7 @@ def _scan_filter(b, src, n_src, model, sensing, meas, params, jmax, out, d, md):
                     + Sinv[j, 1, 1] * n1 * n1
                 )
             else:
-                q = _innovation_quad(Z, z, eta, j, Sinv, nu)
+                q = _innovation_quad(Z, z, eta, j, Sinv, nu, md)
             if q > gate:
                 continue
             n_pairs += 1
