@@ -90,13 +90,13 @@ def pair_precisions(Pa, Pb, prec, lnorm):
 
 
 @njit(inline="always", **_NJIT)
-def _pair(mode, x, i, y, j, Px, Py, prec, lnorm, slot, a, b, diff, t, curv):
+def _pair(mode, x, i, y, j, Px, Py, prec, lnorm, slot, a, b, diff, t):
     """One pair term ``ln phi = base - q / 2`` between ``x[i]`` and ``y[j]``.
 
     Returns ``(ok, base, q)`` and fills ``t`` with ``-d ln phi / d theta_i``: the mean channels
     ``C^{-1} (x_i - y_j)`` and (``MODE_GAUSS2``) the covariance channels
     ``-(s s^T - C^{-1}) / 2`` (entries 00, 01, 11). ``MODE_PRECISION`` reads the stored
-    ``prec[slot, a, b]``, ``lnorm[slot, a, b]`` (``curv``: ``t[dd] = tr(C^{-1}) / dd``);
+    ``prec[slot, a, b]``, ``lnorm[slot, a, b]``;
     ``MODE_GAUSS2`` inverts ``C = Px[i] + Py[j]`` (position block) and returns ``q = 0`` with
     the whole log-term in ``base``. ``ok`` is ``False`` if ``C`` is not positive definite.
     """
@@ -111,11 +111,6 @@ def _pair(mode, x, i, y, j, Px, Py, prec, lnorm, slot, a, b, diff, t, curv):
                 acc += prec[slot, a, b, r, c] * diff[c]
             t[r] = acc
             q += acc * diff[r]
-        if curv:
-            tr = 0.0
-            for r in range(dd):
-                tr += prec[slot, a, b, r, r]
-            t[dd] = tr / dd
         return True, lnorm[slot, a, b], q
     d0 = x[i, 0] - y[j, 0]
     d1 = x[i, 1] - y[j, 1]
@@ -149,7 +144,7 @@ def _self_pass(mode, x, Px, logw, prec, lnorm, slot, want_grad, nmean, nch, gff,
         if logw[i] == -np.inf:
             continue
         a = 0 if share else i
-        ok, base, q = _pair(mode, x, i, x, i, Px, Px, prec, lnorm, slot, a, a, diff, t, False)
+        ok, base, q = _pair(mode, x, i, x, i, Px, Px, prec, lnorm, slot, a, a, diff, t)
         if not ok:
             return False, 0.0, 0.0
         diag[i] = 2.0 * logw[i] + base - 0.5 * q
@@ -163,14 +158,14 @@ def _self_pass(mode, x, Px, logw, prec, lnorm, slot, want_grad, nmean, nch, gff,
         e = math.exp(diag[i] - shift)
         total += e
         if want_grad and nch > nmean:  # C = 2 P_i: only the covariance channels (dC/dP_i = 2)
-            _pair(mode, x, i, x, i, Px, Px, prec, lnorm, slot, a, a, diff, t, False)
+            _pair(mode, x, i, x, i, Px, Px, prec, lnorm, slot, a, a, diff, t)
             for c in range(nmean, nch):
                 gff[i, c] -= 2.0 * e * t[c]
         for m in range(i + 1, n_k):
             if logw[m] == -np.inf:
                 continue
             b = 0 if share else m
-            ok, base, q = _pair(mode, x, i, x, m, Px, Px, prec, lnorm, slot, a, b, diff, t, False)
+            ok, base, q = _pair(mode, x, i, x, m, Px, Px, prec, lnorm, slot, a, b, diff, t)
             if not ok:
                 return False, 0.0, 0.0
             e = logw[i] + logw[m] + base - 0.5 * q - shift
@@ -188,11 +183,69 @@ def _self_pass(mode, x, Px, logw, prec, lnorm, slot, want_grad, nmean, nch, gff,
     return True, shift, total
 
 
+@njit(inline="always", **_NJIT)
+def rows_pass(
+    mode, x, Px, logw, tx, S, logv, v, prec_fg, lnorm_fg, slot, quad, acc_t, curv, nch, rows,
+    qsum, gr, hq, diff, t,
+):  # fmt: skip
+    """The swarm–target rows of :func:`step_terms`; returns ``False`` on a non-PD pair.
+
+    ``rows[i] = ln sum_j v_j phi_ij`` (online log-sum-exp), ``gr[i] = sum_j resp_ij t_ij``
+    (``acc_t``), ``qsum[i] = sum_j v_j ln phi_ij`` and ``hq[i] = sum_j v_j t_ij`` (``quad``);
+    with ``curv`` (``MODE_PRECISION``) only channel ``nch`` of ``gr``/``hq`` is accumulated:
+    the curvature ``tr(C_ij^{-1}) / dd``.
+    """
+    n_k = logw.shape[0]
+    n_j = logv.shape[0]
+    share_t = prec_fg.shape[2] == 1
+    share_r = prec_fg.shape[1] == 1
+    c0, n_acc = (nch, nch + 1) if curv else (0, nch)  # curvature: its channel only
+    for i in range(n_k):
+        rows[i] = -np.inf
+        qsum[i] = 0.0
+        for c in range(nch + 1):
+            gr[i, c] = 0.0
+            hq[i, c] = 0.0
+        if logw[i] == -np.inf:
+            continue
+        a = 0 if share_r else i
+        run_max = -np.inf
+        run_sum = 0.0
+        for j in range(n_j):
+            if logv[j] == -np.inf:
+                continue
+            b = 0 if share_t else j
+            ok, base, q = _pair(mode, x, i, tx, j, Px, S, prec_fg, lnorm_fg, slot, a, b, diff, t)
+            if not ok:
+                return False
+            if curv:  # tr(C_ij^{-1}) / dd (MODE_PRECISION)
+                tr = 0.0
+                for r in range(nch):
+                    tr += prec_fg[slot, a, b, r, r]
+                t[nch] = tr / nch
+            lphi = base - 0.5 * q
+            # (the curvature's association of the sum is kept bit for bit)
+            e = logv[j] + base - 0.5 * q if curv else logv[j] + lphi
+            run_max, run_sum, sc, wt = lse_push(run_max, run_sum, e, _NEGLIGIBLE)
+            if acc_t:
+                for c in range(c0, n_acc):
+                    gr[i, c] = gr[i, c] * sc + wt * t[c]
+            if quad:
+                qsum[i] += v[j] * lphi
+                if acc_t:
+                    for c in range(c0, n_acc):
+                        hq[i, c] += v[j] * t[c]
+        if run_sum > 0.0:
+            rows[i] = run_max + math.log(run_sum)
+            for c in range(nch + 1):
+                gr[i, c] /= run_sum
+    return True
+
+
 @njit(**_NJIT)
 def step_terms(
     mode, x, Px, logw, w, tx, S, logv, v, prec_ff, lnorm_ff, prec_fg, lnorm_fg, slot, kind,
-    scale, attr, log_gg, want_grad, want_ff, curv, grad, rows, qsum, gff, gr, hq, diff, t,
-    stats,
+    scale, attr, log_gg, want_grad, grad, rows, qsum, gff, gr, hq, diff, t, stats,
 ):  # fmt: skip
     """The divergence ``cost = scale * base + attr * extra`` of one mixture pair (+ gradient).
 
@@ -212,12 +265,6 @@ def step_terms(
     want_grad : bool
         Overwrite ``grad (K, nch)`` with ``d cost / d theta`` (``nch = dd`` mean channels, or
         ``5 = 2 + 3`` with ``MODE_GAUSS2``: means, then covariance entries 00, 01, 11).
-    want_ff : bool
-        ``False``: only the swarm–target rows (no ``<f, f>``, the cost is not assembled;
-        returns 0): with ``curv``, the attraction curvature of :mod:`..mpc`.
-    curv : bool
-        Also accumulate ``tr(C_ij^{-1}) / dd`` in channel ``dd`` of ``gr`` (responsibility
-        weighted) and, for ``KIND_L2_QUADRATIC``, of ``hq`` (``v``-weighted).
 
     Scratch and outputs: ``rows (K,)`` = ``r_i = ln sum_j v_j phi_ij``; ``qsum (K,)`` =
     ``sum_j v_j ln phi_ij`` (quadratic kind); ``gff, gr, hq (K, nch + 1)`` the per-component
@@ -230,67 +277,27 @@ def step_terms(
         The cost; ``np.inf`` if some pair covariance is not positive definite.
     """
     n_k = logw.shape[0]
-    n_j = logv.shape[0]
     nmean = x.shape[1] if mode == MODE_PRECISION else 2
     nch = nmean if mode == MODE_PRECISION else 5
-    share_t = prec_fg.shape[2] == 1
-    share_r = prec_fg.shape[1] == 1
     quad = kind == KIND_L2_QUADRATIC
     soft = kind == KIND_L2_SOFTMIN
-    acc_t = want_grad or curv
-    shift = -np.inf
-    sum_ff = 0.0
-    if want_ff:
-        if want_grad:
-            for i in range(n_k):
-                for c in range(nch):
-                    gff[i, c] = 0.0
-        ok, shift, sum_ff = _self_pass(
-            mode, x, Px, logw, prec_ff, lnorm_ff, slot, want_grad, nmean, nch, gff, rows, diff, t
-        )
-        if not ok:
-            return np.inf
+    if want_grad:
+        for i in range(n_k):
+            for c in range(nch):
+                gff[i, c] = 0.0
+    ok, shift, sum_ff = _self_pass(
+        mode, x, Px, logw, prec_ff, lnorm_ff, slot, want_grad, nmean, nch, gff, rows, diff, t
+    )
+    if not ok:
+        return np.inf
     stats[0] = shift
     stats[1] = sum_ff
     # ---- swarm-target rows: r_i = ln sum_j v_j phi_ij, gr_i = sum_j resp_ij t_ij
-    for i in range(n_k):
-        rows[i] = -np.inf
-        qsum[i] = 0.0
-        for c in range(nch + 1):
-            gr[i, c] = 0.0
-            hq[i, c] = 0.0
-        if logw[i] == -np.inf:
-            continue
-        a = 0 if share_r else i
-        run_max = -np.inf
-        run_sum = 0.0
-        for j in range(n_j):
-            if logv[j] == -np.inf:
-                continue
-            b = 0 if share_t else j
-            ok, base, q = _pair(
-                mode, x, i, tx, j, Px, S, prec_fg, lnorm_fg, slot, a, b, diff, t, curv
-            )
-            if not ok:
-                return np.inf
-            lphi = base - 0.5 * q
-            # (the curvature's association of the sum is kept bit for bit)
-            e = logv[j] + base - 0.5 * q if curv else logv[j] + lphi
-            run_max, run_sum, sc, wt = lse_push(run_max, run_sum, e, _NEGLIGIBLE)
-            if acc_t:
-                for c in range(nch + 1 if curv else nch):
-                    gr[i, c] = gr[i, c] * sc + wt * t[c]
-            if quad:
-                qsum[i] += v[j] * lphi
-                if acc_t:
-                    for c in range(nch + 1 if curv else nch):
-                        hq[i, c] += v[j] * t[c]
-        if run_sum > 0.0:
-            rows[i] = run_max + math.log(run_sum)
-            for c in range(nch + 1):
-                gr[i, c] /= run_sum
-    if not want_ff:
-        return 0.0
+    if not rows_pass(
+        mode, x, Px, logw, tx, S, logv, v, prec_fg, lnorm_fg, slot, quad, want_grad, False, nch,
+        rows, qsum, gr, hq, diff, t,
+    ):  # fmt: skip
+        return np.inf
     # ---- assemble
     if kind == KIND_CS:
         log_ff = shift + math.log(sum_ff)
@@ -493,7 +500,7 @@ def _reward_pass(wf, mf, Pf, wg, mg, Pg, kind, attr):
     stats = np.empty(2)
     cost = step_terms(
         MODE_PRECISION, x, P[0], logw, w, tx, S[0], logv, v, prec_ff, lnorm_ff, prec_fg,
-        lnorm_fg, 0, kind, 1.0, attr, lgg, False, True, False, work[0], rows, qsum, work[0],
+        lnorm_fg, 0, kind, 1.0, attr, lgg, False, work[0], rows, qsum, work[0],
         work[1], work[2], vec[0], vec[1], stats,
     )  # fmt: skip
     lff = stats[0] + math.log(stats[1]) if stats[1] > 0.0 else -np.inf

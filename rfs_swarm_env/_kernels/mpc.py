@@ -25,6 +25,8 @@ Divergence codes (``kind``): ``KIND_L2``, ``KIND_CS`` (density form), ``KIND_L2_
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit, prange
 
@@ -39,6 +41,7 @@ from rfs_swarm_env._kernels.divergence import (  # noqa: F401 (re-exported for t
     gain_matrix,
     log_self_inner,
     pair_precisions,
+    rows_pass,
     step_terms,
 )
 from rfs_swarm_env._kernels.linalg import log_sum_exp_sum
@@ -124,7 +127,7 @@ def _horizon_objective(
                 X[kk, i, r] = M[k, i, dims[r]]
         costs[kk] = step_terms(
             MODE_PRECISION, X[kk], none, logw, w, tx, none, logv, v, prec_ff, lnorm_ff, prec_fg,
-            lnorm_fg, slot, kind, scale, attr, log_gg, want_grad, True, False, GX[kk], rows[kk],
+            lnorm_fg, slot, kind, scale, attr, log_gg, want_grad, GX[kk], rows[kk],
             qsum[kk], work[kk, 0], work[kk, 1], work[kk, 2], vec[kk, 0], vec[kk, 1], stats[kk],
         )  # fmt: skip
         if want_grad:
@@ -170,7 +173,7 @@ def attraction_curvature(
     dd = dims.shape[0]
     M = rollout(u, m0, A, B)
     X = np.empty((n_k, dd))
-    rows, qsum, gff, gr, hq, diff, t, stats = _workspace(n_k, dd)
+    rows, qsum, _, gr, hq, diff, t, _ = _workspace(n_k, dd)
     quad = kind == KIND_L2_QUADRATIC
     none = np.empty((1, 1, 1))
     out = np.zeros((n_h, n_k))
@@ -179,10 +182,9 @@ def attraction_curvature(
         for i in range(n_k):
             for r in range(dd):
                 X[i, r] = M[k, i, dims[r]]
-        step_terms(
-            MODE_PRECISION, X, none, logw, w, tx, none, logv, v, prec_fg, lnorm_fg, prec_fg,
-            lnorm_fg, slot, kind, scale, attr, -np.inf, False, False, True, gff, rows, qsum, gff,
-            gr, hq, diff, t, stats,
+        rows_pass(
+            MODE_PRECISION, X, none, logw, tx, none, logv, v, prec_fg, lnorm_fg, slot, quad, True,
+            True, dd, rows, qsum, gr, hq, diff, t,
         )  # fmt: skip
         for i in range(n_k):
             if logw[i] == -np.inf:
@@ -195,11 +197,11 @@ def attraction_curvature(
             log_fg = log_sum_exp_sum(logw, rows)
             for i in range(n_k):
                 if rows[i] > -np.inf and log_fg > -np.inf:
-                    out[k - 1, i] += scale * np.exp(logw[i] + rows[i] - log_fg) * gr[i, dd]
+                    out[k - 1, i] += scale * math.exp(logw[i] + rows[i] - log_fg) * gr[i, dd]
         else:
             for i in range(n_k):
                 if rows[i] > -np.inf:
-                    out[k - 1, i] += 2.0 * scale * w[i] * np.exp(rows[i]) * gr[i, dd]
+                    out[k - 1, i] += 2.0 * scale * w[i] * math.exp(rows[i]) * gr[i, dd]
     return out
 
 
@@ -362,7 +364,7 @@ def steered_objective(
     for k in range(1, n_h + 1):
         cost = step_terms(
             MODE_GAUSS2, means[k], covs[k], logw, w, tx, Ssym, logv, v, none_p, none_l, none_p,
-            none_l, 0, kind, scale, attr, log_gg, need_grad, True, False, grad, rows, qsum, gff,
+            none_l, 0, kind, scale, attr, log_gg, need_grad, grad, rows, qsum, gff,
             gr, hq, diff, t, stats,
         )  # fmt: skip
         if cost == np.inf:

@@ -79,7 +79,7 @@ def _step(mode, f, g, kind, attr, want_grad=True):
     work = np.zeros((3, n_k, nch + 1))
     cost = kd.step_terms(
         mode, f.means, f.covs, logw, f.weights, g.means, g.covs, logv, g.weights, prec_ff, ln_ff,
-        prec_fg, ln_fg, 0, kind, 1.3, attr, log_gg, want_grad, True, False, grad,
+        prec_fg, ln_fg, 0, kind, 1.3, attr, log_gg, want_grad, grad,
         np.empty(n_k), np.empty(n_k), work[0], work[1], work[2], np.empty(nch + 1),
         np.empty(nch + 1), np.empty(2),
     )  # fmt: skip
