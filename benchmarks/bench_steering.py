@@ -24,7 +24,8 @@ import time
 import numpy as np
 
 from rfs_swarm_env._kernels import mpc as kern
-from rfs_swarm_env.control.mpc import RFSMPC, MPCConfig, _env_defaults
+from rfs_swarm_env.control.mpc import RFSMPC, MPCConfig
+from rfs_swarm_env.control.policies import env_defaults
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.swarm.config import SwarmConfig
 
@@ -42,7 +43,7 @@ def problem() -> tuple[GaussianMixture, GaussianMixture]:
 
 
 def options(steer: bool, horizon: int, gradient: str = "analytic") -> MPCConfig:
-    opts = _env_defaults(SwarmConfig(), steering=steer)
+    opts = env_defaults(SwarmConfig(), steering=steer)
     opts["horizon"] = horizon
     opts["gradient"] = gradient
     return MPCConfig(**opts)
