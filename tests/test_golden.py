@@ -30,8 +30,9 @@ RTOL: dict[str, tuple[float, str]] = {
     **{n: (1e-12, "reward: one divergence kernel, summation order") for n in _ONE_DIV_KERNEL},
     # H1a: phd.update_and_reduce now runs the simulator's GM-PHD scan (one kernel): its
     # denominator log-sum-exp and merge moments in the simulator's order; states and controls
-    # move <= 4e-14 relative, one agent position of -3e-4 m by 1.1e-15 m (3.6e-12 relative)
-    "paper_feedback": (1e-11, "GM-PHD: one scan kernel, summation order (near-zero position)"),
+    # move <= 4e-14 relative, one agent position of -3e-4 m by 1.1e-15 m (3.6e-12 of itself,
+    # 1e-15 of the array's scale: hence the tolerance is relative to the array's largest entry)
+    "paper_feedback": (1e-12, "GM-PHD: one scan kernel, summation order"),
 }
 
 
@@ -50,7 +51,32 @@ def test_golden_rollout(name):
         want, have = expected[key], np.asarray(got[key])
         assert have.shape == want.shape, (key, have.shape, want.shape)
         assert have.dtype == want.dtype, (key, have.dtype, want.dtype)
-        if rtol == 0.0:
+        if rtol == 0.0 or want.dtype.kind not in "fc":
             np.testing.assert_array_equal(have, want, err_msg=f"{name}: {key}")
-        else:
-            np.testing.assert_allclose(have, want, rtol=rtol, atol=0, err_msg=f"{name}: {key}")
+        else:  # relative to the array's scale: entries near zero carry the rounding of the others
+            scale = float(np.nanmax(np.abs(want))) if np.any(np.isfinite(want)) else 0.0
+            np.testing.assert_allclose(
+                have, want, rtol=rtol, atol=rtol * scale, err_msg=f"{name}: {key}"
+            )
+
+
+@pytest.mark.parametrize("name", ["gym_RFSSwarmPerAgent-v0", "gym_RFSSwarmLarge-v0"])
+def test_threads_never_change_a_result(name, monkeypatch):
+    """The threaded and the serial build of every kernel give the same rollout, bit for bit
+    (threads split independent tasks; no reduction crosses them), so the thread policy, and
+    the machine's load that it reads, never changes a trajectory."""
+    from rfs_swarm_env._kernels import threads
+
+    monkeypatch.setattr(threads, "machine_busy", lambda: False)
+    previous = threads.set_policy(0)  # every kernel call with > 1 task threaded
+    try:
+        threaded = ROLLOUTS[name]()
+    finally:
+        threads.set_policy(None)  # never threaded
+    try:
+        serial = ROLLOUTS[name]()
+    finally:
+        threads.set_policy(previous)
+    assert sorted(threaded) == sorted(serial)
+    for key in serial:
+        np.testing.assert_array_equal(threaded[key], serial[key], err_msg=f"{name}: {key}")
