@@ -147,7 +147,7 @@ def test_console_script_runs_headless(tmp_path: Path) -> None:
 def test_auto_policy_falls_back_to_zero(monkeypatch: pytest.MonkeyPatch) -> None:
     import gymnasium as gym
 
-    import rfs_swarm_env.control.mpc as mpc
+    import rfs_swarm_env.control.policies as policies
 
     env = gym.make(ENV_ID)
 
@@ -155,7 +155,7 @@ def test_auto_policy_falls_back_to_zero(monkeypatch: pytest.MonkeyPatch) -> None
         def __init__(self, *args: object, **kwargs: object) -> None:
             raise ValueError("cannot drive this env")
 
-    monkeypatch.setattr(mpc, "RFSMPCPolicy", Broken)
+    monkeypatch.setattr(policies, "RFSMPCPolicy", Broken)
     name, act = make_policy("auto", env)
     assert name == "zero"
     assert act(None).shape == env.action_space.shape
