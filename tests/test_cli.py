@@ -162,7 +162,7 @@ def test_auto_policy_falls_back_to_zero(monkeypatch: pytest.MonkeyPatch) -> None
     np.testing.assert_array_equal(act(None), zero_action(env))
     with pytest.raises(ValueError, match="cannot drive"):
         make_policy("mpc", env)
-    monkeypatch.setitem(sys.modules, "rfs_swarm_env.control.mpc", None)  # not importable
+    monkeypatch.setitem(sys.modules, "rfs_swarm_env.control.policies", None)  # not importable
     assert make_policy("auto", env)[0] == "zero"
     with pytest.raises(RuntimeError, match="not available"):
         make_policy("mpc", env)
