@@ -540,16 +540,3 @@ class RFSMPC:
             fallback=fallback,
             predicted_means=prob.rollout(sol.controls)[0],
         )
-
-
-_MOVED = {"RFSMPCPolicy": "RFSMPCPolicy", "_env_defaults": "env_defaults"}
-
-
-def __getattr__(name: str) -> Any:
-    """``RFSMPCPolicy`` and ``_env_defaults`` live in :mod:`rfs_swarm_env.control.policies`;
-    still importable from here (``rfs_swarm_env.cli``, ``benchmarks/bench_steering.py``)."""
-    if name in _MOVED:
-        from rfs_swarm_env.control import policies
-
-        return getattr(policies, _MOVED[name])
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

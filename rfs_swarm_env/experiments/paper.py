@@ -420,16 +420,3 @@ def reproduce(case: str, distance: str, *, start: float = 3.0, **overrides: Any)
             f"unknown reproduce() option(s) {sorted(unknown)}; choose from {sorted(fields)}"
         )
     return simulate(PaperSetup(case=case, distance=distance, start=start, **overrides))
-
-
-_FEEDBACK = ("FeedbackResult", "FeedbackSetup", "feedback_config", "simulate_feedback")
-
-
-def __getattr__(name: str) -> Any:
-    """The closed-loop runs live in :mod:`rfs_swarm_env.experiments.feedback`; their names
-    resolve here too (``paper.simulate_feedback``)."""
-    if name in _FEEDBACK:
-        from rfs_swarm_env.experiments import feedback
-
-        return getattr(feedback, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

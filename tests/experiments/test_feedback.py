@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from rfs_swarm_env.experiments import paper
 from rfs_swarm_env.experiments.feedback import FeedbackSetup, feedback_config, simulate_feedback
 from rfs_swarm_env.experiments.paper import PaperSetup
 
@@ -36,5 +35,3 @@ def test_feedback_config_is_the_case_preset_with_the_disturbances():
     assert cfg.survival.active_prob == 0.99 and cfg.birth.active_rate == 0.5
     assert cfg.dynamics.actuation_noise_std == 3.0
     assert cfg.observer.mode == "none"
-    # the names resolve from the paper module too
-    assert paper.simulate_feedback is simulate_feedback
