@@ -103,68 +103,29 @@ def test_global_scan_rates() -> None:
     assert s.clutter_intensity == pytest.approx(6.0 / 200.0)
 
 
-def test_empty_swarm_and_bad_inputs() -> None:
+_AGENT = dict(detection_prob=0.5, noise_std=0.1, sensing_range=1.0, clutter_rate=0.0)
+_GLOBAL = dict(detection_prob=0.5, noise_std=0.1, clutter_rate=0.0, bounds=(0, 1, 0, 1))
+
+
+def test_empty_swarm() -> None:
     rng = np.random.default_rng(4)
-    s = agent_scan(
-        np.zeros((0, 2)),
-        rng,
-        detection_prob=0.9,
-        noise_std=0.1,
-        sensing_range=1.0,
-        clutter_rate=1.0,
-    )
+    s = agent_scan(np.zeros((0, 2)), rng, **{**_AGENT, "detection_prob": 0.9, "clutter_rate": 1.0})
     assert s.measurements.shape == (0, 0, 2)
-    g = global_scan(
-        np.zeros((0, 2)),
-        rng,
-        detection_prob=0.9,
-        noise_std=0.1,
-        clutter_rate=0.0,
-        bounds=(0, 1, 0, 1),
-    )
+    g = global_scan(np.zeros((0, 2)), rng, **{**_GLOBAL, "detection_prob": 0.9})
     assert g.mask.shape == (1, 0)
-    with pytest.raises(ValueError, match="detection_prob"):
-        global_scan(
-            np.zeros((3, 2)),
-            rng,
-            detection_prob=1.2,
-            noise_std=0.1,
-            clutter_rate=0.0,
-            bounds=(0, 1, 0, 1),
-        )
-    with pytest.raises(ValueError, match="positions"):
-        agent_scan(
-            np.zeros((3, 3)),
-            rng,
-            detection_prob=0.5,
-            noise_std=0.1,
-            sensing_range=1.0,
-            clutter_rate=0.0,
-        )
-    with pytest.raises(ValueError, match="finite"):
-        agent_scan(
-            np.full((2, 2), np.nan),
-            rng,
-            detection_prob=0.5,
-            noise_std=0.1,
-            sensing_range=1.0,
-            clutter_rate=0.0,
-        )
-    with pytest.raises(ValueError, match="sensing_range"):
-        agent_scan(
-            np.zeros((2, 2)),
-            rng,
-            detection_prob=0.5,
-            noise_std=0.1,
-            sensing_range=0.0,
-            clutter_rate=0.0,
-        )
-    with pytest.raises(ValueError, match="clutter_rate"):
-        global_scan(
-            np.zeros((2, 2)),
-            rng,
-            detection_prob=0.5,
-            noise_std=0.1,
-            clutter_rate=-1.0,
-            bounds=(0, 1, 0, 1),
-        )
+
+
+@pytest.mark.parametrize(
+    ("scan", "positions", "bad", "match"),
+    [
+        (global_scan, np.zeros((3, 2)), {"detection_prob": 1.2}, "detection_prob"),
+        (agent_scan, np.zeros((3, 3)), {}, "positions"),
+        (agent_scan, np.full((2, 2), np.nan), {}, "finite"),
+        (agent_scan, np.zeros((2, 2)), {"sensing_range": 0.0}, "sensing_range"),
+        (global_scan, np.zeros((2, 2)), {"clutter_rate": -1.0}, "clutter_rate"),
+    ],
+)
+def test_bad_inputs_name_the_parameter(scan, positions, bad, match) -> None:
+    kwargs = {**(_AGENT if scan is agent_scan else _GLOBAL), **bad}
+    with pytest.raises(ValueError, match=match):
+        scan(positions, np.random.default_rng(4), **kwargs)
