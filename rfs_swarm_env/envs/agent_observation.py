@@ -38,12 +38,18 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from rfs_swarm_env._kernels.linalg import cholesky, cholesky_batch
+from rfs_swarm_env._kernels.linalg import cholesky
+from rfs_swarm_env.envs.observation import (
+    arena_scales,
+    chol_rows,
+    component_bounds,
+    covs_from_chol,
+    layout_table,
+)
 from rfs_swarm_env.gm.mixture import GaussianMixture
 
 __all__ = ["AgentObservationLayout", "DecodedAgentObservation"]
 
-_TRIL = np.tril_indices(4)  # row-major lower triangle
 _BLOCK = 15  # weight + 4 mean + 10 Cholesky entries per component
 
 
@@ -109,25 +115,12 @@ class AgentObservationLayout:
         for name in ("n_groups", "n_components", "n_targets"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if not (self.max_speed > 0 and self.max_weight > 0 and self.t_max > 0):
-            raise ValueError("max_speed, max_weight and t_max must be > 0")
+        scale = arena_scales(self.arena, self.max_speed, self.max_weight, self.t_max)
         x0, x1, y0, y1 = self.arena
-        s_p = max(x1 - x0, y1 - y0)
         v = self.max_speed
-        s_v = 2.0 * v
-        rel = np.array([s_p, s_p, s_v, s_v])
-        row_bound = rel[_TRIL[0]]
-        chol_lo = np.where(_TRIL[0] == _TRIL[1], 0.0, -row_bound)
-
-        def block(n: int) -> tuple[np.ndarray, np.ndarray]:
-            lo = np.concatenate([np.zeros(n), np.tile(-rel, n), np.tile(chol_lo, n)])
-            hi = np.concatenate(
-                [np.full(n, self.max_weight), np.tile(rel, n), np.tile(row_bound, n)]
-            )
-            return lo, hi
-
-        c_lo, c_hi = block(self.n_components)
-        t_lo, t_hi = block(self.n_targets)
+        # relative means: |m_j - x| <= (s_p, s_p, s_v, s_v), the same scales as the factors
+        c_lo, c_hi = component_bounds(self.n_components, -scale, scale, scale, self.max_weight)
+        t_lo, t_hi = component_bounds(self.n_targets, -scale, scale, scale, self.max_weight)
         low = np.concatenate([[x0, y0, -v, -v], np.zeros(self.n_groups), c_lo, t_lo, [0.0]]).astype(
             np.float32
         )
@@ -163,9 +156,7 @@ class AgentObservationLayout:
 
     def table(self) -> str:
         """The layout as a Markdown table (with this layout's sizes)."""
-        rows = ["| entries | content |", "| --- | --- |"]
-        rows += [f"| [{s.start}, {s.stop}) | {name} |" for name, s in self.slices().items()]
-        return "\n".join(rows)
+        return layout_table(self.slices())
 
     # ------------------------------------------------------------------ encoding
     def select_components(self, intensity: GaussianMixture, positions: np.ndarray) -> np.ndarray:
@@ -245,11 +236,7 @@ class AgentObservationLayout:
         tg = targets.pad(t)
         out[:, sl["target_weights"]] = tg.weights
         out[:, sl["target_means"]] = (tg.means[None] - x[:, None, :]).reshape(n, 4 * t)
-        Lt = np.empty(tg.covs.shape)
-        if not cholesky_batch(np.ascontiguousarray(tg.covs), Lt):
-            raise ValueError("target covariances must be positive definite")
-        Lt = Lt[:, _TRIL[0], _TRIL[1]]
-        out[:, sl["target_chol"]] = Lt.reshape(-1)
+        out[:, sl["target_chol"]] = chol_rows(tg.covs, "target").reshape(-1)
         out[:, sl["time"]] = float(time)
         if not np.all(np.isfinite(out)):
             raise ValueError("agent observation contains NaN or inf")
@@ -300,9 +287,7 @@ class AgentObservationLayout:
         def mix(ws: slice, ms: slice, cs: slice, count: int) -> GaussianMixture:
             w = v[:, ws]
             m = v[:, ms].reshape(n, count, 4) + x[:, None, :]
-            L = np.zeros((n, count, 4, 4))
-            L[:, :, _TRIL[0], _TRIL[1]] = v[:, cs].reshape(n, count, 10)
-            P = L @ np.swapaxes(L, -1, -2)
+            P = covs_from_chol(v[:, cs].reshape(n, count, 10))
             pad = w <= 0
             P = np.where(pad[..., None, None], np.eye(4), P)
             m = np.where(pad[..., None], x[:, None, :], m)

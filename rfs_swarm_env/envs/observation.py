@@ -40,6 +40,61 @@ __all__ = ["DecodedObservation", "ObservationLayout"]
 _TRIL = np.tril_indices(4)  # row-major lower triangle: (0,0),(1,0),(1,1),(2,0),...
 
 
+def arena_scales(
+    arena: tuple[float, float, float, float], max_speed: float, max_weight: float, t_max: float
+) -> np.ndarray:
+    """Checked bound scales ``(s_p, s_p, s_v, s_v)``: ``s_p`` the arena's longer side (m),
+    ``s_v = 2 v_max`` (m/s); raises when ``max_speed``, ``max_weight`` or ``t_max`` is not > 0."""
+    if not (max_speed > 0 and max_weight > 0 and t_max > 0):
+        raise ValueError("max_speed, max_weight and t_max must be > 0")
+    x0, x1, y0, y1 = arena
+    s_p = max(x1 - x0, y1 - y0)
+    s_v = 2.0 * max_speed
+    return np.array([s_p, s_p, s_v, s_v])
+
+
+def component_bounds(
+    n: int, mean_lo: np.ndarray, mean_hi: np.ndarray, scale: np.ndarray, max_weight: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds ``(lo, hi)``, shape ``(15 n,)``, of ``n`` packed components.
+
+    The block is ``[weights (n), means (4 n), Cholesky rows (10 n)]``: weights in
+    ``[0, max_weight]``, means in ``[mean_lo, mean_hi]`` (shape (4,) each), entry ``L_rc`` of the
+    lower Cholesky factor in ``[-scale_r, scale_r]`` off the diagonal and ``[0, scale_r]`` on it
+    (``|L_rc| <= sqrt(P_rr)``).
+    """
+    row_bound = np.asarray(scale)[_TRIL[0]]
+    chol_lo = np.where(_TRIL[0] == _TRIL[1], 0.0, -row_bound)
+    lo = np.concatenate([np.zeros(n), np.tile(mean_lo, n), np.tile(chol_lo, n)])
+    hi = np.concatenate([np.full(n, max_weight), np.tile(mean_hi, n), np.tile(row_bound, n)])
+    return lo, hi
+
+
+def chol_rows(covs: np.ndarray, name: str) -> np.ndarray:
+    """Row-major lower triangles ``(n, 10)`` of the Cholesky factors of ``covs (n, 4, 4)``.
+
+    Raises ``ValueError`` naming ``name`` when one is not positive definite.
+    """
+    L = np.empty(covs.shape)
+    if not cholesky_batch(np.ascontiguousarray(covs), L):
+        raise ValueError(f"{name} covariances must be positive definite")
+    return L[:, _TRIL[0], _TRIL[1]]
+
+
+def covs_from_chol(rows: np.ndarray) -> np.ndarray:
+    """Covariances ``L L^T``, shape ``(..., 4, 4)``, from triangles ``rows (..., 10)``."""
+    L = np.zeros(rows.shape[:-1] + (4, 4))
+    L[..., _TRIL[0], _TRIL[1]] = rows
+    return L @ np.swapaxes(L, -1, -2)
+
+
+def layout_table(slices: dict[str, slice]) -> str:
+    """A Markdown table of named ``slices`` of a flat vector."""
+    rows = ["| entries | content |", "| --- | --- |"]
+    rows += [f"| [{s.start}, {s.stop}) | {name} |" for name, s in slices.items()]
+    return "\n".join(rows)
+
+
 @dataclass(frozen=True)
 class DecodedObservation:
     """An observation split into mixtures.
@@ -91,26 +146,12 @@ class ObservationLayout:
     def __post_init__(self) -> None:
         if self.n_groups < 1 or self.n_targets < 1:
             raise ValueError("n_groups and n_targets must be >= 1")
-        if not (self.max_speed > 0 and self.max_weight > 0 and self.t_max > 0):
-            raise ValueError("max_speed, max_weight and t_max must be > 0")
+        scale = arena_scales(self.arena, self.max_speed, self.max_weight, self.t_max)
         x0, x1, y0, y1 = self.arena
-        s_p = max(x1 - x0, y1 - y0)
-        s_v = 2.0 * self.max_speed
-        mean_lo = np.array([x0, y0, -self.max_speed, -self.max_speed])
-        mean_hi = np.array([x1, y1, self.max_speed, self.max_speed])
-        row_bound = np.array([s_p, s_p, s_v, s_v])[_TRIL[0]]
-        chol_lo = np.where(_TRIL[0] == _TRIL[1], 0.0, -row_bound)
-        chol_hi = row_bound
-
-        def block(n: int) -> tuple[np.ndarray, np.ndarray]:
-            lo = np.concatenate([np.zeros(n), np.tile(mean_lo, n), np.tile(chol_lo, n)])
-            hi = np.concatenate(
-                [np.full(n, self.max_weight), np.tile(mean_hi, n), np.tile(chol_hi, n)]
-            )
-            return lo, hi
-
-        g_lo, g_hi = block(self.n_groups)
-        t_lo, t_hi = block(self.n_targets)
+        v = self.max_speed
+        mean_lo, mean_hi = np.array([x0, y0, -v, -v]), np.array([x1, y1, v, v])
+        g_lo, g_hi = component_bounds(self.n_groups, mean_lo, mean_hi, scale, self.max_weight)
+        t_lo, t_hi = component_bounds(self.n_targets, mean_lo, mean_hi, scale, self.max_weight)
         low = np.concatenate([g_lo, t_lo, [0.0]]).astype(np.float32)
         high = np.concatenate([g_hi, t_hi, [self.t_max]]).astype(np.float32)
         low.setflags(write=False)
@@ -144,10 +185,7 @@ class ObservationLayout:
         if mix.n_components > n:
             raise ValueError(f"{name} has {mix.n_components} components, the layout {n}")
         mix = mix.pad(n)
-        L = np.empty((n, 4, 4))
-        if not cholesky_batch(np.ascontiguousarray(mix.covs), L):
-            raise ValueError(f"{name} covariances must be positive definite")
-        chol = L[:, _TRIL[0], _TRIL[1]]
+        chol = chol_rows(mix.covs, name)
         return np.concatenate([mix.weights, mix.means.ravel(), chol.ravel()])
 
     def encode(self, groups: GaussianMixture, targets: GaussianMixture, time: float) -> np.ndarray:
@@ -174,9 +212,7 @@ class ObservationLayout:
     def _unpack(self, v: np.ndarray, n: int) -> GaussianMixture:
         w = v[:n]
         m = v[n : 5 * n].reshape(n, 4)
-        L = np.zeros((n, 4, 4))
-        L[:, _TRIL[0], _TRIL[1]] = v[5 * n : 15 * n].reshape(n, 10)
-        P = L @ np.swapaxes(L, -1, -2)
+        P = covs_from_chol(v[5 * n : 15 * n].reshape(n, 10))
         return GaussianMixture(w, m, P, validate=False)
 
     def decode(self, obs: np.ndarray) -> DecodedObservation:
@@ -191,7 +227,4 @@ class ObservationLayout:
 
     def table(self) -> str:
         """The layout as a Markdown table (with this layout's sizes)."""
-        rows = ["| entries | content |", "| --- | --- |"]
-        for name, s in self.slices().items():
-            rows.append(f"| [{s.start}, {s.stop}) | {name} |")
-        return "\n".join(rows)
+        return layout_table(self.slices())
