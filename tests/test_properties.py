@@ -298,23 +298,26 @@ def test_gradients_agree_with_finite_differences(name, pair, marginal):
         assert np.all(grad.means[..., 2:] == 0.0)
 
 
+@st.composite
+def _zero_weight_padded(draw, spread: float, max_pad: int):
+    """``(f, padded, g)``: a pair of ``mixture_pairs(spread=spread)`` and ``f`` plus 1 to
+    ``max_pad`` zero-weight unit-covariance slots, each at ``(x, ..., x)``, ``|x| <= spread``."""
+    f, g = draw(mixture_pairs(n_max=3, spread=spread))
+    pad = draw(st.lists(st.floats(-spread, spread, **_FLOATS), min_size=1, max_size=max_pad))
+    k, d = len(pad), f.dim
+    means = np.repeat(np.asarray(pad)[:, None], d, axis=1)
+    zeros = GaussianMixture(np.zeros(k), means, np.broadcast_to(np.eye(d), (k, d, d)))
+    return f, GaussianMixture.concatenate([f, zeros]), g
+
+
 @pytest.mark.parametrize("name", sorted(_GRAD_FNS))
 @settings(SETTINGS, max_examples=25)
-@given(
-    pair=mixture_pairs(n_max=3, spread=2.0),
-    pad=st.lists(st.floats(-2.0, 2.0, **_FLOATS), min_size=1, max_size=3),
-)
-def test_zero_weight_components_are_absent(name, pair, pad):
+@given(case=_zero_weight_padded(2.0, 3))
+def test_zero_weight_components_are_absent(name, case):
     """Padding ``f`` with zero-weight components changes neither the value nor the means
     gradient, and the padding's own means gradient is exactly zero (moderate separations; see
     the xfail below for far ones)."""
-    f, g = pair
-    k, d = len(pad), f.dim
-    padded = GaussianMixture(
-        np.concatenate([f.weights, np.zeros(k)]),
-        np.concatenate([f.means, np.repeat(np.asarray(pad)[:, None], d, axis=1)]),
-        np.concatenate([f.covs, np.broadcast_to(np.eye(d), (k, d, d))]),
-    )
+    f, padded, g = case
     fn = _GRAD_FNS[name]
     v, grad = fn(f, g, return_grad=True)
     vp, gradp = fn(padded, g, return_grad=True)
@@ -326,22 +329,13 @@ def test_zero_weight_components_are_absent(name, pair, pad):
 
 @pytest.mark.parametrize("name", sorted(_GRAD_FNS))
 @settings(SETTINGS, max_examples=25)
-@given(
-    pair=mixture_pairs(n_max=3, spread=30.0),
-    pad=st.lists(st.floats(-30.0, 30.0, **_FLOATS), min_size=1, max_size=2),
-)
-def test_far_apart_zero_weight_components_never_give_nan(name, pair, pad):
+@given(case=_zero_weight_padded(30.0, 2))
+def test_far_apart_zero_weight_components_never_give_nan(name, case):
     """Far apart (up to ~190 standard deviations), a zero-weight slot of ``f`` may make a
     weight derivative unrepresentable (it grows like ``N(m_i; n_j, C_ij) / <f, g>``): then
     ``DivergenceOverflowError``, never a silent NaN or inf; otherwise the value and the means
     gradient are those without the slot, and the slot's means gradient is 0."""
-    f, g = pair
-    k, d = len(pad), f.dim
-    padded = GaussianMixture(
-        np.concatenate([f.weights, np.zeros(k)]),
-        np.concatenate([f.means, np.repeat(np.asarray(pad)[:, None], d, axis=1)]),
-        np.concatenate([f.covs, np.broadcast_to(np.eye(d), (k, d, d))]),
-    )
+    f, padded, g = case
     fn = _GRAD_FNS[name]
     v, grad = fn(f, g, return_grad=True)
     assert np.isfinite(v) and np.all(np.isfinite(grad.means))
