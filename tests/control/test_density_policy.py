@@ -65,6 +65,21 @@ def _with_own_position(f: GaussianMixture, p: np.ndarray) -> GaussianMixture:
     return GaussianMixture(f.weights, m, f.covs, validate=False)
 
 
+def _central_differences(
+    f: GaussianMixture, g: GaussianMixture, alpha: float, h: float = 1e-5
+) -> np.ndarray:
+    """``(n, 2)`` central differences of ``self_divergence`` in each agent's own position."""
+    p0 = f.means[:, 0, :2]
+    fd = np.zeros_like(p0)
+    for d in range(2):
+        e = np.zeros(2)
+        e[d] = h
+        up = self_divergence(_with_own_position(f, p0 + e), g, alpha)
+        dn = self_divergence(_with_own_position(f, p0 - e), g, alpha)
+        fd[:, d] = (up - dn) / (2 * h)
+    return fd
+
+
 @pytest.mark.parametrize("alpha", [0.0, 0.05, 1.0])
 def test_gradient_matches_central_differences(alpha: float) -> None:
     f, g = _random_problem(np.random.default_rng(0))
@@ -72,15 +87,7 @@ def test_gradient_matches_central_differences(alpha: float) -> None:
     # also the full divergence's own analytic gradient (component 0 = the agent)
     _, full = l2_softmin(f, g, dims=(0, 1), attraction_weight=alpha, return_grad=True)
     np.testing.assert_allclose(grad, full.means[:, 0, :2], rtol=1e-10, atol=1e-12)
-    h = 1e-5
-    p0 = f.means[:, 0, :2]
-    fd = np.zeros_like(grad)
-    for d in range(2):
-        e = np.zeros(2)
-        e[d] = h
-        up = self_divergence(_with_own_position(f, p0 + e), g, alpha)
-        dn = self_divergence(_with_own_position(f, p0 - e), g, alpha)
-        fd[:, d] = (up - dn) / (2 * h)
+    fd = _central_differences(f, g, alpha)
     rel = np.linalg.norm(grad - fd, axis=1) / np.linalg.norm(fd, axis=1)
     assert np.all(np.linalg.norm(fd, axis=1) > 1e-3)  # a non-trivial check
     assert rel.max() < 1e-6, rel
@@ -92,15 +99,7 @@ def test_gradient_on_env_estimates_matches_central_differences(formed) -> None:
     f, g, _ = policy.problem(ids, obs)
     alpha = policy.attraction_weight
     grad = density_gradient(f, g, alpha)
-    h = 1e-5
-    p0 = f.means[:, 0, :2]
-    fd = np.zeros_like(grad)
-    for d in range(2):
-        e = np.zeros(2)
-        e[d] = h
-        up = self_divergence(_with_own_position(f, p0 + e), g, alpha)
-        dn = self_divergence(_with_own_position(f, p0 - e), g, alpha)
-        fd[:, d] = (up - dn) / (2 * h)
+    fd = _central_differences(f, g, alpha)
     scale = np.maximum(np.linalg.norm(fd, axis=1), 1e-2)
     assert (np.linalg.norm(grad - fd, axis=1) / scale).max() < 1e-6
 
