@@ -34,9 +34,9 @@ import math
 import os
 import sys
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 
@@ -47,6 +47,7 @@ import rfs_swarm_env
 
 ENVS = ("gym", "pettingzoo", "vector")
 _MAX_LOGGED = 20  # defect descriptions kept per env (all are counted)
+_T = TypeVar("_T")
 
 
 def rss_mb() -> float:
@@ -184,6 +185,28 @@ def _sim_alive(env: gym.Env) -> list[int] | None:
     return None if alive_ids is None else [int(i) for i in alive_ids()]
 
 
+def _timed_steps(rep: Report, seconds: float, step: Callable[[], _T]) -> Iterator[_T | None]:
+    """Call ``step()`` until ``seconds`` have passed and yield what it returns; a step that
+    raises is a defect and yields ``None`` (the caller resets). Sets ``rep.seconds``."""
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        try:
+            out = step()
+        except Exception as exc:
+            rep.defect("step", f"{type(exc).__name__}: {exc}")
+            out = None
+        yield out
+    rep.seconds = time.perf_counter() - t0
+
+
+def _close(rep: Report, env: Any) -> Report:
+    """Close ``env`` and record the resident set size at the end of the soak."""
+    env.close()
+    gc.collect()
+    rep.rss_end_mb = rss_mb()
+    return rep
+
+
 # ----------------------------------------------------------------------------- Gymnasium
 def soak_gym(seconds: float, seed: int, env_id: str, **kwargs: Any) -> Report:
     """Single Gymnasium env: random actions, reset on termination or truncation."""
@@ -202,14 +225,11 @@ def soak_gym(seconds: float, seed: int, env_id: str, **kwargs: Any) -> Report:
         return _Ledger(range(info["n_alive"]) if alive is None else alive, info["n_alive"])
 
     ledger = reset()
-    t0 = time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        try:
-            obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
-        except Exception as exc:
-            rep.defect("step", f"{type(exc).__name__}: {exc}")
+    for out in _timed_steps(rep, seconds, lambda: env.step(env.action_space.sample())):
+        if out is None:
             ledger = reset()
             continue
+        obs, reward, terminated, truncated, info = out
         rep.steps += 1
         check_obs(rep, "step", obs, env.observation_space)
         if not math.isfinite(float(reward)):
@@ -224,11 +244,7 @@ def soak_gym(seconds: float, seed: int, env_id: str, **kwargs: Any) -> Report:
         if terminated or truncated:
             rep.episode_done()
             ledger = reset()
-    env.close()
-    rep.seconds = time.perf_counter() - t0
-    gc.collect()
-    rep.rss_end_mb = rss_mb()
-    return rep
+    return _close(rep, env)
 
 
 # ----------------------------------------------------------------------------- vector env
@@ -259,16 +275,13 @@ def soak_vector(seconds: float, seed: int, env_id: str, num_envs: int, **kwargs:
         _Ledger(range(int(info["n_alive"][b])), int(info["n_alive"][b])) for b in range(num_envs)
     ]
     resetting = np.zeros(num_envs, dtype=bool)  # this step's result is a reset of sub-env b
-    t0 = time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        try:
-            obs, reward, terminated, truncated, info = venv.step(venv.action_space.sample())
-        except Exception as exc:
-            rep.defect("step", f"{type(exc).__name__}: {exc}")
+    for out in _timed_steps(rep, seconds, lambda: venv.step(venv.action_space.sample())):
+        if out is None:
             obs, info = venv.reset()
             ledgers = [_Ledger(range(int(n)), int(n)) for n in info["n_alive"]]
             resetting[:] = False
             continue
+        obs, reward, terminated, truncated, info = out
         check_all_obs("step", obs)
         for b in range(num_envs):
             where = f"step[{b}]"
@@ -289,11 +302,7 @@ def soak_vector(seconds: float, seed: int, env_id: str, num_envs: int, **kwargs:
             if terminated[b] or truncated[b]:
                 rep.episode_done()
         resetting = np.logical_or(terminated, truncated)
-    venv.close()
-    rep.seconds = time.perf_counter() - t0
-    gc.collect()
-    rep.rss_end_mb = rss_mb()
-    return rep
+    return _close(rep, venv)
 
 
 # ----------------------------------------------------------------------------- PettingZoo
@@ -318,16 +327,16 @@ def soak_pettingzoo(seconds: float, seed: int, **kwargs: Any) -> Report:
             rep.defect("reset", f"n_alive {n} but {len(agents)} agents")
         return agents, set(agents), int(n)
 
-    agents, seen, n_alive = reset()
-    t0 = time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
+    def step() -> tuple[dict[str, Any], tuple[dict[str, Any], ...]]:
         actions = {a: env.action_space(a).sample() for a in env.agents}
-        try:
-            observations, rewards, terms, truncs, infos = env.step(actions)
-        except Exception as exc:
-            rep.defect("step", f"{type(exc).__name__}: {exc}")
+        return actions, env.step(actions)
+
+    agents, seen, n_alive = reset()
+    for out in _timed_steps(rep, seconds, step):
+        if out is None:
             agents, seen, n_alive = reset()
             continue
+        actions, (observations, rewards, terms, truncs, infos) = out
         rep.steps += 1
         rep.agent_steps += len(actions)
         keys = set(observations)
@@ -392,11 +401,7 @@ def soak_pettingzoo(seconds: float, seed: int, **kwargs: Any) -> Report:
         if not env.agents:
             rep.episode_done()
             agents, seen, n_alive = reset()
-    env.close()
-    rep.seconds = time.perf_counter() - t0
-    gc.collect()
-    rep.rss_end_mb = rss_mb()
-    return rep
+    return _close(rep, env)
 
 
 # ----------------------------------------------------------------------------- main
