@@ -80,6 +80,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from rfs_swarm_env.envs._common import as_action_repeat, repeat_step
+
 DEFAULT_ENV = "RFSSwarmGroundTruth-v0"
 # a denser training reward: the soft-min attraction term of RFSSwarm-v0 (weight 0.05) is too weak a
 # signal for PPO far from the targets (docs/results/README.md); the evaluation uses the default
@@ -171,18 +173,10 @@ class ActionRepeat(gym.Wrapper):
 
     def __init__(self, env: gym.Env, repeat: int) -> None:
         super().__init__(env)
-        if repeat < 1:
-            raise ValueError(f"repeat must be >= 1, got {repeat}")
-        self.repeat = int(repeat)
+        self.repeat = as_action_repeat(repeat, "repeat")
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
-        total = 0.0
-        for _ in range(self.repeat):
-            obs, reward, terminated, truncated, info = self.env.step(action)
-            total += float(reward)
-            if terminated or truncated:
-                break
-        return obs, total, terminated, truncated, info
+        return repeat_step(self.env, action, self.repeat)
 
 
 # --------------------------------------------------------------------------- CLI definition

@@ -11,6 +11,7 @@ import difflib
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from rfs_swarm_env.envs.observation import ObservationLayout
@@ -19,10 +20,12 @@ from rfs_swarm_env.swarm.config import SwarmConfig, make_config
 from rfs_swarm_env.swarm.formation import as_formation, make_formation
 
 __all__ = [
+    "as_action_repeat",
     "check_near_misses",
     "check_render_mode",
     "commander_layout",
     "n_targets",
+    "repeat_step",
     "resolve_config",
     "scene",
     "targets_option",
@@ -150,3 +153,28 @@ def check_near_misses(options: Mapping[str, Any], known: Sequence[str]) -> None:
                 f"unknown reset option {key!r}; did you mean {close[0]!r}? "
                 f"(reset options: {list(known)})"
             )
+
+
+def as_action_repeat(value: Any, name: str = "action_repeat") -> int:
+    """``value`` as a number of env steps per decision: an int >= 1 (``TypeError`` /
+    ``ValueError`` naming ``name`` otherwise)."""
+    if isinstance(value, bool) or int(value) != value:
+        raise TypeError(f"{name} must be an int, got {value!r}")
+    if value < 1:
+        raise ValueError(f"{name} must be >= 1, got {value}")
+    return int(value)
+
+
+def repeat_step(env: gym.Env, action: Any, repeat: int) -> tuple[Any, float, bool, bool, dict]:
+    """Hold ``action`` for up to ``repeat`` steps of ``env``, stopping at the episode's end.
+
+    Returns the last step's ``(obs, terminated, truncated, info)`` around the summed reward
+    ``R = sum_i r_i`` (as ``float``): ``(obs, R, terminated, truncated, info)``.
+    """
+    total = 0.0
+    for _ in range(repeat):
+        obs, reward, terminated, truncated, info = env.step(action)
+        total += float(reward)
+        if terminated or truncated:
+            break
+    return obs, total, terminated, truncated, info

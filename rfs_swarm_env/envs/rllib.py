@@ -59,6 +59,7 @@ require_extra("rllib", "rfs_swarm_env.envs.rllib")  # one line naming the extra,
 
 from ray.rllib.env.multi_agent_env import MultiAgentEnv  # noqa: E402
 
+from rfs_swarm_env.envs._common import as_action_repeat, repeat_step  # noqa: E402
 from rfs_swarm_env.envs.pettingzoo_env import RFSSwarmParallelEnv  # noqa: E402
 
 __all__ = [
@@ -249,15 +250,11 @@ class FlatCommanderEnv(gym.Wrapper):
         space = env.action_space
         if not isinstance(space, spaces.Box):
             raise TypeError(f"FlatCommanderEnv needs a Box action space, got {space!r}")
-        if isinstance(action_repeat, bool) or int(action_repeat) != action_repeat:
-            raise TypeError(f"action_repeat must be an int, got {action_repeat!r}")
-        if action_repeat < 1:
-            raise ValueError(f"action_repeat must be >= 1, got {action_repeat}")
+        self.action_repeat = as_action_repeat(action_repeat)
         self.inner_shape = space.shape
         self.action_space = spaces.Box(
             space.low.reshape(-1), space.high.reshape(-1), dtype=space.dtype
         )
-        self.action_repeat = int(action_repeat)
         self.worker_index = int(worker_index)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -267,13 +264,7 @@ class FlatCommanderEnv(gym.Wrapper):
 
     def step(self, action: Any):
         a = np.asarray(action, dtype=self.action_space.dtype).reshape(self.inner_shape)
-        total = 0.0
-        for _ in range(self.action_repeat):
-            obs, reward, terminated, truncated, info = self.env.step(a)
-            total += float(reward)
-            if terminated or truncated:
-                break
-        return obs, total, terminated, truncated, info
+        return repeat_step(self.env, a, self.action_repeat)
 
 
 # ---------------------------------------------------------------------- creators, registration
