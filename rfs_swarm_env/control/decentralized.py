@@ -39,7 +39,6 @@ is worse than its initial guess (warm start) keeps the initial guess.
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -47,10 +46,9 @@ import numpy as np
 from rfs_swarm_env.control.mpc import RFSMPC, MPCConfig
 from rfs_swarm_env.control.mpc_solver import clip_controls, solve_batch
 from rfs_swarm_env.control.policies import (
-    agent_actions,
+    AgentPolicy,
     env_defaults,
     parallel_env_parts,
-    stack_agent_observations,
 )
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.swarm.groups import assign_groups, group_components, present
@@ -95,7 +93,7 @@ def batched_objective(
     return values, grad
 
 
-class DecentralizedRFSMPCPolicy:
+class DecentralizedRFSMPCPolicy(AgentPolicy):
     """Decentralized RFS-MPC with the stable-baselines3 calling convention (dict in, dict out).
 
     ``predict(observations)`` takes ``{agent: observation}`` of the PettingZoo env and returns
@@ -180,27 +178,7 @@ class DecentralizedRFSMPCPolicy:
             raise KeyError(f"no belief for {agent!r} yet")
         return self._belief_w[i].copy(), self._belief_m[i].copy(), self._belief_P[i].copy()
 
-    # ------------------------------------------------------------------ predict
-    def predict(
-        self,
-        observations: Mapping[str, np.ndarray],
-        state: Any = None,
-        episode_start: Any = None,
-        deterministic: bool = True,
-    ) -> tuple[dict[str, np.ndarray], Any]:
-        """``({agent: action (2,)}, state)`` for ``{agent: observation}``; state passed through.
-
-        ``episode_start`` (truthy) resets the beliefs first.
-        """
-        if not isinstance(observations, Mapping):
-            raise TypeError("observations must be a dict {agent: observation}")
-        if episode_start is not None and bool(np.any(episode_start)):
-            self.reset()
-        names, ids, obs = stack_agent_observations(observations, self._index, self._env)
-        if not names:
-            return {}, state
-        return agent_actions(names, self.controls(ids, obs), self.max_accel), state
-
+    # ------------------------------------------------------------------ predict (AgentPolicy)
     def controls(self, ids: np.ndarray, obs: np.ndarray) -> np.ndarray:
         """Accelerations ``(n, 2)`` (m/s^2) of agents ``ids`` (pool indices) from ``obs (n, D)``."""
         est, tgt, x, g, _ = self.layout.unpack(obs)

@@ -71,15 +71,13 @@ Batching: all agents' mixtures have the same shape (``1 + J`` components, ``T`` 
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
 from rfs_swarm_env.control.policies import (
-    agent_actions,
+    AgentPolicy,
     parallel_env_parts,
-    stack_agent_observations,
 )
 from rfs_swarm_env.gm.divergence import inner_product, l2, l2_softmin
 from rfs_swarm_env.gm.mixture import GaussianMixture
@@ -196,7 +194,7 @@ def expected_swarm_size(config: Any, step: np.ndarray) -> np.ndarray:
     return np.maximum(n0 * sk + grown, 1.0)
 
 
-class DensityGradientPolicy:
+class DensityGradientPolicy(AgentPolicy):
     """Every agent descends the gradient of its own divergence from the formation.
 
     Same calling convention as :class:`~rfs_swarm_env.DecentralizedRFSMPCPolicy`:
@@ -282,28 +280,7 @@ class DensityGradientPolicy:
     def reset(self) -> None:
         """Nothing to forget (the law is memoryless); for interface compatibility."""
 
-    # ------------------------------------------------------------------ predict
-    def predict(
-        self,
-        observations: Mapping[str, np.ndarray],
-        state: Any = None,
-        episode_start: Any = None,
-        deterministic: bool = True,
-    ) -> tuple[dict[str, np.ndarray], Any]:
-        """``({agent: action (2,)}, state)`` for ``{agent: observation}``; state passed through.
-
-        Raises
-        ------
-        ValueError
-            If an observation contains NaN or inf or has the wrong shape.
-        """
-        if not isinstance(observations, Mapping):
-            raise TypeError("observations must be a dict {agent: observation}")
-        names, ids, obs = stack_agent_observations(observations, self._index, self._env)
-        if not names:
-            return {}, state
-        return agent_actions(names, self.controls(ids, obs), self.max_accel), state
-
+    # ------------------------------------------------------------------ predict (AgentPolicy)
     def divergences(self, ids: np.ndarray, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``D_a`` ``(n,)`` and ``dD_a/dp_a`` ``(n, 2)`` of agents ``ids`` from ``obs (n, D)``."""
         f, g, _ = self.problem(ids, obs)

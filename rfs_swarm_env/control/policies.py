@@ -4,7 +4,8 @@
 * :func:`env_defaults`: the MPC settings matching an environment's reward and dynamics;
 * the plumbing the PettingZoo policies share (:class:`~rfs_swarm_env.DecentralizedRFSMPCPolicy`,
   :class:`~rfs_swarm_env.DensityGradientPolicy`): :func:`parallel_env_parts`,
-  :func:`stack_agent_observations`, :func:`agent_actions`.
+  :func:`stack_agent_observations`, :func:`agent_actions` and their ``predict``
+  (:class:`AgentPolicy`).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from rfs_swarm_env.swarm.steering import command_bounds, to_action
 __all__ = [
     "STEERING_HORIZON",
     "STEERING_KV_MIN",
+    "AgentPolicy",
     "RFSMPCPolicy",
     "agent_actions",
     "env_defaults",
@@ -119,6 +121,52 @@ def agent_actions(names: list[str], accel: np.ndarray, max_accel: float) -> dict
     """``{agent: action (2,)}``: accelerations ``(n, 2)`` (m/s^2) scaled to ``[-1, 1]``."""
     act = np.clip(accel / max_accel, -1.0, 1.0).astype(np.float32)
     return dict(zip(names, act, strict=True))
+
+
+class AgentPolicy:
+    """The stable-baselines3 ``predict`` of a per-agent PettingZoo policy.
+
+    A subclass sets ``_index`` (``{agent: pool index}``), ``_env`` (the unwrapped env) and
+    ``max_accel`` (m/s^2), and defines ``reset()`` and ``controls(ids (n,), obs (n, D)) ->
+    accelerations (n, 2)``.
+    """
+
+    _index: Mapping[str, int]
+    _env: Any
+    max_accel: float
+
+    def reset(self) -> None:  # pragma: no cover - every subclass defines it
+        raise NotImplementedError
+
+    def controls(self, ids: np.ndarray, obs: np.ndarray) -> np.ndarray:  # pragma: no cover
+        raise NotImplementedError
+
+    def predict(
+        self,
+        observations: Mapping[str, np.ndarray],
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+    ) -> tuple[dict[str, np.ndarray], Any]:
+        """``({agent: action (2,)}, state)`` for ``{agent: observation}``; state passed through.
+
+        ``episode_start`` (truthy) calls :meth:`reset` first.
+
+        Raises
+        ------
+        TypeError
+            If ``observations`` is not a dict.
+        ValueError
+            If an observation contains NaN or inf or has the wrong shape.
+        """
+        if not isinstance(observations, Mapping):
+            raise TypeError("observations must be a dict {agent: observation}")
+        if episode_start is not None and bool(np.any(episode_start)):
+            self.reset()
+        names, ids, obs = stack_agent_observations(observations, self._index, self._env)
+        if not names:
+            return {}, state
+        return agent_actions(names, self.controls(ids, obs), self.max_accel), state
 
 
 # --------------------------------------------------------------------------- central policy
