@@ -196,38 +196,39 @@ class MPCPolicy(Policy):
         return action
 
 
-class DecentralizedMPCPolicy(Policy):
+class PettingZooPolicy(Policy):
+    """A per-agent policy of :mod:`rfs_swarm_env.control` (built by ``make`` each episode)."""
+
     settings = ("multi",)
 
     def __init__(self, options: dict[str, Any]) -> None:
         self.options = options
 
+    def make(self, env: Any) -> Any:
+        raise NotImplementedError
+
     def reset(self, env: Any, seed: int) -> None:
+        self.policy = self.make(env)
+
+    def act(self, obs: Any, env: Any) -> Any:
+        action, _ = self.policy.predict(obs, deterministic=True)
+        return action
+
+
+class DecentralizedMPCPolicy(PettingZooPolicy):
+    def make(self, env: Any) -> Any:
         try:
             from rfs_swarm_env.control.decentralized import DecentralizedRFSMPCPolicy
         except ImportError:
             raise SystemExit("--policy dmpc: DecentralizedRFSMPCPolicy is not available") from None
-        self.policy = DecentralizedRFSMPCPolicy(env, **self.options)
-
-    def act(self, obs: Any, env: Any) -> Any:
-        action, _ = self.policy.predict(obs, deterministic=True)
-        return action
+        return DecentralizedRFSMPCPolicy(env, **self.options)
 
 
-class DensityGradient(Policy):
-    settings = ("multi",)
-
-    def __init__(self, options: dict[str, Any]) -> None:
-        self.options = options
-
-    def reset(self, env: Any, seed: int) -> None:
+class DensityGradient(PettingZooPolicy):
+    def make(self, env: Any) -> Any:
         from rfs_swarm_env.control.density_policy import DensityGradientPolicy
 
-        self.policy = DensityGradientPolicy(env, **self.options)
-
-    def act(self, obs: Any, env: Any) -> Any:
-        action, _ = self.policy.predict(obs, deterministic=True)
-        return action
+        return DensityGradientPolicy(env, **self.options)
 
 
 class PPOPolicy(Policy):
