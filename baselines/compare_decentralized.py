@@ -104,22 +104,11 @@ def _reward_options(cfg: Any) -> dict[str, Any]:
     return out
 
 
-class Decentralized:
-    def __init__(self, env: RFSSwarmParallelEnv, membership: str) -> None:
-        self.policy = DecentralizedRFSMPCPolicy(env, membership=membership)
+class PerAgent:
+    """A per-agent policy (``DecentralizedRFSMPCPolicy``, ``DensityGradientPolicy``)."""
 
-    def reset(self) -> None:
-        self.policy.reset()
-
-    def predict(self, obs: dict) -> dict:
-        return self.policy.predict(obs)[0]
-
-
-class Density:
-    """Every agent descends the gradient of its own divergence (one batched evaluation)."""
-
-    def __init__(self, env: RFSSwarmParallelEnv) -> None:
-        self.policy = DensityGradientPolicy(env)
+    def __init__(self, policy: Any) -> None:
+        self.policy = policy
 
     def reset(self) -> None:
         self.policy.reset()
@@ -140,9 +129,12 @@ class Zero:
 
 
 CONTROLLERS: dict[str, Callable[[RFSSwarmParallelEnv], Any]] = {
-    "density gradient": Density,
-    "decentralized": lambda e: Decentralized(e, "mahalanobis"),
-    "decentralized (observed group)": lambda e: Decentralized(e, "observed"),
+    # every agent descends the gradient of its own divergence (one batched evaluation)
+    "density gradient": lambda e: PerAgent(DensityGradientPolicy(e)),
+    "decentralized": lambda e: PerAgent(DecentralizedRFSMPCPolicy(e, membership="mahalanobis")),
+    "decentralized (observed group)": lambda e: PerAgent(
+        DecentralizedRFSMPCPolicy(e, membership="observed")
+    ),
     "centralized (central GM-PHD)": lambda e: GroupMPC(e, "estimate"),
     "ground truth": lambda e: GroupMPC(e, "truth"),
     "zero": Zero,
