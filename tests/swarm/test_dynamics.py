@@ -4,16 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from swarm_helpers import free_dynamics
 
 from rfs_swarm_env.swarm.config import DynamicsConfig
 from rfs_swarm_env.swarm.dynamics import DoubleIntegrator, transition_matrices
-
-FREE = {
-    "max_accel": 100.0,
-    "max_speed": 1e6,
-    "actuation_noise_std": 0.0,
-    "arena": (-1e6, 1e6, -1e6, 1e6),
-}
 
 
 def test_matrices_by_hand() -> None:
@@ -25,7 +19,7 @@ def test_matrices_by_hand() -> None:
 
 
 def test_step_equals_state_space_form() -> None:
-    dyn = DoubleIntegrator(DynamicsConfig(dt=0.1, **FREE))
+    dyn = free_dynamics(0.1, max_accel=100.0)
     rng = np.random.default_rng(0)
     x = rng.normal(size=(7, 4))
     u = rng.normal(size=(7, 2))
@@ -36,7 +30,7 @@ def test_step_equals_state_space_form() -> None:
 def test_hand_integrated_trajectory() -> None:
     """Piecewise-constant acceleration: p(t) = p0 + v0 t + a t^2 / 2 on each piece (exact)."""
     dt = 0.05
-    dyn = DoubleIntegrator(DynamicsConfig(dt=dt, **FREE))
+    dyn = free_dynamics(dt, max_accel=100.0)
     x = np.array([[1.0, -2.0, 0.5, 0.0]])
     accel = [np.array([[2.0, -1.0]])] * 20 + [np.array([[-3.0, 0.5]])] * 10
     for u in accel:
@@ -50,61 +44,32 @@ def test_hand_integrated_trajectory() -> None:
 
 
 def test_acceleration_and_speed_bounds() -> None:
-    dyn = DoubleIntegrator(
-        DynamicsConfig(
-            dt=1.0,
-            max_accel=2.0,
-            max_speed=1e6,
-            actuation_noise_std=0.0,
-            arena=(-1e3, 1e3, -1e3, 1e3),
-        )
-    )
+    arena = (-1e3, 1e3, -1e3, 1e3)
+    dyn = free_dynamics(1.0, max_accel=2.0, arena=arena)
     x = dyn.step(np.zeros((1, 4)), np.array([[10.0, -10.0]]))
     np.testing.assert_allclose(x[0, 2:], [2.0, -2.0])  # clipped per axis
-    slow = DoubleIntegrator(
-        DynamicsConfig(
-            dt=1.0,
-            max_accel=10.0,
-            max_speed=1.0,
-            actuation_noise_std=0.0,
-            arena=(-1e3, 1e3, -1e3, 1e3),
-        )
-    )
+    slow = free_dynamics(1.0, max_accel=10.0, max_speed=1.0, arena=arena)
     x = slow.step(np.zeros((1, 4)), np.array([[3.0, 4.0]]))
     np.testing.assert_allclose(x[0, 2:], [0.6, 0.8])  # scaled back to |v| = 1
     np.testing.assert_allclose(x[0, :2], [1.5, 2.0])  # position integrated before the clamp
 
 
 def test_reflecting_and_clipping_walls() -> None:
-    base = {
-        "dt": 1.0,
-        "max_accel": 1.0,
-        "max_speed": 10.0,
-        "actuation_noise_std": 0.0,
-        "arena": (-1.0, 1.0, -1.0, 1.0),
-    }
+    base = {"max_accel": 1.0, "max_speed": 10.0, "arena": (-1.0, 1.0, -1.0, 1.0)}
     x0 = np.array([[0.5, 0.0, 1.0, -0.2]])
-    x = DoubleIntegrator(DynamicsConfig(**base, boundary="reflect")).step(x0, np.zeros((1, 2)))
+    x = free_dynamics(1.0, **base, boundary="reflect").step(x0, np.zeros((1, 2)))
     np.testing.assert_allclose(x[0], [0.5, -0.2, -1.0, -0.2])  # 1.5 mirrored to 0.5
-    x = DoubleIntegrator(DynamicsConfig(**base, boundary="clip")).step(x0, np.zeros((1, 2)))
+    x = free_dynamics(1.0, **base, boundary="clip").step(x0, np.zeros((1, 2)))
     np.testing.assert_allclose(x[0], [1.0, -0.2, 0.0, -0.2])
     # a very long step never leaves the arena
     far = np.array([[0.0, 0.0, 9.0, -9.0]])
-    x = DoubleIntegrator(DynamicsConfig(**base)).step(far, np.zeros((1, 2)))
+    x = free_dynamics(1.0, **base).step(far, np.zeros((1, 2)))
     assert np.all(np.abs(x[:, :2]) <= 1.0)
 
 
 def test_actuation_noise_statistics() -> None:
     sigma, dt, n = 0.4, 0.1, 20000
-    dyn = DoubleIntegrator(
-        DynamicsConfig(
-            dt=dt,
-            max_accel=1.0,
-            max_speed=1e6,
-            actuation_noise_std=sigma,
-            arena=(-1e6, 1e6, -1e6, 1e6),
-        )
-    )
+    dyn = free_dynamics(dt, max_accel=1.0, actuation_noise_std=sigma)
     x = dyn.step(np.zeros((n, 4)), np.zeros((n, 2)), np.random.default_rng(1))
     dv = x[:, 2:] / dt  # realised acceleration
     assert abs(dv.mean()) < 5 * sigma / np.sqrt(2 * n)

@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from swarm_helpers import free_dynamics
 
 from rfs_swarm_env.gm.motion import transition_matrices
-from rfs_swarm_env.swarm.config import DynamicsConfig, SwarmConfig
-from rfs_swarm_env.swarm.dynamics import DoubleIntegrator
+from rfs_swarm_env.swarm.config import SwarmConfig
 from rfs_swarm_env.swarm.simulator import SwarmSimulator
 from rfs_swarm_env.swarm.steering import (
     action_from_command,
@@ -28,19 +28,6 @@ def _random_cov(rng: np.random.Generator, scale: np.ndarray) -> np.ndarray:
     return L @ L.T
 
 
-def _free_dynamics(noise: float) -> DoubleIntegrator:
-    """No walls, no speed or acceleration bound within reach: the linear law is exact."""
-    return DoubleIntegrator(
-        DynamicsConfig(
-            dt=DT,
-            max_accel=1e6,
-            max_speed=1e6,
-            actuation_noise_std=noise,
-            arena=(-1e6, 1e6, -1e6, 1e6),
-        )
-    )
-
-
 def _one_step(x: np.ndarray, kp: float, kv: float, noise: float, rng: np.random.Generator):
     """Agents of one group apply the law around the group's sample mean, then move."""
     mean = x.mean(axis=0)
@@ -48,7 +35,7 @@ def _one_step(x: np.ndarray, kp: float, kv: float, noise: float, rng: np.random.
     a = feedback_accelerations(
         x, np.zeros(len(x), dtype=np.int64), mean[None], cmd, join_radius=np.inf, max_accel=1e6
     )
-    return _free_dynamics(noise).step(x, a, rng)
+    return free_dynamics(DT, actuation_noise_std=noise).step(x, a, rng)  # the law is exact
 
 
 # --------------------------------------------------------------------------- closed form
@@ -277,7 +264,7 @@ def _episode(seed: int, policy: str) -> float:
     import gymnasium as gym
 
     import rfs_swarm_env  # noqa: F401
-    from rfs_swarm_env.control.mpc import RFSMPCPolicy
+    from rfs_swarm_env.control.policies import RFSMPCPolicy
 
     env = gym.make("RFSSwarm-v0")
     obs, info = env.reset(seed=seed)
