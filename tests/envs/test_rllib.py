@@ -44,6 +44,20 @@ def _baseline(name: str):
     return importlib.import_module(name)
 
 
+def _ppo_args(runners: int, batch: int, *extra: str) -> list[str]:
+    """train_rllib.py arguments: one PPO epoch over one ``batch``-step minibatch."""
+    return [
+        *("--num-env-runners", str(runners), "--num-epochs", "1"),
+        *("--train-batch-size", str(batch), "--minibatch-size", str(batch)),
+        *extra,
+    ]
+
+
+def _one_iteration(runners: int, *extra: str) -> list[str]:
+    """train_rllib.py arguments: one 100-step iteration on the ``SMALL`` env."""
+    return _ppo_args(runners, 100, "--iterations", "1", "--env-config", json.dumps(SMALL), *extra)
+
+
 # ------------------------------------------------------------------ core install, extras
 def test_package_import_does_not_import_ray():
     code = "import sys, rfs_swarm_env; print('ray' in sys.modules)"
@@ -247,22 +261,8 @@ def test_local_cluster_train_checkpoint_evaluate(tmp_path):
         cmd = [
             sys.executable,
             str(BASELINES / "train_rllib.py"),
-            "--address",
-            f"127.0.0.1:{port}",
-            "--num-env-runners",
-            "2",
-            "--iterations",
-            "1",
-            "--train-batch-size",
-            "100",
-            "--minibatch-size",
-            "100",
-            "--num-epochs",
-            "1",
-            "--env-config",
-            json.dumps(SMALL),
-            "--checkpoint-dir",
-            str(run),
+            *("--address", f"127.0.0.1:{port}", "--checkpoint-dir", str(run)),
+            *_one_iteration(2),
         ]
         out = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
         assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
@@ -286,20 +286,9 @@ def test_local_cluster_train_checkpoint_evaluate(tmp_path):
     # restorable: the shared module loads, and evaluate.py runs it on the same table
     evaluate = _baseline("evaluate")
     summary = evaluate.main(
-        [
-            "--parallel-task",
-            "rfs_swarm_env:parallel_env@" + json.dumps(SMALL),
-            "--policy",
-            f"rllib:{run}",
-            "--policy",
-            "zero",
-            "--episodes",
-            "1",
-            "--no-plots",
-            "--no-video",
-            "--out",
-            str(tmp_path / "eval"),
-        ]
+        ["--parallel-task", "rfs_swarm_env:parallel_env@" + json.dumps(SMALL), "--episodes", "1"]
+        + ["--policy", f"rllib:{run}", "--policy", "zero", "--no-plots", "--no-video"]
+        + ["--out", str(tmp_path / "eval")]
     )
     rows = {r["policy"]: r for r in summary["summary"]}
     assert set(rows) == {"rllib:run", "zero"}
@@ -325,19 +314,7 @@ def ray_local():
 
 def _args(*extra: str):
     train = _baseline("train_rllib")
-    return train, train.build_parser().parse_args(
-        [
-            "--num-env-runners",
-            "1",
-            "--train-batch-size",
-            "200",
-            "--minibatch-size",
-            "200",
-            "--num-epochs",
-            "1",
-            *extra,
-        ]
-    )
+    return train, train.build_parser().parse_args(_ppo_args(1, 200, *extra))
 
 
 @pytest.mark.rllib
@@ -372,21 +349,7 @@ def test_ppo_iteration_samples_births_and_deaths(ray_local):
 @pytest.mark.rllib
 def test_seeded_runs_repeat_and_resume(ray_local, tmp_path):
     train = _baseline("train_rllib")
-    common = [
-        "--num-env-runners",
-        "1",
-        "--iterations",
-        "1",
-        "--train-batch-size",
-        "100",
-        "--minibatch-size",
-        "100",
-        "--num-epochs",
-        "1",
-        "--env-config",
-        json.dumps(SMALL),
-        "--quiet",
-    ]
+    common = _one_iteration(1, "--quiet")
 
     def progress(out: Path) -> list[dict]:
         return json.loads((out / "config.json").read_text())["progress"]
