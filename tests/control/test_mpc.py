@@ -294,35 +294,31 @@ def test_far_apart_mixtures_stay_finite():
 
 
 # --------------------------------------------------------------------------- bad input
-def test_config_validation():
-    with pytest.raises(ValueError, match="divergence"):
-        MPCConfig(divergence="kl")
-    with pytest.raises(ValueError, match="horizon"):
-        MPCConfig(horizon=0)
-    with pytest.raises(TypeError, match="horizon"):
-        MPCConfig(horizon=1.5)
-    with pytest.raises(ValueError, match="control_weight"):
-        MPCConfig(control_weight=0.0)
-    with pytest.raises(ValueError, match="max_accel"):
-        MPCConfig(max_accel=0.0)  # infeasible bound
-    with pytest.raises(ValueError, match="max_accel"):
-        MPCConfig(max_accel=-1.0)
-    with pytest.raises(ValueError, match="max_accel"):
-        MPCConfig(max_accel=10.0, solver="BFGS")
-    with pytest.raises(ValueError, match="dt"):
-        MPCConfig(dt=float("nan"))
-    with pytest.raises(ValueError, match="dims"):
-        MPCConfig(dims=(0, 4))
-    with pytest.raises(ValueError, match="dims"):
-        MPCConfig(dims=(1, 1))
-    with pytest.raises(ValueError, match="solver"):
-        MPCConfig(solver="newton")
-    with pytest.raises(ValueError, match="gradient"):
-        MPCConfig(gradient="exact")
-    with pytest.raises(TypeError, match="warm_start"):
-        MPCConfig(warm_start="yes")
-    with pytest.raises(TypeError, match="not_a_field"):
-        MPCConfig(not_a_field=1)
+@pytest.mark.parametrize(
+    ("kwargs", "error", "match"),
+    [
+        ({"divergence": "kl"}, ValueError, "divergence"),
+        ({"horizon": 0}, ValueError, "horizon"),
+        ({"horizon": 1.5}, TypeError, "horizon"),
+        ({"control_weight": 0.0}, ValueError, "control_weight"),
+        ({"max_accel": 0.0}, ValueError, "max_accel"),  # infeasible bound
+        ({"max_accel": -1.0}, ValueError, "max_accel"),
+        ({"max_accel": 10.0, "solver": "BFGS"}, ValueError, "max_accel"),
+        ({"dt": float("nan")}, ValueError, "dt"),
+        ({"dims": (0, 4)}, ValueError, "dims"),
+        ({"dims": (1, 1)}, ValueError, "dims"),
+        ({"solver": "newton"}, ValueError, "solver"),
+        ({"gradient": "exact"}, ValueError, "gradient"),
+        ({"warm_start": "yes"}, TypeError, "warm_start"),
+        ({"not_a_field": 1}, TypeError, "not_a_field"),
+    ],
+)
+def test_config_validation(kwargs, error, match):
+    with pytest.raises(error, match=match):
+        MPCConfig(**kwargs)
+
+
+def test_rfsmpc_unknown_keyword_and_config_normalisation():
     with pytest.raises(TypeError, match="not_a_field"):
         RFSMPC(not_a_field=1)
     cfg = MPCConfig(dims=[0, 1])

@@ -428,18 +428,23 @@ def test_bad_actions_give_clear_errors():
     assert env.simulator.step_count == 1
 
 
-def test_step_before_reset_and_bad_arguments():
-    env = small_env()
+def test_step_before_reset():
     with pytest.raises(RuntimeError, match="reset"):
-        env.step({})
-    with pytest.raises(ValueError, match="max_cycles"):
-        small_env(max_cycles=0)
-    with pytest.raises(ValueError, match="render_mode"):
-        small_env(render_mode="ansi")
-    with pytest.raises(ValueError, match="n_observed_components"):
-        small_env(n_observed_components=0)
-    with pytest.raises(TypeError, match="unknown configuration key"):
-        small_env(not_a_key=1)
+        small_env().step({})
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "error", "match"),
+    [
+        ({"max_cycles": 0}, ValueError, "max_cycles"),
+        ({"render_mode": "ansi"}, ValueError, "render_mode"),
+        ({"n_observed_components": 0}, ValueError, "n_observed_components"),
+        ({"not_a_key": 1}, TypeError, "unknown configuration key"),
+    ],
+)
+def test_bad_arguments(kwargs, error, match):
+    with pytest.raises(error, match=match):
+        small_env(**kwargs)
 
 
 def test_observer_mode_promoted():
