@@ -262,20 +262,18 @@ def _fd_gradient(fn, f, g, dims):
     def val(w, m):
         return float(fn(GaussianMixture(w, m, f.covs, validate=False), g, dims=dims))
 
-    gm = np.zeros_like(f.means)
-    for idx in np.ndindex(f.means.shape):
-        h = 1e-6 * (1.0 + abs(f.means[idx]))
-        mp, mm = f.means.copy(), f.means.copy()
-        mp[idx] += h
-        mm[idx] -= h
-        gm[idx] = (val(f.weights, mp) - val(f.weights, mm)) / (2 * h)
-    gw = np.zeros_like(f.weights)
-    for idx in np.ndindex(f.weights.shape):
-        h = 1e-6 * (1.0 + abs(f.weights[idx]))
-        wp, wm = f.weights.copy(), f.weights.copy()
-        wp[idx] += h
-        wm[idx] -= h
-        gw[idx] = (val(wp, f.means) - val(wm, f.means)) / (2 * h)
+    def central(x, value_at):
+        out = np.zeros_like(x)
+        for idx in np.ndindex(x.shape):
+            h = 1e-6 * (1.0 + abs(x[idx]))
+            xp, xm = x.copy(), x.copy()
+            xp[idx] += h
+            xm[idx] -= h
+            out[idx] = (value_at(xp) - value_at(xm)) / (2 * h)
+        return out
+
+    gm = central(f.means, lambda m: val(f.weights, m))
+    gw = central(f.weights, lambda w: val(w, f.means))
     return gm, gw
 
 
