@@ -20,6 +20,7 @@ from rfs_swarm_env.swarm.config import SwarmConfig, make_config
 from rfs_swarm_env.swarm.formation import as_formation, make_formation
 
 __all__ = [
+    "MultiAgentStep",
     "as_action_repeat",
     "check_near_misses",
     "check_render_mode",
@@ -30,6 +31,17 @@ __all__ = [
     "scene",
     "targets_option",
 ]
+
+
+MultiAgentStep = tuple[
+    dict[str, np.ndarray],
+    dict[str, float],
+    dict[str, bool],
+    dict[str, bool],
+    dict[str, dict[str, Any]],
+]
+"""A multi-agent ``step``: ``(observations, rewards, terminations, truncations, infos)``, each
+a dict by agent name (PettingZoo's parallel API, RLlib's ``MultiAgentEnv``)."""
 
 
 def resolve_config(

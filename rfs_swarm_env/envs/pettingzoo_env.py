@@ -12,6 +12,7 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
 from rfs_swarm_env.envs._common import (
+    MultiAgentStep,
     check_near_misses,
     check_render_mode,
     commander_layout,
@@ -385,15 +386,7 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
         infos = self._infos(ids, info, zero, None, None)
         return obs, infos
 
-    def step(
-        self, actions: Mapping[str, np.ndarray]
-    ) -> tuple[
-        dict[str, np.ndarray],
-        dict[str, float],
-        dict[str, bool],
-        dict[str, bool],
-        dict[str, dict[str, Any]],
-    ]:
+    def step(self, actions: Mapping[str, np.ndarray]) -> MultiAgentStep:
         """Apply every alive agent's acceleration ``actions[a] (2,)`` in ``[-1, 1]``."""
         sim = self.simulator
         sim.require_reset("step()")

@@ -59,7 +59,11 @@ require_extra("rllib", "rfs_swarm_env.envs.rllib")  # one line naming the extra,
 
 from ray.rllib.env.multi_agent_env import MultiAgentEnv  # noqa: E402
 
-from rfs_swarm_env.envs._common import as_action_repeat, repeat_step  # noqa: E402
+from rfs_swarm_env.envs._common import (  # noqa: E402
+    MultiAgentStep,
+    as_action_repeat,
+    repeat_step,
+)
 from rfs_swarm_env.envs.pettingzoo_env import RFSSwarmParallelEnv  # noqa: E402
 
 __all__ = [
@@ -199,15 +203,7 @@ class RFSSwarmMultiAgentEnv(MultiAgentEnv):
         self._leaving = []
         return obs, self._infos(infos)
 
-    def step(
-        self, action_dict: Mapping[str, Any]
-    ) -> tuple[
-        dict[str, np.ndarray],
-        dict[str, float],
-        dict[str, bool],
-        dict[str, bool],
-        dict[str, dict[str, Any]],
-    ]:
+    def step(self, action_dict: Mapping[str, Any]) -> MultiAgentStep:
         """One step of every alive agent; ``action_dict`` must hold exactly the alive agents."""
         obs, rew, term, trunc, infos = self.par_env.step(action_dict)
         alive = list(self.par_env.agents)
