@@ -12,6 +12,7 @@ from rfs_swarm_env.swarm.config_world import (
     FIXED_TARGET_COUNTS,
     FORMATION_PRESETS,
     PLAUSIBLE,
+    _check,
     _set,
 )
 from rfs_swarm_env.utils.validation import boolean, choice, integer, points, real_number
@@ -61,18 +62,12 @@ class GroupConfig:
     cov_floor: float = 1e-3  # m^2
 
     def __post_init__(self) -> None:
-        _set(self, "n_groups", integer("groups.n_groups", self.n_groups, lo=1))
-        _set(self, "reassign", boolean("groups.reassign", self.reassign))
+        _check(self, "groups", "n_groups", integer, lo=1)
+        _check(self, "groups", "reassign", boolean)
         choice("groups.rule", self.rule, ("likelihood", "mahalanobis"))
         if self.assignment_var is not None:
-            _set(
-                self,
-                "assignment_var",
-                real_number("groups.assignment_var", self.assignment_var, lo=0.0, lo_open=True),
-            )
-        _set(
-            self, "cov_floor", real_number("groups.cov_floor", self.cov_floor, lo=0.0, lo_open=True)
-        )
+            _check(self, "groups", "assignment_var", real_number, lo=0.0, lo_open=True)
+        _check(self, "groups", "cov_floor", real_number, lo=0.0, lo_open=True)
 
 
 @dataclass(frozen=True)
@@ -107,20 +102,10 @@ class SteeringConfig:
 
     def __post_init__(self) -> None:
         choice("steering.mode", self.mode, ("mean_covariance", "mean"))
-        _set(self, "kp_max", real_number("steering.kp_max", self.kp_max, lo=0.0, lo_open=True))
-        _set(self, "kv_max", real_number("steering.kv_max", self.kv_max, lo=0.0, lo_open=True))
-        _set(
-            self,
-            "join_radius",
-            real_number(
-                "steering.join_radius", self.join_radius, lo=0.0, lo_open=True, allow_inf=True
-            ),
-        )
-        _set(
-            self,
-            "join_sigmas",
-            real_number("steering.join_sigmas", self.join_sigmas, lo=0.0, lo_open=True),
-        )
+        _check(self, "steering", "kp_max", real_number, lo=0.0, lo_open=True)
+        _check(self, "steering", "kv_max", real_number, lo=0.0, lo_open=True)
+        _check(self, "steering", "join_radius", real_number, lo=0.0, lo_open=True, allow_inf=True)
+        _check(self, "steering", "join_sigmas", real_number, lo=0.0, lo_open=True)
 
 
 @dataclass(frozen=True)
@@ -167,7 +152,7 @@ class FormationConfig:
 
     def __post_init__(self) -> None:
         choice("formation.preset", self.preset, FORMATION_PRESETS)
-        _set(self, "scale", real_number("formation.scale", self.scale, lo=0.0))
+        _check(self, "formation", "scale", real_number, lo=0.0)
         center = points("formation.center", (self.center,), (2,))[0]
         _set(self, "center", center)
         derived = FIXED_TARGET_COUNTS.get(self.preset)
@@ -206,17 +191,9 @@ class FormationConfig:
                     f"{self.n_targets} targets"
                 )
             _set(self, "weights", w)
-        _set(
-            self,
-            "position_var",
-            real_number("formation.position_var", self.position_var, lo=0.0, lo_open=True),
-        )
-        _set(
-            self,
-            "velocity_var",
-            real_number("formation.velocity_var", self.velocity_var, lo=0.0, lo_open=True),
-        )
-        _set(self, "rotation_rate", real_number("formation.rotation_rate", self.rotation_rate))
+        _check(self, "formation", "position_var", real_number, lo=0.0, lo_open=True)
+        _check(self, "formation", "velocity_var", real_number, lo=0.0, lo_open=True)
+        _check(self, "formation", "rotation_rate", real_number)
 
     def replace(self, **changes: Any) -> FormationConfig:
         """A copy with ``changes``.
@@ -297,18 +274,16 @@ class RewardConfig:
         choice("reward.divergence", self.divergence, DIVERGENCE_NAMES)
         choice("reward.dims", self.dims, ("position", "state"))
         hi = PLAUSIBLE["reward_weight"]
-        for name in ("scale", "quadratic_weight", "attraction_weight", "control_cost"):
-            _set(self, name, real_number(f"reward.{name}", getattr(self, name), lo=0.0, hi=hi))
+        _check(
+            self,
+            "reward",
+            ("scale", "quadratic_weight", "attraction_weight", "control_cost"),
+            real_number,
+            lo=0.0,
+            hi=hi,
+        )
         choice("reward.weight_mode", self.weight_mode, ("counts", "unit"))
         if self.component_var is not None:
-            _set(
-                self,
-                "component_var",
-                real_number("reward.component_var", self.component_var, lo=0.0, lo_open=True),
-            )
+            _check(self, "reward", "component_var", real_number, lo=0.0, lo_open=True)
         choice("reward.source", self.source, ("truth", "estimate"))
-        _set(
-            self,
-            "extinction_divergence",
-            real_number("reward.extinction_divergence", self.extinction_divergence, lo=0.0, hi=hi),
-        )
+        _check(self, "reward", "extinction_divergence", real_number, lo=0.0, hi=hi)

@@ -10,7 +10,7 @@ Each section is a frozen dataclass that validates itself on construction and rai
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 from rfs_swarm_env.gm.divergence import REGISTRY
 from rfs_swarm_env.swarm.shapes import FIXED_TARGET_COUNTS, SHAPES
@@ -57,6 +57,16 @@ def _set(obj: object, name: str, value: object) -> None:
     object.__setattr__(obj, name, value)
 
 
+def _check(
+    obj: object, section: str, names: str | tuple[str, ...], check: Any, **bounds: Any
+) -> None:
+    """Validate and store each field ``name`` of the frozen section ``obj``: the value
+    ``check(f"{section}.{name}", value, **bounds)`` (a :mod:`rfs_swarm_env.utils.validation`
+    checker, whose error names the parameter)."""
+    for name in (names,) if isinstance(names, str) else names:
+        _set(obj, name, check(f"{section}.{name}", getattr(obj, name), **bounds))
+
+
 # --------------------------------------------------------------------------- sections
 @dataclass(frozen=True)
 class DynamicsConfig:
@@ -93,19 +103,10 @@ class DynamicsConfig:
 
     def __post_init__(self) -> None:
         b = PLAUSIBLE
-        _set(self, "dt", real_number("dynamics.dt", self.dt, lo=0.0, lo_open=True, hi=b["time"]))
+        _check(self, "dynamics", "dt", real_number, lo=0.0, lo_open=True, hi=b["time"])
         for name, unit in (("max_accel", "accel"), ("max_speed", "speed")):
-            path = f"dynamics.{name}"
-            _set(
-                self, name, real_number(path, getattr(self, name), lo=0.0, lo_open=True, hi=b[unit])
-            )
-        _set(
-            self,
-            "actuation_noise_std",
-            real_number(
-                "dynamics.actuation_noise_std", self.actuation_noise_std, lo=0.0, hi=b["accel"]
-            ),
-        )
+            _check(self, "dynamics", name, real_number, lo=0.0, lo_open=True, hi=b[unit])
+        _check(self, "dynamics", "actuation_noise_std", real_number, lo=0.0, hi=b["accel"])
         try:
             arena = tuple(
                 real_number("dynamics.arena", v, lo=-b["length"], hi=b["length"])
@@ -143,11 +144,11 @@ class InitialSwarmConfig:
     velocity_std: float = 0.1  # m/s
 
     def __post_init__(self) -> None:
-        _set(self, "n_agents", integer("initial.n_agents", self.n_agents, lo=0))
+        _check(self, "initial", "n_agents", integer, lo=0)
         means = points("initial.means", self.means, (2, 4))
         _set(self, "means", tuple(m if len(m) == 4 else (*m, 0.0, 0.0) for m in means))
-        _set(self, "position_std", real_number("initial.position_std", self.position_std, lo=0.0))
-        _set(self, "velocity_std", real_number("initial.velocity_std", self.velocity_std, lo=0.0))
+        _check(self, "initial", "position_std", real_number, lo=0.0)
+        _check(self, "initial", "velocity_std", real_number, lo=0.0)
 
 
 @dataclass(frozen=True)
@@ -179,22 +180,14 @@ class BirthConfig:
     velocity_std: float = 0.1  # m/s
 
     def __post_init__(self) -> None:
-        _set(self, "enabled", boolean("birth.enabled", self.enabled))
-        _set(self, "rate", real_number("birth.rate", self.rate, lo=0.0))
+        _check(self, "birth", "enabled", boolean)
+        _check(self, "birth", "rate", real_number, lo=0.0)
         means = points("birth.means", self.means, (2, 4))
         if not means:
             raise ValueError("birth.means must contain at least one component")
         _set(self, "means", tuple(m if len(m) == 4 else (*m, 0.0, 0.0) for m in means))
-        _set(
-            self,
-            "position_std",
-            real_number("birth.position_std", self.position_std, lo=0.0, lo_open=True),
-        )
-        _set(
-            self,
-            "velocity_std",
-            real_number("birth.velocity_std", self.velocity_std, lo=0.0, lo_open=True),
-        )
+        _check(self, "birth", "position_std", real_number, lo=0.0, lo_open=True)
+        _check(self, "birth", "velocity_std", real_number, lo=0.0, lo_open=True)
 
     @property
     def active_rate(self) -> float:
@@ -210,12 +203,8 @@ class SurvivalConfig:
     survival_prob: float = 0.998  # per step
 
     def __post_init__(self) -> None:
-        _set(self, "enabled", boolean("survival.enabled", self.enabled))
-        _set(
-            self,
-            "survival_prob",
-            real_number("survival.survival_prob", self.survival_prob, lo=0.0, hi=1.0),
-        )
+        _check(self, "survival", "enabled", boolean)
+        _check(self, "survival", "survival_prob", real_number, lo=0.0, hi=1.0)
 
     @property
     def active_prob(self) -> float:
@@ -256,16 +245,23 @@ class SensingConfig:
     global_clutter_rate: float = 5.0  # false alarms / global scan
 
     def __post_init__(self) -> None:
-        for name in ("detection_prob", "global_detection_prob"):
-            _set(self, name, real_number(f"sensing.{name}", getattr(self, name), lo=0.0, hi=1.0))
-        for name in ("noise_std", "global_noise_std", "sensing_range"):
-            _set(
-                self,
-                name,
-                real_number(f"sensing.{name}", getattr(self, name), lo=0.0, lo_open=True),
-            )
-        for name in ("clutter_rate", "global_clutter_rate"):
-            _set(self, name, real_number(f"sensing.{name}", getattr(self, name), lo=0.0))
+        _check(
+            self,
+            "sensing",
+            ("detection_prob", "global_detection_prob"),
+            real_number,
+            lo=0.0,
+            hi=1.0,
+        )
+        _check(
+            self,
+            "sensing",
+            ("noise_std", "global_noise_std", "sensing_range"),
+            real_number,
+            lo=0.0,
+            lo_open=True,
+        )
+        _check(self, "sensing", ("clutter_rate", "global_clutter_rate"), real_number, lo=0.0)
 
 
 @dataclass(frozen=True)
@@ -333,66 +329,20 @@ class ObserverConfig:
 
     def __post_init__(self) -> None:
         choice("observer.mode", self.mode, OBSERVER_MODES)
-        _set(
-            self,
-            "sigma_accel",
-            real_number("observer.sigma_accel", self.sigma_accel, lo=0.0, lo_open=True),
-        )
-        _set(
-            self,
-            "adaptive_birth_rate",
-            real_number("observer.adaptive_birth_rate", self.adaptive_birth_rate, lo=0.0),
-        )
-        _set(
-            self,
-            "birth_velocity_std",
-            real_number(
-                "observer.birth_velocity_std", self.birth_velocity_std, lo=0.0, lo_open=True
-            ),
-        )
-        _set(
-            self,
-            "birth_threshold",
-            real_number("observer.birth_threshold", self.birth_threshold, lo=0.0),
-        )
-        _set(
-            self,
-            "prune_threshold",
-            real_number("observer.prune_threshold", self.prune_threshold, lo=0.0),
-        )
-        _set(
-            self,
-            "merge_threshold",
-            real_number("observer.merge_threshold", self.merge_threshold, lo=0.0),
-        )
-        _set(self, "max_components", integer("observer.max_components", self.max_components, lo=1))
-        _set(
-            self,
-            "per_agent_max_components",
-            integer("observer.per_agent_max_components", self.per_agent_max_components, lo=1),
-        )
-        _set(
-            self,
-            "extract_threshold",
-            real_number("observer.extract_threshold", self.extract_threshold, lo=0.0),
-        )
-        _set(
-            self,
-            "ospa_cutoff",
-            real_number("observer.ospa_cutoff", self.ospa_cutoff, lo=0.0, lo_open=True),
-        )
-        _set(self, "ospa_order", real_number("observer.ospa_order", self.ospa_order, lo=1.0))
-        _set(self, "ospa_observers", integer("observer.ospa_observers", self.ospa_observers, lo=0))
-        _set(
-            self,
-            "diagnostics_every",
-            integer("observer.diagnostics_every", self.diagnostics_every, lo=0),
-        )
-        _set(
-            self,
-            "ospa_max_points",
-            integer("observer.ospa_max_points", self.ospa_max_points, lo=1),
-        )
+        _check(self, "observer", "sigma_accel", real_number, lo=0.0, lo_open=True)
+        _check(self, "observer", "adaptive_birth_rate", real_number, lo=0.0)
+        _check(self, "observer", "birth_velocity_std", real_number, lo=0.0, lo_open=True)
+        _check(self, "observer", "birth_threshold", real_number, lo=0.0)
+        _check(self, "observer", "prune_threshold", real_number, lo=0.0)
+        _check(self, "observer", "merge_threshold", real_number, lo=0.0)
+        _check(self, "observer", "max_components", integer, lo=1)
+        _check(self, "observer", "per_agent_max_components", integer, lo=1)
+        _check(self, "observer", "extract_threshold", real_number, lo=0.0)
+        _check(self, "observer", "ospa_cutoff", real_number, lo=0.0, lo_open=True)
+        _check(self, "observer", "ospa_order", real_number, lo=1.0)
+        _check(self, "observer", "ospa_observers", integer, lo=0)
+        _check(self, "observer", "diagnostics_every", integer, lo=0)
+        _check(self, "observer", "ospa_max_points", integer, lo=1)
 
     @property
     def central(self) -> bool:
