@@ -540,7 +540,9 @@ def divergence_terms(wf, mf, Pf, wg, mg, Pg):
 def divergence_value(wf, mf, Pf, wg, mg, Pg, kind, attr):
     """``(D(f, g), ok)`` of kind ``kind`` (``KIND_*``, the registry's ``spec.kind``) with the
     attraction weight ``attr`` (``base + attr * extra``), for unbatched mixtures as in
-    :func:`divergence_terms`. Cauchy–Schwarz is not clamped at 0 and needs ``f`` and ``g`` of
-    positive mass."""
+    :func:`divergence_terms`. Cauchy–Schwarz (``>= 0`` by the Cauchy–Schwarz inequality) is
+    clamped at 0 against rounding, and needs ``f`` and ``g`` of positive mass."""
     ok, cost, _, _, _, _, _ = _reward_pass(wf, mf, Pf, wg, mg, Pg, kind, attr)
+    if kind == KIND_CS and cost < 0.0:
+        cost = 0.0
     return cost, ok

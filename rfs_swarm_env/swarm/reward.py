@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from rfs_swarm_env._kernels.divergence import KIND_CS, divergence_value
+from rfs_swarm_env._kernels.divergence import divergence_value
 from rfs_swarm_env.gm.divergence import divergence_spec
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.swarm.config import SwarmConfig
@@ -157,7 +157,7 @@ def reward_divergence(f: GaussianMixture, g: GaussianMixture, config: SwarmConfi
     else:
         fm, fP, gm, gP = f.means, f.covs, g.means, g.covs
     spec = divergence_spec(rc.divergence)
-    if spec.kind == KIND_CS and not np.any(f.weights > 0):
+    if "f" in spec.needs_mass and not np.any(f.weights > 0):  # undefined: the extinction value
         return float(rc.extinction_divergence)
     attr = 0.0 if spec.weight is None else float(getattr(rc, spec.weight))
     value, ok = divergence_value(
@@ -172,8 +172,6 @@ def reward_divergence(f: GaussianMixture, g: GaussianMixture, config: SwarmConfi
     )
     if not ok:
         raise ValueError("a pair covariance of the reward's divergence is not positive definite")
-    if spec.kind == KIND_CS:
-        value = max(value, 0.0)
     return float(value)
 
 
