@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rfs_swarm_env import cli
 from rfs_swarm_env.cli import (
-    _parse_overrides,
     build_parser,
     main,
     make_policy,
@@ -37,11 +37,17 @@ def n_video_frames(path: Path) -> int:
     return int(video.shape[0])
 
 
-def test_parse_overrides() -> None:
-    got = _parse_overrides(["n_agents=50", "observer=per_agent", "birth.enabled=false", "x=[1,2]"])
-    assert got == {"n_agents": 50, "observer": "per_agent", "birth.enabled": False, "x": [1, 2]}
-    with pytest.raises(ValueError, match="KEY=VALUE"):
-        _parse_overrides(["n_agents"])
+def test_set_overrides_reach_the_env(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``--set KEY=VALUE`` values are parsed as JSON where they parse, else kept as strings."""
+    seen = []
+    monkeypatch.setattr(cli, "run_demo", lambda *a, env_kwargs, **kw: seen.append(env_kwargs))
+    sets = ["n_agents=50", "observer=per_agent", "birth.enabled=false", "x=[1,2]"]
+    assert main(["demo", *(a for s in sets for a in ("--set", s))]) == 0
+    assert seen == [{"n_agents": 50, "observer": "per_agent", "birth.enabled": False, "x": [1, 2]}]
+    assert main(["demo", "--set", "n_agents"]) == 2
+    assert "KEY=VALUE" in capsys.readouterr().err
 
 
 def test_parser_defaults() -> None:

@@ -129,8 +129,8 @@ def test_membership_is_mahalanobis_of_own_belief():
     arr = np.stack([obs[a] for a in env.agents]).astype(np.float64)
     u = pol.controls(ids, arr)
     sol = pol._controls[ids, 0]  # (n, K, 2): each agent's solution for every group
-    for r, i in enumerate(ids):
-        bw, bm, bP = pol._belief_w[i], pol._belief_m[i], pol._belief_P[i]
+    for r, (i, agent) in enumerate(zip(ids, env.agents, strict=True)):
+        bw, bm, bP = pol.beliefs(agent)
         pos = env.simulator.states[i : i + 1, :2]
         k = assign_groups(pos, bm, bP, eligible=present(bw), rule="mahalanobis")[0]
         np.testing.assert_array_equal(u[r], sol[r, k])

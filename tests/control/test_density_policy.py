@@ -37,9 +37,9 @@ def formed():
     """A 40-agent env after 30 steps under the policy: agents, neighbours and targets mixed."""
     env = RFSSwarmParallelEnv(n_agents=40, max_cycles=100)
     policy = DensityGradientPolicy(env)
-    obs, _ = _run(env, policy, 30, seed=3)
+    obs, infos = _run(env, policy, 30, seed=3)
     names = [a for a in env.agents if a in obs]
-    ids = np.array([env._index[a] for a in names])
+    ids = np.array([infos[a]["id"] for a in names])
     return env, policy, ids, np.stack([obs[a] for a in names])
 
 

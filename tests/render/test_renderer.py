@@ -211,7 +211,9 @@ def test_heatmap_shows_components_narrower_than_a_cell() -> None:
     est = GaussianMixture(np.ones(1), corner[None], np.eye(2)[None] * 1e-6)
     frame = r.render(scene(estimate=est))
     assert frame[100, 100].max() < 200
-    assert r._heat_peak > 0
+    # drawn by the heat map: the same scene without it leaves the pixel as it was
+    bare = plain_renderer(show_heatmap=False, show_estimate=False).render(scene(estimate=est))
+    assert np.any(frame[100, 100] != bare[100, 100])
 
 
 def test_heatmap_sources_and_absent_mixture() -> None:
