@@ -231,7 +231,42 @@ class DensityGradient(PettingZooPolicy):
         return DensityGradientPolicy(env, **self.options)
 
 
-class PPOPolicy(Policy):
+class TrainedPolicy(Policy):
+    """A trained network (``decide``: observations ``(n, D)`` -> actions ``(n, A)``).
+
+    Multi-agent, every agent's observation is decided in one batch; the commander's action
+    (``commander_action`` of the network's) is held for the run's ``action_repeat`` steps, as
+    in training.
+    """
+
+    def _hold_for(self, config: dict[str, Any]) -> None:
+        self.repeat = int(config.get("action_repeat", 1) or 1)
+        self._held: Any = None
+        self._age = 0
+
+    def reset(self, env: Any, seed: int) -> None:
+        self._held, self._age = None, 0
+
+    def decide(self, obs: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def commander_action(self, action: np.ndarray, env: Any) -> Any:
+        return action
+
+    def act(self, obs: Any, env: Any) -> Any:
+        if isinstance(obs, dict):
+            names = list(obs)
+            if not names:
+                return {}
+            actions = self.decide(np.stack([obs[a] for a in names]))
+            return dict(zip(names, actions, strict=True))
+        if self._held is None or self._age % self.repeat == 0:
+            self._held = self.commander_action(self.decide(np.asarray(obs)[None])[0], env)
+        self._age += 1
+        return self._held
+
+
+class PPOPolicy(TrainedPolicy):
     """A ``train_ppo.py`` model with its VecNormalize observation statistics (if any)."""
 
     def __init__(self, path: str) -> None:
@@ -261,12 +296,7 @@ class PPOPolicy(Policy):
             if vn.norm_obs:
                 self.obs_rms, self.clip_obs, self.epsilon = vn.obs_rms, vn.clip_obs, vn.epsilon
         self.model_path = model_path
-        self.repeat = int(self.config.get("action_repeat", 1) or 1)
-        self._held: Any = None
-        self._age = 0
-
-    def reset(self, env: Any, seed: int) -> None:
-        self._held, self._age = None, 0
+        self._hold_for(self.config)
 
     def _normalize(self, obs: np.ndarray) -> np.ndarray:
         if self.obs_rms is None:
@@ -274,23 +304,12 @@ class PPOPolicy(Policy):
         z = (obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon)
         return np.clip(z, -self.clip_obs, self.clip_obs).astype(np.float32)
 
-    def act(self, obs: Any, env: Any) -> Any:
-        if isinstance(obs, dict):
-            names = list(obs)
-            if not names:
-                return {}
-            stacked = self._normalize(np.stack([obs[a] for a in names]))
-            actions, _ = self.model.predict(stacked, deterministic=True)
-            return dict(zip(names, actions, strict=True))
-        if self._held is None or self._age % self.repeat == 0:
-            # a model trained with --action-repeat decides every `repeat` steps, as in training
-            action, _ = self.model.predict(self._normalize(obs[None]), deterministic=True)
-            self._held = action[0]
-        self._age += 1
-        return self._held
+    def decide(self, obs: np.ndarray) -> np.ndarray:
+        actions, _ = self.model.predict(self._normalize(obs), deterministic=True)
+        return actions
 
 
-class RLlibPolicy(Policy):
+class RLlibPolicy(TrainedPolicy):
     """A ``train_rllib.py`` result: its RLModule (the shared one, multi-agent), deterministic.
 
     ``path``: the ``--checkpoint-dir`` of the run (with ``checkpoint/`` and ``config.json``) or
@@ -321,12 +340,7 @@ class RLlibPolicy(Policy):
         self.torch = torch
         self.module = RLModule.from_checkpoint(str(module_dir.resolve()))  # pyarrow needs a URI
         self.module.eval()
-        self.repeat = int(self.config.get("action_repeat", 1) or 1)
-        self._held: Any = None
-        self._age = 0
-
-    def reset(self, env: Any, seed: int) -> None:
-        self._held, self._age = None, 0
+        self._hold_for(self.config)
 
     def _mean(self, obs: np.ndarray) -> np.ndarray:
         with self.torch.no_grad():
@@ -334,18 +348,11 @@ class RLlibPolicy(Policy):
         dist = out["action_dist_inputs"].numpy()
         return np.clip(dist[:, : dist.shape[1] // 2], -1.0, 1.0)  # [mean, log_std] -> mean
 
-    def act(self, obs: Any, env: Any) -> Any:
-        if isinstance(obs, dict):
-            names = list(obs)
-            if not names:
-                return {}
-            actions = self._mean(np.stack([obs[a] for a in names]).astype(np.float32))
-            return dict(zip(names, actions.astype(np.float32), strict=True))
-        if self._held is None or self._age % self.repeat == 0:
-            flat = self._mean(np.asarray(obs, dtype=np.float32)[None])[0]
-            self._held = flat.reshape(env.action_space.shape).astype(env.action_space.dtype)
-        self._age += 1
-        return self._held
+    def decide(self, obs: np.ndarray) -> np.ndarray:
+        return self._mean(obs.astype(np.float32)).astype(np.float32)
+
+    def commander_action(self, action: np.ndarray, env: Any) -> Any:
+        return action.reshape(env.action_space.shape).astype(env.action_space.dtype)
 
 
 def build_policy(spec: PolicySpec) -> Policy:
