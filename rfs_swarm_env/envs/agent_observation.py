@@ -45,6 +45,7 @@ from rfs_swarm_env.envs.observation import (
     component_bounds,
     covs_from_chol,
     layout_table,
+    set_bounds,
 )
 from rfs_swarm_env.gm.mixture import GaussianMixture
 
@@ -121,16 +122,11 @@ class AgentObservationLayout:
         # relative means: |m_j - x| <= (s_p, s_p, s_v, s_v), the same scales as the factors
         c_lo, c_hi = component_bounds(self.n_components, -scale, scale, scale, self.max_weight)
         t_lo, t_hi = component_bounds(self.n_targets, -scale, scale, scale, self.max_weight)
-        low = np.concatenate([[x0, y0, -v, -v], np.zeros(self.n_groups), c_lo, t_lo, [0.0]]).astype(
-            np.float32
+        set_bounds(
+            self,
+            np.concatenate([[x0, y0, -v, -v], np.zeros(self.n_groups), c_lo, t_lo, [0.0]]),
+            np.concatenate([[x1, y1, v, v], np.ones(self.n_groups), c_hi, t_hi, [self.t_max]]),
         )
-        high = np.concatenate(
-            [[x1, y1, v, v], np.ones(self.n_groups), c_hi, t_hi, [self.t_max]]
-        ).astype(np.float32)
-        low.setflags(write=False)
-        high.setflags(write=False)
-        object.__setattr__(self, "low", low)
-        object.__setattr__(self, "high", high)
 
     @property
     def size(self) -> int:

@@ -70,6 +70,14 @@ def component_bounds(
     return lo, hi
 
 
+def set_bounds(layout: object, low: np.ndarray, high: np.ndarray) -> None:
+    """Store a frozen layout's bounds ``low``, ``high`` (shape (size,)) as read-only float32."""
+    for name, bound in (("low", low), ("high", high)):
+        b = np.asarray(bound).astype(np.float32)
+        b.setflags(write=False)
+        object.__setattr__(layout, name, b)
+
+
 def chol_rows(covs: np.ndarray, name: str) -> np.ndarray:
     """Row-major lower triangles ``(n, 10)`` of the Cholesky factors of ``covs (n, 4, 4)``.
 
@@ -152,12 +160,9 @@ class ObservationLayout:
         mean_lo, mean_hi = np.array([x0, y0, -v, -v]), np.array([x1, y1, v, v])
         g_lo, g_hi = component_bounds(self.n_groups, mean_lo, mean_hi, scale, self.max_weight)
         t_lo, t_hi = component_bounds(self.n_targets, mean_lo, mean_hi, scale, self.max_weight)
-        low = np.concatenate([g_lo, t_lo, [0.0]]).astype(np.float32)
-        high = np.concatenate([g_hi, t_hi, [self.t_max]]).astype(np.float32)
-        low.setflags(write=False)
-        high.setflags(write=False)
-        object.__setattr__(self, "low", low)
-        object.__setattr__(self, "high", high)
+        set_bounds(
+            self, np.concatenate([g_lo, t_lo, [0.0]]), np.concatenate([g_hi, t_hi, [self.t_max]])
+        )
 
     @property
     def size(self) -> int:
