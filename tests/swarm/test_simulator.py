@@ -343,7 +343,7 @@ def test_commander_group_estimate_stays_consistent_under_mpc() -> None:
     """
     import gymnasium as gym
 
-    from rfs_swarm_env.control.mpc import RFSMPCPolicy
+    from rfs_swarm_env.control.policies import RFSMPCPolicy
 
     env = gym.make("RFSSwarm-v0")
     policy = RFSMPCPolicy(env)
