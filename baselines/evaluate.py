@@ -665,6 +665,17 @@ def mean_band(eps: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray, np.nda
     return mean, lo, hi
 
 
+def _save_figure(fig: Any, path: Path, title: str | None = None) -> None:
+    """Title (optional), lay out, write ``path`` at 110 dpi and close ``fig``."""
+    import matplotlib.pyplot as plt
+
+    if title is not None:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def _y_scale(ax: Any, values: Sequence[float]) -> None:
     finite = [v for v in values if np.isfinite(v)]
     if finite and min(finite) > 0:
@@ -695,10 +706,7 @@ def plot_divergence(
         _y_scale(ax, [v for eps in results[task].values() for e in eps for v in e["divergence"]])
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle("divergence vs time: mean over episodes, shaded 10th-90th percentile", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save_figure(fig, path, "divergence vs time: mean over episodes, shaded 10th-90th percentile")
 
 
 def plot_overlay(
@@ -722,9 +730,7 @@ def plot_overlay(
     ax.set_ylabel("true divergence D_t (mean over episodes)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save_figure(fig, path)
 
 
 def load_learning_curve(run: Path) -> dict[str, np.ndarray]:
@@ -813,10 +819,7 @@ def plot_learning_curves(runs: dict[str, Path], path: Path) -> bool:
         ax.set_yscale("log")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle("PPO learning curve", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save_figure(fig, path, "PPO learning curve")
     return True
 
 
