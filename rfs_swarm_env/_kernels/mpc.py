@@ -45,7 +45,7 @@ from rfs_swarm_env._kernels.divergence import (  # noqa: F401 (re-exported for t
     step_terms,
 )
 from rfs_swarm_env._kernels.linalg import log_sum_exp_sum
-from rfs_swarm_env._kernels.overlaps import compile_parallel_and_serial
+from rfs_swarm_env._kernels.threads import compile_twice
 
 _NJIT = {"cache": True, "error_model": "numpy"}
 
@@ -145,11 +145,9 @@ def _horizon_objective(
     return total
 
 
-# The horizon steps in parallel threads (worth it only for large H K (K + J)) or serially: one
-# source, the same result.
-horizon_objective_parallel, horizon_objective = compile_parallel_and_serial(
-    _horizon_objective, **_NJIT
-)
+# The horizon steps in parallel threads or serially: one source, the same result; the caller
+# (control.mpc_problem, compiled) picks the build the thread policy (use_threads) names.
+horizon_objective_parallel, horizon_objective = compile_twice(_horizon_objective, **_NJIT)
 
 
 @njit(**_NJIT)

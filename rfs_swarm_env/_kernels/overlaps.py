@@ -13,12 +13,12 @@ Timings: ``benchmarks/bench_divergence.py``.
 from __future__ import annotations
 
 import math
-import types
 
 import numpy as np
 from numba import njit, prange
 
 from rfs_swarm_env._kernels.linalg import back_solve, cholesky, forward_solve, half_logdet
+from rfs_swarm_env._kernels.threads import ParallelKernel
 
 _LOG_2PI = math.log(2.0 * math.pi)
 _NJIT = {"cache": True, "error_model": "numpy"}
@@ -315,29 +315,18 @@ _TRI = {
 }
 
 
-# Each kernel in a threaded and a serial build: numba's thread pool has a fixed cost per call,
-# far larger on a loaded machine, so small problems run serially.
-_PARALLEL_MIN_PAIRS = 50_000
+# Each kernel in a threaded and a serial build; a call runs threaded when the package's thread
+# policy says so for its component pairs (work) and rows (tasks).
+pair_log_overlap = ParallelKernel(_pair_log_overlap, **_NJIT)
+pair_row_stats = ParallelKernel(_pair_row_stats, **_NJIT)
+soa_log_overlap = ParallelKernel(_soa_log_overlap, **_NJIT_VEC)
+soa_row_stats = ParallelKernel(_soa_row_stats, **_NJIT_VEC)
 
 
-def compile_parallel_and_serial(fn, **flags):
-    """Compile ``fn`` twice: threaded (``prange`` over threads) and serial (``prange`` as
-    ``range``). The serial build is a copy with its own ``__qualname__``, so that numba caches
-    the two builds under different names."""
-    copy = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + "_serial")
-    copy.__qualname__ = fn.__qualname__ + "_serial"
-    copy.__doc__ = fn.__doc__
-    return njit(parallel=True, **flags)(fn), njit(**flags)(copy)
-
-
-pair_log_overlap, pair_log_overlap_serial = compile_parallel_and_serial(_pair_log_overlap, **_NJIT)
-pair_row_stats, pair_row_stats_serial = compile_parallel_and_serial(_pair_row_stats, **_NJIT)
-soa_log_overlap, soa_log_overlap_serial = compile_parallel_and_serial(_soa_log_overlap, **_NJIT_VEC)
-soa_row_stats, soa_row_stats_serial = compile_parallel_and_serial(_soa_row_stats, **_NJIT_VEC)
-
-
-def _big(a, b) -> bool:
-    return a.shape[0] * a.shape[1] * b.shape[1] >= _PARALLEL_MIN_PAIRS
+def _size(a, b) -> dict[str, int]:
+    """The thread policy's ``work`` (pairs) and ``tasks`` (rows) of a call."""
+    rows = a.shape[0] * a.shape[1]
+    return {"work": rows * b.shape[1], "tasks": rows}
 
 
 def to_soa(means, covs):
@@ -352,21 +341,19 @@ def to_soa(means, covs):
 
 def log_overlap_flat(a, A, b, B, out_log, out_sol, want_sol):
     """Dispatch to the SoA kernel for d in (2, 4), else the generic one; returns ok flag."""
-    big = _big(a, b)
+    size = _size(a, b)
     if a.shape[-1] in _TRI:
         bT, BT = to_soa(b, B)
-        kernel = soa_log_overlap if big else soa_log_overlap_serial
-        return kernel(a, A, bT, BT, out_log, out_sol, want_sol)
-    kernel = pair_log_overlap if big else pair_log_overlap_serial
-    return kernel(a, A, b, B, out_log, out_sol, want_sol)
+        return soa_log_overlap(a, A, bT, BT, out_log, out_sol, want_sol, **size)
+    return pair_log_overlap(a, A, b, B, out_log, out_sol, want_sol, **size)
 
 
 def row_stats_flat(a, A, b, B, log_v, lse, gbar, qsum, hsum, want_grad, want_quad):
     """Dispatch to the SoA kernel for d in (2, 4), else the generic one; returns ok flag."""
-    big = _big(a, b)
+    size = _size(a, b)
     if a.shape[-1] in _TRI:
         bT, BT = to_soa(b, B)
-        kernel = soa_row_stats if big else soa_row_stats_serial
-        return kernel(a, A, bT, BT, log_v, lse, gbar, qsum, hsum, want_grad, want_quad)
-    kernel = pair_row_stats if big else pair_row_stats_serial
-    return kernel(a, A, b, B, log_v, lse, gbar, qsum, hsum, want_grad, want_quad)
+        return soa_row_stats(
+            a, A, bT, BT, log_v, lse, gbar, qsum, hsum, want_grad, want_quad, **size
+        )
+    return pair_row_stats(a, A, b, B, log_v, lse, gbar, qsum, hsum, want_grad, want_quad, **size)

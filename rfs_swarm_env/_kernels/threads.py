@@ -32,6 +32,7 @@ from numba import njit
 __all__ = [
     "PARALLEL_MIN_WORK",
     "ParallelKernel",
+    "compile_twice",
     "machine_busy",
     "parallel_kernel",
     "set_policy",
@@ -76,6 +77,19 @@ def use_threads(work: float, tasks: int) -> bool:
     return not machine_busy()
 
 
+def compile_twice(fn: Callable[..., Any], **flags: Any) -> tuple[Any, Any]:
+    """``fn`` compiled threaded (``parallel=True``) and serial (``prange`` as ``range``).
+
+    The serial build is a copy with its own qualified name, so that numba caches the two builds
+    under different names. Use :class:`ParallelKernel` from Python; this pair directly only
+    where a compiled caller picks the build (it then asks :func:`use_threads` which).
+    """
+    copy = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + "_serial")
+    copy.__qualname__ = fn.__qualname__ + "_serial"
+    copy.__doc__ = fn.__doc__
+    return njit(parallel=True, **flags)(fn), njit(**flags)(copy)
+
+
 class ParallelKernel:
     """A ``prange`` kernel in a threaded and a serial build, dispatched by :func:`use_threads`.
 
@@ -85,13 +99,7 @@ class ParallelKernel:
     """
 
     def __init__(self, fn: Callable[..., Any], **flags: Any) -> None:
-        # the serial build is a copy with its own qualified name, so that numba caches the two
-        # builds under different names
-        copy = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + "_serial")
-        copy.__qualname__ = fn.__qualname__ + "_serial"
-        copy.__doc__ = fn.__doc__
-        self.parallel = njit(parallel=True, **flags)(fn)
-        self.serial = njit(**flags)(copy)
+        self.parallel, self.serial = compile_twice(fn, **flags)
         self.__doc__ = fn.__doc__
         self.__name__ = fn.__name__
 
