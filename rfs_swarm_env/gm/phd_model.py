@@ -284,12 +284,12 @@ def check_intensity(model: PHDModel, intensity: GaussianMixture, *, batched: boo
     if batched and len(intensity.batch_shape) != 1:
         raise ValueError(f"intensity must have batch shape (B,), got {intensity.batch_shape}")
     if not (
-        np.all(np.isfinite(intensity.weights))
-        and np.all(np.isfinite(intensity.means))
-        and np.all(np.isfinite(intensity.covs))
+        np.isfinite(intensity.weights).all()
+        and np.isfinite(intensity.means).all()
+        and np.isfinite(intensity.covs).all()
     ):
         raise ValueError("intensity must be finite (found NaN or inf)")
-    if np.any(intensity.weights < 0):
+    if intensity.weights.size and intensity.weights.min() < 0:
         raise ValueError("intensity weights must be non-negative")
 
 
@@ -308,9 +308,9 @@ def as_measurements(
             raise ValueError(f"mask must be a bool array, got dtype {mk.dtype}")
         if mk.shape != Z.shape[:2]:
             raise ValueError(f"mask must have shape {Z.shape[:2]}, got {mk.shape}")
-    if not np.all(np.isfinite(Z[mk])):
-        raise ValueError("measurements must be finite where mask is True (found NaN or inf)")
     Z = np.where(mk[..., None], Z, 0.0)  # padded slots may hold anything (NaN included)
+    if not np.isfinite(Z).all():
+        raise ValueError("measurements must be finite where mask is True (found NaN or inf)")
     return Z, mk
 
 
