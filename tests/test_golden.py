@@ -61,13 +61,12 @@ def test_golden_rollout(name):
 
 
 @pytest.mark.parametrize("name", ["gym_RFSSwarmPerAgent-v0", "gym_RFSSwarmLarge-v0"])
-def test_threads_never_change_a_result(name, monkeypatch):
+def test_threads_never_change_a_result(name):
     """The threaded and the serial build of every kernel give the same rollout, bit for bit
-    (threads split independent tasks; no reduction crosses them), so the thread policy, and
-    the machine's load that it reads, never changes a trajectory."""
+    (threads split independent tasks; no reduction crosses them), so the thread policy never
+    changes a trajectory."""
     from rfs_swarm_env._kernels import threads
 
-    monkeypatch.setattr(threads, "machine_busy", lambda: False)
     previous = threads.set_policy(0)  # every kernel call with > 1 task threaded
     try:
         threaded = ROLLOUTS[name]()

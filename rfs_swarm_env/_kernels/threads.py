@@ -6,22 +6,20 @@ amount of *work* (the number of innermost evaluations, e.g. component pairs or
 component-measurement pairs) and its number of independent *tasks* (the ``prange`` length);
 the policy (:func:`use_threads`) is:
 
-- run the **serial** build when numba has a single thread, when there is a single task, when
+- run the **serial** build when numba has a single thread, when there is a single task, or when
   ``work < PARALLEL_MIN_WORK`` (waking numba's thread pool costs tens of microseconds per
-  call, which small problems do not win back), or when the machine has no idle core (the
-  1-minute load average is at least ``cpu_count - 1``: the threads would wait for cores that
-  other processes hold, and the call is slower than serial);
+  call, which small problems do not win back);
 - otherwise run the **threaded** build, in dynamic chunks of about ``tasks / (8 threads)``
   tasks, so that a thread that the OS descheduled (shared machine) does not hold up the call.
 
-Results are identical either way (the tasks are independent); only the wall time differs.
-:func:`set_policy` changes the threshold (``None``: never threaded) for the whole package.
+The decision depends on the call's sizes only, never on the machine's load, so a run's speed is
+reproducible too. Results are identical either way (the tasks are independent); only the wall
+time differs. :func:`set_policy` changes the threshold (``None``: never threaded) for the whole
+package, e.g. to run serially beside other jobs on a shared machine.
 """
 
 from __future__ import annotations
 
-import os
-import time
 import types
 from collections.abc import Callable
 from typing import Any
@@ -33,7 +31,6 @@ __all__ = [
     "PARALLEL_MIN_WORK",
     "ParallelKernel",
     "compile_twice",
-    "machine_busy",
     "parallel_kernel",
     "set_policy",
     "use_threads",
@@ -53,28 +50,10 @@ def set_policy(min_work: int | None) -> int | None:
     return previous
 
 
-_LOAD = [-1.0, 0.0]  # [time of the last reading, whether the machine was busy]
-
-
-def machine_busy() -> bool:
-    """Whether no core is idle: 1-minute load average ``>= cpu_count - 1`` (read at most once
-    a second; False where the load average is not available)."""
-    now = time.monotonic()
-    if now - _LOAD[0] > 1.0:
-        try:
-            busy = os.getloadavg()[0] >= (os.cpu_count() or 1) - 1
-        except (AttributeError, OSError):  # pragma: no cover - platform dependent
-            busy = False
-        _LOAD[0], _LOAD[1] = now, float(busy)
-    return bool(_LOAD[1])
-
-
 def use_threads(work: float, tasks: int) -> bool:
     """Whether a call with ``work`` innermost evaluations over ``tasks`` tasks runs threaded."""
     limit = PARALLEL_MIN_WORK
-    if limit is None or tasks <= 1 or work < limit or numba.get_num_threads() <= 1:
-        return False
-    return not machine_busy()
+    return not (limit is None or tasks <= 1 or work < limit or numba.get_num_threads() <= 1)
 
 
 def compile_twice(fn: Callable[..., Any], **flags: Any) -> tuple[Any, Any]:

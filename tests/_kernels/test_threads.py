@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numba
 import numpy as np
 import pytest
@@ -21,25 +23,19 @@ def _row_sums(x, out):
 ROW_SUMS = threads.ParallelKernel(_row_sums)
 
 
-def test_small_work_single_task_and_busy_machine_run_serial(monkeypatch) -> None:
+def test_small_work_and_single_task_run_serial() -> None:
     limit = threads.PARALLEL_MIN_WORK
     assert limit is not None
-    monkeypatch.setattr(threads, "machine_busy", lambda: False)
     assert not threads.use_threads(limit - 1, 100)
     assert not threads.use_threads(10 * limit, 1)
     assert threads.use_threads(limit, 100) == (numba.get_num_threads() > 1)
-    monkeypatch.setattr(threads, "machine_busy", lambda: True)
-    assert not threads.use_threads(10 * limit, 100)
 
 
-def test_machine_busy_reads_the_load_average(monkeypatch) -> None:
-    monkeypatch.setattr(threads.os, "getloadavg", lambda: (64.0, 0.0, 0.0))
-    monkeypatch.setattr(threads, "_LOAD", [-1.0, 0.0])
-    assert threads.machine_busy()
-    monkeypatch.setattr(threads.os, "getloadavg", lambda: (0.0, 0.0, 0.0))
-    assert threads.machine_busy()  # cached for a second
-    monkeypatch.setattr(threads, "_LOAD", [-1.0, 0.0])
-    assert threads.machine_busy() == ((threads.os.cpu_count() or 1) - 1 <= 0)
+def test_the_policy_depends_on_sizes_only(monkeypatch) -> None:
+    """Not on the machine's load: the same call is threaded or serial on every run."""
+    monkeypatch.setattr(os, "getloadavg", lambda: (64.0, 64.0, 64.0), raising=False)
+    limit = threads.PARALLEL_MIN_WORK
+    assert threads.use_threads(10 * limit, 100) == (numba.get_num_threads() > 1)
 
 
 def test_both_builds_give_identical_results() -> None:
