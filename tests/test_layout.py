@@ -2,7 +2,7 @@
 
 Layers, lowest first (``CONTRIBUTING.md``)::
 
-    utils  <  _kernels  <  gm  <  swarm  <  render  <  envs, control  <  experiments, cli  <  the package
+    utils < _kernels < gm < swarm < render < envs, control < experiments, cli < the package
 
 A module may import its own subpackage and any lower layer, never a higher one nor a sibling
 of the same rank (``envs`` and ``control`` are independent: policies read environments by duck
