@@ -84,6 +84,7 @@ from rfs_swarm_env.gm.phd_model import (
     DetectionProb,
     PHDModel,
     detection_prob_in_range,
+    flat_batch,
     nonneg,
 )
 from rfs_swarm_env.gm.phd_reference import predict, predict_newborn, unexplained_prob, update
@@ -137,15 +138,9 @@ def extract(
         ``K`` is the largest count over observers. Unbatched input gives ``(K, d)``.
     mask : bool array, shape (B, K)
     """
-    if not isinstance(intensity, GaussianMixture):
-        raise TypeError(f"intensity must be a GaussianMixture, got {type(intensity).__name__}")
+    w, mu, _, squeeze = flat_batch(intensity)
     thr = nonneg("threshold", threshold)
-    squeeze = intensity.batch_shape == ()
-    if len(intensity.batch_shape) > 1:
-        raise ValueError(f"intensity must have batch shape (B,) or (), got {intensity.batch_shape}")
-    w = np.atleast_2d(intensity.weights)
     d = intensity.dim
-    mu = intensity.means.reshape(w.shape + (d,))
     if not np.all(np.isfinite(w)):
         raise ValueError("intensity weights must be finite")
     B, J = w.shape

@@ -276,6 +276,20 @@ def contiguous(x: np.ndarray) -> np.ndarray:
     return np.array(x, order="C")
 
 
+def flat_batch(intensity: object) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """``(w (B, J), mu (B, J, d), P (B, J, d, d), unbatched)`` of an intensity of batch shape
+    ``(B,)`` or ``()`` (the latter as ``B = 1``); ``TypeError`` / ``ValueError`` otherwise."""
+    if not isinstance(intensity, GaussianMixture):
+        raise TypeError(f"intensity must be a GaussianMixture, got {type(intensity).__name__}")
+    if len(intensity.batch_shape) > 1:
+        raise ValueError(f"intensity must have batch shape (B,) or (), got {intensity.batch_shape}")
+    w = np.atleast_2d(intensity.weights)
+    d = intensity.dim
+    mu = intensity.means.reshape(w.shape + (d,))
+    P = intensity.covs.reshape(w.shape + (d, d))
+    return w, mu, P, intensity.batch_shape == ()
+
+
 def check_intensity(model: PHDModel, intensity: GaussianMixture, *, batched: bool) -> None:
     if not isinstance(intensity, GaussianMixture):
         raise TypeError(f"intensity must be a GaussianMixture, got {type(intensity).__name__}")

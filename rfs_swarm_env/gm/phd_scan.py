@@ -20,6 +20,7 @@ from rfs_swarm_env.gm.phd_model import (
     clutter_array,
     contiguous,
     detection_array,
+    flat_batch,
     newborn_array,
     nonneg,
     unbatched,
@@ -77,16 +78,9 @@ def reduce(
     ValueError
         Invalid thresholds, non-finite input, or a surviving covariance not positive definite.
     """
-    if not isinstance(intensity, GaussianMixture):
-        raise TypeError(f"intensity must be a GaussianMixture, got {type(intensity).__name__}")
+    w, mu, P, squeeze = flat_batch(intensity)
     T, U, jmax = _reduction(prune_threshold, merge_threshold, max_components)
-    squeeze = intensity.batch_shape == ()
-    if len(intensity.batch_shape) > 1:
-        raise ValueError(f"intensity must have batch shape (B,) or (), got {intensity.batch_shape}")
-    w = np.atleast_2d(intensity.weights)
     d = intensity.dim
-    mu = intensity.means.reshape(w.shape + (d,))
-    P = intensity.covs.reshape(w.shape + (d, d))
     if not (np.all(np.isfinite(w)) and np.all(np.isfinite(mu)) and np.all(np.isfinite(P))):
         raise ValueError("intensity must be finite (found NaN or inf)")
     if np.any(w < 0):

@@ -38,6 +38,14 @@ def random_mixture(rng, B, J, d=4, spread=50.0, zero_frac=0.0) -> GaussianMixtur
 
 
 # ------------------------------------------------------------------ independent references
+def random_scan(rng, B, J, M):
+    """A random predicted intensity (B, J), measurements (B, M, 2) with a mask, and p_D (B, J)."""
+    pred = random_mixture(rng, B, J, spread=30.0, zero_frac=0.2)
+    Z = rng.normal(0.0, 30.0, (B, M, 2))
+    mask = rng.uniform(size=(B, M)) < 0.7
+    return pred, Z, mask, rng.uniform(0.0, 1.0, (B, J))
+
+
 def loop_update(model, w, m, P, Z, pd, kappa, newborn=None):
     """Vo & Ma Table I, update step, one observer, plain loops. Returns lists (w, m, P)."""
     J = len(w)

@@ -221,25 +221,20 @@ def test_registry_mass_requirements():
 
 
 # --------------------------------------------------------------------------- gradients
+def _central(value_at, x, eps):
+    """Central differences of the scalar ``value_at(x')`` in every entry of ``x``."""
+    out = np.zeros_like(x)
+    for idx in np.ndindex(x.shape):
+        xp, xm = x.copy(), x.copy()
+        xp[idx] += eps
+        xm[idx] -= eps
+        out[idx] = (value_at(xp) - value_at(xm)) / (2 * eps)
+    return out
+
+
 def _fd_grad(fn, f, g, eps=1e-6, **kw):
-    gm = np.zeros_like(f.means)
-    for idx in np.ndindex(f.means.shape):
-        mp, mm = f.means.copy(), f.means.copy()
-        mp[idx] += eps
-        mm[idx] -= eps
-        gm[idx] = (
-            fn(GaussianMixture(f.weights, mp, f.covs), g, **kw)
-            - fn(GaussianMixture(f.weights, mm, f.covs), g, **kw)
-        ) / (2 * eps)
-    gw = np.zeros_like(f.weights)
-    for idx in np.ndindex(f.weights.shape):
-        wp, wm = f.weights.copy(), f.weights.copy()
-        wp[idx] += eps
-        wm[idx] -= eps
-        gw[idx] = (
-            fn(GaussianMixture(wp, f.means, f.covs), g, **kw)
-            - fn(GaussianMixture(wm, f.means, f.covs), g, **kw)
-        ) / (2 * eps)
+    gm = _central(lambda m: fn(GaussianMixture(f.weights, m, f.covs), g, **kw), f.means, eps)
+    gw = _central(lambda w: fn(GaussianMixture(w, f.means, f.covs), g, **kw), f.weights, eps)
     return gm, gw
 
 

@@ -8,6 +8,7 @@ from phd_loops import (
     P_BIRTH,
     loop_update,
     random_mixture,
+    random_scan,
     vo_ma_model,
 )
 from scipy.stats import multivariate_normal
@@ -78,10 +79,7 @@ def test_update_matches_loop_reference(seed):
     rng = np.random.default_rng(seed)
     model = vo_ma_model()
     B, J, M = 3, 6, 5
-    pred = random_mixture(rng, B, J, spread=30.0, zero_frac=0.2)
-    Z = rng.normal(0.0, 30.0, (B, M, 2))
-    mask = rng.uniform(size=(B, M)) < 0.7
-    pd = rng.uniform(0.0, 1.0, (B, J))
+    pred, Z, mask, pd = random_scan(rng, B, J, M)
     kappa = np.array([1e-4, 0.0, 3e-2])
     newborn = rng.uniform(size=(B, J)) < 0.3
     post = phd.update(

@@ -11,6 +11,7 @@ from phd_loops import (
     loop_reduce,
     loop_update,
     random_mixture,
+    random_scan,
     vo_ma_model,
 )
 
@@ -222,10 +223,7 @@ def test_fused_update_and_reduce_equals_reduce_of_update(T, U, jmax):
     rng = np.random.default_rng(21)
     model = vo_ma_model()
     B, J, M = 8, 12, 9
-    pred = random_mixture(rng, B, J, spread=30.0, zero_frac=0.2)
-    Z = rng.normal(0.0, 30.0, (B, M, 2))
-    mask = rng.uniform(size=(B, M)) < 0.7
-    pd = rng.uniform(0.0, 1.0, (B, J))
+    pred, Z, mask, pd = random_scan(rng, B, J, M)
     kappa = rng.uniform(0.0, 1e-3, B)
     newborn = rng.uniform(size=(B, J)) < 0.2
     kw = {"detection_prob": pd, "clutter_intensity": kappa, "newborn": newborn}
