@@ -226,6 +226,19 @@ def _row_pass(a, A, bT, BT, n, i, lb, pb, xb, bad):
         lb[j] = lb[j] - math.log(pb[j]) - 0.5 * d * _LOG_2PI
 
 
+@njit(inline="always", **_NJIT_VEC)
+def _row(a, A, bT, BT, n, i):
+    """Row ``(n, i)`` against every ``j`` (:func:`_row_pass`) in fresh scratch arrays:
+    ``(log-terms, pivots, bad flags, solutions (d, J))``."""
+    n_j = bT.shape[2]
+    lb = np.empty(n_j)
+    pb = np.empty(n_j)
+    bad = np.empty(n_j)
+    xb = np.empty((a.shape[2], n_j))
+    _row_pass(a, A, bT, BT, n, i, lb, pb, xb, bad)
+    return lb, pb, bad, xb
+
+
 def _soa_log_overlap(a, A, bT, BT, out_log, out_sol, want_sol):
     """:func:`pair_log_overlap` for d in (2, 4) with the second set in SoA layout."""
     n_batch, n_i, d = a.shape
@@ -235,11 +248,7 @@ def _soa_log_overlap(a, A, bT, BT, out_log, out_sol, want_sol):
     for flat in prange(total):
         n = flat // n_i
         i = flat % n_i
-        lb = np.empty(n_j)
-        pb = np.empty(n_j)
-        bad = np.empty(n_j)
-        xb = np.empty((d, n_j))
-        _row_pass(a, A, bT, BT, n, i, lb, pb, xb, bad)
+        lb, _, bad, xb = _row(a, A, bT, BT, n, i)
         nb = 0.0
         for j in range(n_j):
             nb += bad[j]
@@ -261,11 +270,7 @@ def _soa_row_stats(a, A, bT, BT, log_v, lse, gbar, qsum, hsum, want_grad, want_q
     for flat in prange(total):
         n = flat // n_i
         i = flat % n_i
-        lb = np.empty(n_j)
-        pb = np.empty(n_j)
-        bad = np.empty(n_j)
-        xb = np.empty((d, n_j))
-        _row_pass(a, A, bT, BT, n, i, lb, pb, xb, bad)
+        lb, pb, bad, xb = _row(a, A, bT, BT, n, i)
         run_max = -np.inf
         nb = 0.0
         for j in range(n_j):
