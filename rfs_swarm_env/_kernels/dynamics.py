@@ -11,13 +11,17 @@ __all__ = ["integrate"]
 
 
 @njit(cache=True)
-def integrate(x, u, dt, vmax, lo, hi, reflect):
+def integrate(x, u, dt, vmax, lo, hi, reflect, mask):
     """In-place double-integrator step of ``x (n, 4)`` under ``u (n, 2)`` (already clipped and
     noisy): exact zero-order hold, speed clamp to ``vmax``, then walls on ``[lo, hi]``
-    (reflect: mirror position, negate velocity component; else clip position, zero it)."""
+    (reflect: mirror position, negate velocity component; else clip position, zero it).
+    Only rows with ``mask (n,)`` (or every row when ``mask`` has length 0) move."""
     n = x.shape[0]
     h = 0.5 * dt * dt
+    every = mask.shape[0] == 0
     for i in range(n):
+        if not every and not mask[i]:
+            continue
         for a in range(2):
             x[i, a] += dt * x[i, 2 + a] + h * u[i, a]
             x[i, 2 + a] += dt * u[i, a]

@@ -53,10 +53,17 @@ class DoubleIntegrator:
         states: np.ndarray,
         accel: np.ndarray,
         rng: np.random.Generator | None = None,
+        *,
+        noise: np.ndarray | None = None,
+        mask: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Advance ``states (N, 4)`` by one step under ``accel (N, 2)`` (m/s^2).
+        """Advance ``states (..., N, 4)`` by one step under ``accel (..., N, 2)`` (m/s^2).
 
-        ``rng`` is required when ``actuation_noise_std > 0``. Returns a new ``(N, 4)`` array.
+        The actuation noise is ``actuation_noise_std * z`` with ``z`` standard normal: drawn
+        from ``rng`` (required when ``actuation_noise_std > 0``), or given as ``noise`` (the
+        same shape as ``accel``: the batched simulator's per-swarm streams). Leading axes are a
+        batch of swarms; ``mask (..., N)`` moves only those rows (the others are returned
+        unchanged). Returns a new array of the shape of ``states``.
 
         Raises
         ------
@@ -65,35 +72,45 @@ class DoubleIntegrator:
         """
         x = np.asarray(states, dtype=np.float64)
         u = np.asarray(accel, dtype=np.float64)
-        if x.ndim != 2 or x.shape[1] != 4:
-            raise ValueError(f"states must have shape (N, 4), got {x.shape}")
-        if u.shape != (x.shape[0], 2):
-            raise ValueError(f"accel must have shape ({x.shape[0]}, 2), got {u.shape}")
+        if x.ndim < 2 or x.shape[-1] != 4:
+            raise ValueError(f"states must have shape (..., N, 4), got {x.shape}")
+        if u.shape != x.shape[:-1] + (2,):
+            raise ValueError(f"accel must have shape {x.shape[:-1] + (2,)}, got {u.shape}")
         if not np.all(np.isfinite(u)):
             raise ValueError("accel must be finite (found NaN or inf)")
         cfg = self.config
         u = np.clip(u, -cfg.max_accel, cfg.max_accel)
         if cfg.actuation_noise_std > 0:
-            if rng is None:
-                raise ValueError("an rng is required when actuation_noise_std > 0")
-            u = u + cfg.actuation_noise_std * rng.standard_normal(u.shape)
+            if noise is None:
+                if rng is None:
+                    raise ValueError("an rng is required when actuation_noise_std > 0")
+                noise = rng.standard_normal(u.shape)
+            elif np.shape(noise) != u.shape:
+                raise ValueError(f"noise must have shape {u.shape}, got {np.shape(noise)}")
+            u = u + cfg.actuation_noise_std * noise
         out = np.array(x, dtype=np.float64, order="C", copy=True)
+        every = np.zeros(0, dtype=np.bool_)
+        m = every if mask is None else np.ascontiguousarray(mask, dtype=np.bool_).reshape(-1)
+        if m.size not in (0, out.size // 4):
+            raise ValueError(f"mask must have shape {x.shape[:-1]}, got {np.shape(mask)}")
         x_min, x_max, y_min, y_max = cfg.arena
         integrate(
-            out,
-            np.ascontiguousarray(u),
+            out.reshape(-1, 4),
+            np.ascontiguousarray(u).reshape(-1, 2),
             cfg.dt,
             cfg.max_speed,
             np.array([x_min, y_min]),
             np.array([x_max, y_max]),
             cfg.boundary == "reflect",
+            m,
         )
         return out
 
     def limit_speed(self, x: np.ndarray) -> None:
-        """Scale velocities of ``x (n, 4)`` with speed above ``max_speed`` back to it (in place)."""
+        """Scale velocities of ``x (..., n, 4)`` with speed above ``max_speed`` back to it (in
+        place)."""
         vmax = self.config.max_speed
-        speed2 = x[:, 2] * x[:, 2] + x[:, 3] * x[:, 3]
+        speed2 = x[..., 2] * x[..., 2] + x[..., 3] * x[..., 3]
         fast = speed2 > vmax * vmax
         if np.any(fast):
             x[fast, 2:] *= (vmax / np.sqrt(speed2[fast]))[:, None]

@@ -25,15 +25,61 @@ from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.swarm.config_task import FormationConfig
 from rfs_swarm_env.swarm.shapes import SHAPES, formation_means
 
-__all__ = ["FORMATION_SHAPES", "Formation", "as_formation", "formation_means", "make_formation"]
+__all__ = [
+    "FORMATION_SHAPES",
+    "Formation",
+    "as_formation",
+    "formation_means",
+    "make_formation",
+    "rigid_motion",
+]
 
 FORMATION_SHAPES = (*SHAPES, "custom")
 """The names ``formation.preset`` accepts: the registered shapes and ``"custom"``."""
 
 
-def _rotation(angle: float) -> np.ndarray:
+def rigid_motion(
+    base: GaussianMixture,
+    center: np.ndarray,
+    omega: float | np.ndarray,
+    t: float | np.ndarray,
+) -> GaussianMixture:
+    """A formation ``base`` rotated rigidly by ``omega t`` about ``center`` (module docstring).
+
+    Parameters
+    ----------
+    base : GaussianMixture, batch (...), T components, 4-D
+    center : array, shape (..., 2)
+        m.
+    omega, t : float or array, shape (...)
+        rad/s and s; leading axes are a batch of formations (the batched simulator's swarms,
+        each at its own time).
+
+    Returns
+    -------
+    GaussianMixture, batch (...), T components
+    """
+    omega = np.asarray(omega, dtype=np.float64)
+    angle = omega * np.asarray(t, dtype=np.float64)
     c, s = np.cos(angle), np.sin(angle)
-    return np.array([[c, -s], [s, c]])
+    R = np.stack([np.stack([c, -s], axis=-1), np.stack([s, c], axis=-1)], axis=-2)
+    Rt = np.swapaxes(R, -1, -2)
+    if R.ndim > 2:  # one rotation per formation of the batch, applied to its T targets
+        Rt = Rt[..., None, :, :]
+    rel = base.means[..., :2] - np.asarray(center, dtype=np.float64)[..., None, :]
+    pos = (rel[..., None, :] @ Rt)[..., 0, :]
+    vel = (base.means[..., None, 2:] @ Rt)[..., 0, :] + omega[..., None, None] * np.stack(
+        [-pos[..., 1], pos[..., 0]], axis=-1
+    )
+    T = np.zeros(R.shape[:-2] + (4, 4))
+    T[..., :2, :2] = R
+    T[..., 2:, 2:] = R
+    if T.ndim > 2:
+        T = T[..., None, :, :]
+    covs = T @ base.covs @ np.swapaxes(T, -1, -2)
+    covs = 0.5 * (covs + np.swapaxes(covs, -1, -2))
+    means = np.concatenate([pos + np.asarray(center)[..., None, :], vel], axis=-1)
+    return GaussianMixture(base.weights, means, covs, validate=False)
 
 
 @dataclass(frozen=True, eq=False)
@@ -86,18 +132,7 @@ class Formation:
         """The 4-D target mixture at time ``t`` (s); see the module docstring."""
         if self.is_static:
             return self.base
-        omega = self.rotation_rate
-        R = _rotation(omega * float(t))
-        rel = self.base.means[:, :2] - self.center
-        pos = rel @ R.T
-        vel = self.base.means[:, 2:] @ R.T + omega * np.stack([-pos[:, 1], pos[:, 0]], axis=-1)
-        T = np.zeros((4, 4))
-        T[:2, :2] = R
-        T[2:, 2:] = R
-        covs = T @ self.base.covs @ T.T
-        covs = 0.5 * (covs + np.swapaxes(covs, -1, -2))
-        means = np.concatenate([pos + self.center, vel], axis=-1)
-        return GaussianMixture(self.base.weights, means, covs, validate=False)
+        return rigid_motion(self.base, self.center, self.rotation_rate, float(t))
 
     @classmethod
     def from_positions(

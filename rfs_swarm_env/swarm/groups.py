@@ -124,22 +124,23 @@ def assign_by_likelihood(
 
     Parameters
     ----------
-    means : array, shape (n, d)
-    covs : array, shape (n, d, d)
-    group_means : array, shape (K, d)
-    group_covs : array, shape (K, d, d)
-    eligible : bool array, shape (K,), optional
-        Groups that may receive components (default all; all if none is eligible).
+    means : array, shape (..., n, d)
+        Leading axes are a batch of component sets (one compiled pass for all).
+    covs : array, shape (..., n, d, d)
+    group_means : array, shape (..., K, d)
+    group_covs : array, shape (..., K, d, d)
+    eligible : bool array, shape (..., K), optional
+        Groups that may receive components (default all; all if none is eligible in a row).
 
     Returns
     -------
-    labels : int array, shape (n,)
+    labels : int array, shape (..., n)
     """
-    if means.shape[0] == 0 or group_means.shape[0] == 1:
-        return np.zeros(means.shape[0], dtype=np.int64)
-    ll = log_overlap(means, covs, group_means, group_covs)  # (n, K)
+    if means.shape[-2] == 0 or group_means.shape[-2] == 1:
+        return np.zeros(means.shape[:-1], dtype=np.int64)
+    ll = log_overlap(means, covs, group_means, group_covs)  # (..., n, K)
     ll = _mask_eligible(ll, eligible, -np.inf)
-    return np.argmax(ll, axis=1).astype(np.int64)
+    return np.argmax(ll, axis=-1).astype(np.int64)
 
 
 def moment_match(

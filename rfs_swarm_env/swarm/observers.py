@@ -333,11 +333,13 @@ class AgentPHDObservers(Observer):
 def core_weights(
     positions: np.ndarray, labels: np.ndarray, centres: np.ndarray, radii: np.ndarray
 ) -> np.ndarray:
-    """1.0 for members within their group's radius ``radii (K,)`` of ``centres (K, >= 2)``,
-    else 0: shape (n,)."""
-    d = positions - centres[labels, :2]
-    r = radii[labels]
-    return (np.einsum("nd,nd->n", d, d) <= r * r).astype(np.float64)
+    """1.0 for members within their group's radius ``radii (..., K)`` of ``centres (..., K,
+    >= 2)``, else 0: shape (..., n) for ``positions (..., n, 2)`` and ``labels (..., n)``."""
+    lab = np.asarray(labels)
+    c = np.take_along_axis(centres[..., :2], lab[..., None], axis=-2)
+    d = positions - c
+    r = np.take_along_axis(radii, lab, axis=-1)
+    return (np.einsum("...nd,...nd->...n", d, d) <= r * r).astype(np.float64)
 
 
 def central_model(config: SwarmConfig) -> PHDModel:

@@ -102,11 +102,11 @@ def initial_states(
 
 
 def inside_arena(x: np.ndarray, config: SwarmConfig, dynamics) -> np.ndarray:
-    """A copy of states ``x (n, 4)`` with positions clipped into the arena and speeds limited
+    """A copy of states ``x (..., n, 4)`` with positions clipped into the arena and speeds limited
     (initial states, newborns)."""
     x = x.copy()
     a = config.dynamics.arena
-    np.clip(x[:, 0], a[0], a[1], out=x[:, 0])
-    np.clip(x[:, 1], a[2], a[3], out=x[:, 1])
+    np.clip(x[..., 0], a[0], a[1], out=x[..., 0])
+    np.clip(x[..., 1], a[2], a[3], out=x[..., 1])
     dynamics.limit_speed(x)
     return x

@@ -128,28 +128,31 @@ def clipped_command(
     *,
     group_accel: np.ndarray | None = None,
     group_command: np.ndarray | None = None,
+    batch_shape: tuple[int, ...] = (),
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The commander's command, validated and clipped: ``(u (K, 2), command (K, 4))``.
+    """The commander's command, validated and clipped: ``(u (..., K, 2), command (..., K, 4))``.
 
-    ``group_command (K, 4)``: ``(u_x, u_y, k_p, k_v)`` with ``u`` clipped per axis to
+    ``group_command (..., K, 4)``: ``(u_x, u_y, k_p, k_v)`` with ``u`` clipped per axis to
     ``max_accel`` and the gains to ``[0, steering.kp_max]``, ``[0, steering.kv_max]``;
-    ``group_accel (K, 2)``: the mean-only command (zero gains). Give exactly one.
+    ``group_accel (..., K, 2)``: the mean-only command (zero gains). Give exactly one. The
+    leading axes ``...`` are ``batch_shape`` (a batch of swarms: the batched simulator).
     ``TypeError`` for a non-real dtype, ``ValueError`` for a wrong shape or NaN / inf.
     """
     amax, k = config.max_accel, config.n_groups
     if group_command is not None:
-        c = finite_array("group_command", group_command, (k, 4))
+        c = finite_array("group_command", group_command, (*batch_shape, k, 4))
         st = config.steering
-        c = np.column_stack(
+        c = np.concatenate(
             [
-                np.clip(c[:, :2], -amax, amax),
-                np.clip(c[:, 2], 0.0, st.kp_max),
-                np.clip(c[:, 3], 0.0, st.kv_max),
-            ]
+                np.clip(c[..., :2], -amax, amax),
+                np.clip(c[..., 2:3], 0.0, st.kp_max),
+                np.clip(c[..., 3:4], 0.0, st.kv_max),
+            ],
+            axis=-1,
         )
-        return c[:, :2], c
-    a = np.clip(finite_array("group_accel", group_accel, (k, 2)), -amax, amax)
-    return a, np.column_stack([a, np.zeros((k, 2))])
+        return c[..., :2], c
+    a = np.clip(finite_array("group_accel", group_accel, (*batch_shape, k, 2)), -amax, amax)
+    return a, np.concatenate([a, np.zeros(a.shape)], axis=-1)
 
 
 def feedback_accelerations(
@@ -165,15 +168,16 @@ def feedback_accelerations(
 
     Parameters
     ----------
-    states : array, shape (n, 4)
-        Agent states ``[p_x, p_y, v_x, v_y]`` (m, m/s).
-    groups : int array, shape (n,)
+    states : array, shape (..., n, 4)
+        Agent states ``[p_x, p_y, v_x, v_y]`` (m, m/s). Leading axes are a batch of swarms,
+        evaluated in one pass (the batched simulator).
+    groups : int array, shape (..., n)
         Group of each agent, in ``[0, K)``.
-    group_means : array, shape (K, 4)
+    group_means : array, shape (..., K, 4)
         The broadcast group means ``xhat_g`` (the commander's estimate).
-    commands : array, shape (K, 4)
+    commands : array, shape (..., K, 4)
         ``(u_x, u_y, k_p, k_v)`` per group (m/s^2, 1/s^2, 1/s).
-    join_radius : float or array, shape (K,)
+    join_radius : float or array, shape (K,) or (..., K)
         ``r_j`` (m), one for all groups or one per group (:func:`join_radii`); ``inf``
         switches the stragglers' extra pull off.
     max_accel : float
@@ -181,14 +185,30 @@ def feedback_accelerations(
 
     Returns
     -------
-    accel : array, shape (n, 2)
+    accel : array, shape (..., n, 2)
     """
     x = np.asarray(states, dtype=np.float64)
     g = np.asarray(groups, dtype=np.int64)
-    c = np.asarray(commands, dtype=np.float64)[g]
-    e = np.asarray(group_means, dtype=np.float64)[g] - x  # xhat_g - x_i
+    mu = np.asarray(group_means, dtype=np.float64)
+    c = np.asarray(commands, dtype=np.float64)
+    if x.ndim > 2:  # a batch: swarm b's group k is group b K + k of one flat pass
+        batch, (n, k) = x.shape[:-2], (x.shape[-2], mu.shape[-2])
+        nb = int(np.prod(batch, dtype=np.int64))
+        flat = g.reshape(nb, n) + (np.arange(nb) * k)[:, None]
+        r = np.broadcast_to(np.asarray(join_radius, dtype=np.float64), batch + (k,))
+        a = feedback_accelerations(
+            x.reshape(nb * n, 4),
+            flat.reshape(-1),
+            mu.reshape(nb * k, 4),
+            c.reshape(nb * k, 4),
+            join_radius=r.reshape(-1),
+            max_accel=max_accel,
+        )
+        return a.reshape(batch + (n, 2))
+    c = c[g]
+    e = mu[g] - x  # xhat_g - x_i
     a = c[:, :2] + c[:, 2:3] * e[:, :2] + c[:, 3:4] * e[:, 2:]
-    r = np.broadcast_to(np.asarray(join_radius, dtype=np.float64), (group_means.shape[0],))[g]
+    r = np.broadcast_to(np.asarray(join_radius, dtype=np.float64), (mu.shape[0],))[g]
     d = np.sqrt(np.einsum("nd,nd->n", e[:, :2], e[:, :2]))
     far = d > r
     if np.any(far):
@@ -205,15 +225,15 @@ def join_radii(covs: np.ndarray, join_radius: float, join_sigmas: float) -> np.n
 
     Parameters
     ----------
-    covs : array, shape (K, >= 2, >= 2)
+    covs : array, shape (..., K, >= 2, >= 2)
         Group covariances (the position block is used).
 
     Returns
     -------
-    array, shape (K,)
+    array, shape (..., K)
     """
     P = np.asarray(covs, dtype=np.float64)
-    sigma = np.sqrt(np.maximum(0.5 * (P[:, 0, 0] + P[:, 1, 1]), 0.0))
+    sigma = np.sqrt(np.maximum(0.5 * (P[..., 0, 0] + P[..., 1, 1]), 0.0))
     return np.maximum(join_radius, join_sigmas * sigma)
 
 
