@@ -76,6 +76,7 @@ __all__ = [
     "normal",
     "poisson",
     "poisson_one",
+    "ragged",
     "random",
     "seed_stream_row",
     "seed_streams",
@@ -352,3 +353,51 @@ def poisson(streams: np.ndarray, lam: np.ndarray, out: np.ndarray) -> np.ndarray
         )
     _poisson_rows(streams, lam, out, work=out.size, tasks=out.shape[0])
     return out
+
+
+# ------------------------------------------------------------------------------ ragged draws
+@parallel_kernel(cache=True)
+def _ragged_rows(streams, counts, u_out, z_out):
+    """Rows ``j < counts[b]`` of swarm ``b``: ``u_out[b, j, :]`` uniforms then ``z_out[b, j, :]``
+    normals, row after row, from stream ``b`` only; the other rows are zero."""
+    for b in prange(counts.shape[0]):
+        for j in range(counts[b]):
+            for a in range(u_out.shape[2]):
+                u_out[b, j, a] = uniform(streams, b)
+            for a in range(z_out.shape[2]):
+                z_out[b, j, a] = normal(streams, b)
+
+
+def ragged(
+    streams: np.ndarray, counts: np.ndarray, n_uniform: int, n_normal: int, rows: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Ragged draws: ``counts[b]`` records of ``n_uniform`` uniforms and ``n_normal`` normals
+    from stream ``b`` (a swarm's newborns or clutter), padded to ``rows`` records.
+
+    Stream ``b`` advances by exactly what its ``counts[b]`` records use, so a swarm's numbers
+    never depend on another swarm's count.
+
+    Parameters
+    ----------
+    streams : uint64 array, shape (B, 4)
+    counts : int array, shape (B,)
+        ``0 <= counts[b] <= rows``.
+    n_uniform, n_normal : int
+        Entries per record.
+    rows : int
+
+    Returns
+    -------
+    u : array, shape (B, rows, n_uniform), z : array, shape (B, rows, n_normal)
+        Zero beyond each swarm's count.
+    """
+    _check_streams(streams)
+    c = np.ascontiguousarray(counts, dtype=np.int64)
+    if c.shape != (streams.shape[0],) or (c.size and (c.min() < 0 or c.max() > rows)):
+        raise ValueError(
+            f"counts must have shape ({streams.shape[0]},) with entries in [0, {rows}]"
+        )
+    u = np.zeros((c.size, rows, n_uniform))
+    z = np.zeros((c.size, rows, n_normal))
+    _ragged_rows(streams, c, u, z, work=int(c.sum()) * (n_uniform + n_normal), tasks=c.size)
+    return u, z

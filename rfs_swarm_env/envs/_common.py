@@ -30,6 +30,7 @@ __all__ = [
     "resolve_config",
     "scene",
     "targets_option",
+    "view_bounds",
 ]
 
 
@@ -190,3 +191,17 @@ def repeat_step(env: gym.Env, action: Any, repeat: int) -> tuple[Any, float, boo
         if terminated or truncated:
             break
     return obs, total, terminated, truncated, info
+
+
+def view_bounds(cfg: SwarmConfig) -> tuple[float, float, float, float]:
+    """The rendered region: the arena, or a square around the initial swarm and the formation
+    when those occupy a small part of it (the paper's cases: +-6.6 m inside a +-50 m arena)."""
+    x0, x1, y0, y1 = cfg.dynamics.arena
+    targets = make_formation(cfg.formation, np.random.default_rng(0)).at(0.0)
+    pts = [np.asarray(targets.means)[:, :2]]
+    if cfg.initial.means is not None:
+        pts.append(np.asarray(cfg.initial.means, dtype=np.float64)[:, :2])
+    extent = float(np.abs(np.concatenate(pts)).max()) + 3.0 * cfg.initial.position_std + 1.5
+    if 2 * extent >= min(x1 - x0, y1 - y0):
+        return cfg.dynamics.arena
+    return (-extent, extent, -extent, extent)

@@ -14,6 +14,7 @@ from rfs_swarm_env.envs._common import (
     resolve_config,
     scene,
     targets_option,
+    view_bounds,
 )
 from rfs_swarm_env.render.renderer import SceneRendering
 from rfs_swarm_env.swarm.config import SwarmConfig
@@ -172,7 +173,7 @@ class RFSSwarmEnv(SceneRendering, gym.Env):
         self._last_divergence: float | None = None
         # real-time playback where possible (dt = 0.1 s -> 10 fps), at most 30 fps
         self.metadata = {**self.metadata, "render_fps": int(min(30, max(1, round(1 / cfg.dt))))}
-        self._view = _view_bounds(cfg)
+        self._view = view_bounds(cfg)
 
     # ------------------------------------------------------------------ gymnasium API
     def reset(
@@ -245,22 +246,6 @@ class RFSSwarmEnv(SceneRendering, gym.Env):
             return None
         self.simulator.require_reset("render()")
         return self._draw()
-
-
-def _view_bounds(cfg: SwarmConfig) -> tuple[float, float, float, float]:
-    """The rendered region: the arena, or a square around the initial swarm and the formation
-    when those occupy a small part of it (the paper's cases: +-6.6 m inside a +-50 m arena)."""
-    from rfs_swarm_env.swarm.formation import make_formation
-
-    x0, x1, y0, y1 = cfg.dynamics.arena
-    targets = make_formation(cfg.formation, np.random.default_rng(0)).at(0.0)
-    pts = [np.asarray(targets.means)[:, :2]]
-    if cfg.initial.means is not None:
-        pts.append(np.asarray(cfg.initial.means, dtype=np.float64)[:, :2])
-    extent = float(np.abs(np.concatenate(pts)).max()) + 3.0 * cfg.initial.position_std + 1.5
-    if 2 * extent >= min(x1 - x0, y1 - y0):
-        return cfg.dynamics.arena
-    return (-extent, extent, -extent, extent)
 
 
 def _public_info(info: dict[str, Any]) -> dict[str, Any]:

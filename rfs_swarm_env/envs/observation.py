@@ -79,14 +79,16 @@ def set_bounds(layout: object, low: np.ndarray, high: np.ndarray) -> None:
 
 
 def chol_rows(covs: np.ndarray, name: str) -> np.ndarray:
-    """Row-major lower triangles ``(n, 10)`` of the Cholesky factors of ``covs (n, 4, 4)``.
+    """Row-major lower triangles ``(..., n, 10)`` of the Cholesky factors of ``covs (..., n, 4,
+    4)``.
 
     Raises ``ValueError`` naming ``name`` when one is not positive definite.
     """
-    L = np.empty(covs.shape)
-    if not cholesky_batch(np.ascontiguousarray(covs), L):
+    flat = np.ascontiguousarray(covs).reshape(-1, 4, 4)
+    L = np.empty(flat.shape)
+    if not cholesky_batch(flat, L):
         raise ValueError(f"{name} covariances must be positive definite")
-    return L[:, _TRIL[0], _TRIL[1]]
+    return L[:, _TRIL[0], _TRIL[1]].reshape(covs.shape[:-2] + (10,))
 
 
 def covs_from_chol(rows: np.ndarray) -> np.ndarray:
@@ -184,30 +186,39 @@ class ObservationLayout:
         }
 
     @staticmethod
-    def _pack(mix: GaussianMixture, n: int, name: str) -> np.ndarray:
-        if mix.batch_shape or mix.dim != 4:
-            raise ValueError(f"{name} must be an unbatched 4-D mixture")
+    def _pack(mix: GaussianMixture, n: int, name: str, batch: tuple[int, ...]) -> np.ndarray:
+        if mix.batch_shape != batch or mix.dim != 4:
+            what = f"a batch {batch} of" if batch else "an unbatched"
+            raise ValueError(f"{name} must be {what} 4-D mixture")
         if mix.n_components > n:
             raise ValueError(f"{name} has {mix.n_components} components, the layout {n}")
         mix = mix.pad(n)
         chol = chol_rows(mix.covs, name)
-        return np.concatenate([mix.weights, mix.means.ravel(), chol.ravel()])
+        flat = batch + (-1,)
+        return np.concatenate([mix.weights, mix.means.reshape(flat), chol.reshape(flat)], axis=-1)
 
-    def encode(self, groups: GaussianMixture, targets: GaussianMixture, time: float) -> np.ndarray:
+    def encode(
+        self, groups: GaussianMixture, targets: GaussianMixture, time: float | np.ndarray
+    ) -> np.ndarray:
         """Pack ``groups`` (K, 4-D), ``targets`` (<= T, 4-D), ``time`` (s); clipped to the bounds.
 
-        Returns a float32 array of shape ``(size,)``.
+        Returns a float32 array of shape ``(size,)``; a batch of mixtures (``groups`` and
+        ``targets`` of batch ``(B,)``, ``time`` of shape ``(B,)``: the vector env's swarms)
+        gives ``(B, size)``.
         """
         if groups.n_components != self.n_groups:
             raise ValueError(
                 f"groups has {groups.n_components} components, the layout {self.n_groups}"
             )
+        batch = groups.batch_shape
+        t = np.broadcast_to(np.asarray(time, dtype=np.float64), batch)[..., None]
         vec = np.concatenate(
             [
-                self._pack(groups, self.n_groups, "groups"),
-                self._pack(targets, self.n_targets, "targets"),
-                [float(time)],
-            ]
+                self._pack(groups, self.n_groups, "groups", batch),
+                self._pack(targets, self.n_targets, "targets", batch),
+                t,
+            ],
+            axis=-1,
         )
         if not np.all(np.isfinite(vec)):
             raise ValueError("observation contains NaN or inf")

@@ -1,0 +1,302 @@
+"""Native Gymnasium vector env: ``B`` commander envs in one batched simulator step."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode
+from gymnasium.vector.utils import batch_space
+
+from rfs_swarm_env.envs._common import (
+    check_render_mode,
+    commander_layout,
+    resolve_config,
+    scene,
+    targets_option,
+    view_bounds,
+)
+from rfs_swarm_env.gm.mixture import GaussianMixture
+from rfs_swarm_env.swarm.batch import BatchSimulator
+from rfs_swarm_env.swarm.config import SwarmConfig
+from rfs_swarm_env.swarm.steering import command_from_action, command_width, zero_action
+from rfs_swarm_env.utils.validation import real_array
+
+__all__ = ["RFSSwarmVectorEnv"]
+
+
+class RFSSwarmVectorEnv(gym.vector.VectorEnv):
+    """
+    ## Description
+
+    ``num_envs`` independent copies of :class:`~rfs_swarm_env.envs.gymnasium_env.RFSSwarmEnv`
+    (the commander task) stepped together by one
+    :class:`~rfs_swarm_env.swarm.batch.BatchSimulator`: one step of all swarms is one batched
+    pass, with no Python loop over envs. ``gymnasium.make_vec("RFSSwarm-v0", num_envs=B)``
+    returns it for every registered id whose observer is ``"none"`` or ``"central"``
+    (``vectorization_mode="sync"`` gives Gymnasium's ``SyncVectorEnv`` over single envs
+    instead; per-agent observers are not batched and need it).
+
+    Each env follows the single env's dynamics, observation, reward and episode end; its
+    random numbers come from its own stream (xoshiro256**, seeded by ``reset(seed=...)``), so
+    an env's trajectory depends only on its seed and its actions, but is not the same bits as
+    the single env's ``numpy`` generator (the tests compare the two statistically).
+
+    ## Spaces
+
+    ``single_observation_space`` / ``single_action_space``: those of the single env
+    (``Box(low, high, (15 K + 15 T + 1,), float32)`` and ``Box(-1, 1, (K, w), float32)``,
+    ``w = 4`` under covariance steering, 2 mean-only); ``observation_space`` /
+    ``action_space``: the batched ``(B, ...)`` boxes. An action batch ``(B, K, w)``, or
+    ``(B, K w)`` flat per env, is accepted; any other shape and NaN / inf raise
+    ``ValueError``.
+
+    ## Autoreset
+
+    ``metadata["autoreset_mode"]`` is ``AutoresetMode.NEXT_STEP`` (Gymnasium's default): the
+    step after an env terminated or truncated resets it (its action is ignored) and returns
+    its first observation with reward 0 and ``terminated = truncated = False``.
+    ``reset(seed=[...], options={"reset_mask": mask})`` resets only the envs of ``mask``;
+    ``seed`` is None, an int (env ``i`` gets ``seed + i``) or a list of ``B`` ints / None.
+
+    ## Info
+
+    Gymnasium's vector convention: for each key an array of shape ``(B,)`` and a ``"_key"``
+    bool mask (every env reports every key at every step): ``divergence``,
+    ``divergence_truth``, ``divergence_estimate``, ``control_cost``, ``n_alive``,
+    ``births``, ``deaths``, ``births_dropped``, ``expected_count``, ``time``, ``step``. The
+    single env's ``born_ids`` / ``dead_ids`` and OSPA diagnostics are not computed here.
+
+    ## Arguments
+
+    ``gymnasium.make_vec(env_id, num_envs=B, render_mode=None, **kwargs)`` with every keyword
+    of ``gymnasium.make`` (``preset``, ``config``, any override of
+    :meth:`~rfs_swarm_env.SwarmConfig.replace`, ``render_width``, ``render_height``,
+    ``show_heatmap``) plus ``render_envs`` (the env indices :meth:`render` draws, default
+    all). ``render_mode`` ``"rgb_array"``: :meth:`render` returns a tuple of frames,
+    :meth:`render_env` one env's frame.
+
+    ## Version History
+
+    * v0: initial version.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {
+        "render_modes": ["rgb_array"],
+        "render_fps": 30,
+        "autoreset_mode": AutoresetMode.NEXT_STEP,
+    }
+
+    def __init__(
+        self,
+        num_envs: int,
+        config: SwarmConfig | dict[str, Any] | None = None,
+        *,
+        preset: str | None = None,
+        render_mode: str | None = None,
+        render_width: int = 640,
+        render_height: int = 640,
+        show_heatmap: bool = False,
+        render_envs: Sequence[int] | None = None,
+        **overrides: Any,
+    ) -> None:
+        cfg = resolve_config(config, preset, overrides)
+        check_render_mode(render_mode, self.metadata["render_modes"])
+        self.config = cfg
+        self.sim = BatchSimulator(cfg, num_envs)
+        self.num_envs = self.sim.n_swarms
+        self.render_mode = render_mode
+        self._render_size = (int(render_width), int(render_height))
+        self._show_heatmap = bool(show_heatmap)
+        self._render_envs = _indices(render_envs, self.num_envs)
+        self._renderer: Any = None
+        self._view = view_bounds(cfg)
+        self.observation_layout = commander_layout(cfg, cfg.max_agents)
+        lay = self.observation_layout
+        self.single_observation_space = spaces.Box(lay.low, lay.high, dtype=np.float32)
+        self.single_action_space = spaces.Box(
+            -1.0, 1.0, shape=(cfg.n_groups, command_width(cfg)), dtype=np.float32
+        )
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.metadata = {**self.metadata, "render_fps": int(min(30, max(1, round(1 / cfg.dt))))}
+        self._autoreset = np.zeros(self.num_envs, dtype=bool)
+        self._divergence = np.zeros(self.num_envs)
+        self._started = False
+
+    # ------------------------------------------------------------------ vector API
+    def reset(
+        self,
+        *,
+        seed: int | Sequence[int | None] | None = None,
+        options: dict[str, Any] | None = None,
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset all envs, or those of ``options["reset_mask"]`` (bool, shape (B,)).
+
+        ``seed``: None, an int (env ``i`` gets ``seed + i``) or a list of ``B`` ints / None.
+        The other ``options`` are the single env's (``"targets"``, ``"initial_states"``,
+        ``"initial_swarm"``, ``"n_agents"``), applied to every env that is reset.
+        """
+        B = self.num_envs
+        options = dict(options or {})
+        mask = options.pop("reset_mask", None)
+        if mask is not None:
+            mask = np.asarray(mask)
+            if mask.dtype != np.bool_ or mask.shape != (B,):
+                raise ValueError(
+                    f"options['reset_mask'] must be a bool array of shape ({B},), got "
+                    f"{mask.dtype} {mask.shape}"
+                )
+            if not self._started and not mask.all():
+                raise ValueError("the first reset must reset every env (no reset_mask)")
+        seeds = _seeds(seed, B)
+        if not self._started:  # envs without a seed start from fresh entropy
+            seeds = [s if s is not None else np.random.SeedSequence() for s in seeds]
+        options = targets_option(options, self.config, self.observation_layout.n_targets)
+        info = self.sim.reset(seeds, mask, options)
+        self._started = True
+        rows = np.ones(B, dtype=bool) if mask is None else mask
+        self._autoreset[rows] = False
+        self._divergence = np.where(rows, info["divergence"], self._divergence)
+        return self._observation(), _vector_info(info, rows)
+
+    def step(
+        self, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Step every env with ``actions (B, K, w)`` in ``[-1, 1]`` (NEXT_STEP autoreset)."""
+        if not self._started:
+            raise RuntimeError("call reset() before step()")
+        B = self.num_envs
+        shape = self.action_space.shape
+        a = real_array("actions", actions)
+        if a.shape != shape:
+            if a.ndim == 2 and a.shape == (B, int(np.prod(shape[1:]))):
+                a = a.reshape(shape)
+            else:
+                raise ValueError(f"actions must have shape {shape}, got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError("actions contain NaN or inf")
+        command = command_from_action(a, self.config)
+        if shape[2] == 4:
+            reward, terminated, info = self.sim.step(group_command=command)
+        else:
+            reward, terminated, info = self.sim.step(group_accel=command)
+        truncated = ~terminated & (self.sim.step_count >= self.config.max_steps)
+        auto = self._autoreset.copy()
+        if auto.any():  # NEXT_STEP: the envs that ended last step start again instead
+            reset_info = self.sim.reset(None, auto)
+            info = {k: np.where(auto, reset_info[k], v) for k, v in info.items()}
+            reward = np.where(auto, 0.0, reward)
+            terminated = terminated & ~auto
+            truncated = truncated & ~auto
+        self._autoreset = terminated | truncated
+        self._divergence = info["divergence"]
+        obs = self._observation()
+        return obs, reward, terminated, truncated, _vector_info(info, np.ones(B, dtype=bool))
+
+    def zero_action(self) -> np.ndarray:
+        """The action batch of zero control: ``action_space.shape``, float32."""
+        return np.broadcast_to(zero_action(self.config), self.action_space.shape).copy()
+
+    def _observation(self) -> np.ndarray:
+        sim = self.sim
+        return self.observation_layout.encode(sim.group_estimate, sim.reward_targets(), sim.time)
+
+    # ------------------------------------------------------------------ rendering
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        """``"rgb_array"``: a tuple of ``(H, W, 3)`` uint8 frames, one per env of
+        ``render_envs`` (default all)."""
+        if self.render_mode is None:
+            gym.logger.warn("render() without a render_mode; pass render_mode='rgb_array'")
+            return None
+        return tuple(self.render_env(b) for b in self._render_envs)
+
+    def render_env(self, index: int) -> np.ndarray:
+        """Env ``index``'s current frame, ``(H, W, 3)`` uint8."""
+        from rfs_swarm_env.render.renderer import SwarmRenderer
+
+        if not self._started:
+            raise RuntimeError("call reset() before render()")
+        b = _indices([index], self.num_envs)[0]
+        if self._renderer is None:
+            w, h = self._render_size
+            self._renderer = SwarmRenderer(
+                "rgb_array", w, h, fps=self.metadata["render_fps"], show_heatmap=self._show_heatmap
+            )
+        view = _SwarmView(self.sim, b)
+        central = self.sim.central
+        frame = scene(
+            view,
+            bounds=self._view,
+            groups=self.sim.group_estimate[b],
+            estimate=None if central is None else central.intensity[b],
+            divergence=float(self._divergence[b]),
+            caption=f"env {b} of {self.num_envs}, observer={self.config.observer.mode}",
+        )
+        return self._renderer.render(frame)
+
+    def close_extras(self, **kwargs: Any) -> None:
+        """Close the renderer."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+# --------------------------------------------------------------------------- helpers
+class _SwarmView:
+    """Swarm ``b`` of a batched simulator with the attributes :func:`.scene` reads."""
+
+    def __init__(self, sim: BatchSimulator, b: int) -> None:
+        self.states, self.groups = sim.states[b], sim.groups[b]
+        self.n_groups, self.time = sim.n_groups, float(sim.time[b])
+        self._alive = sim.alive[b]
+        self._targets: GaussianMixture = sim.reward_targets()[b]
+
+    def require_reset(self, what: str) -> None:
+        """Always reset (the vector env checks)."""
+
+    def alive_ids(self) -> np.ndarray:
+        return np.flatnonzero(self._alive)
+
+    def reward_targets(self) -> GaussianMixture:
+        return self._targets
+
+
+def _indices(values: Sequence[int] | None, n: int) -> list[int]:
+    """Env indices in ``[0, n)`` (default all); ``ValueError`` / ``TypeError`` otherwise."""
+    if values is None:
+        return list(range(n))
+    out = []
+    for v in values:
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+            raise TypeError(f"env indices must be ints, got {v!r}")
+        if not 0 <= v < n:
+            raise ValueError(f"env index {v} is outside [0, {n})")
+        out.append(int(v))
+    return out
+
+
+def _seeds(seed: int | Sequence[int | None] | None, n: int) -> list[Any]:
+    """Gymnasium's seed convention: None, ``seed + i`` for an int, or one entry per env."""
+    if seed is None:
+        return [None] * n
+    if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+        return [int(seed) + i for i in range(n)]
+    if isinstance(seed, (str, bytes)) or not isinstance(seed, Sequence | np.ndarray):
+        raise TypeError(f"seed must be None, an int or a list of {n} ints, got {seed!r}")
+    seeds = list(seed)
+    if len(seeds) != n:
+        raise ValueError(f"seed must have one entry per env ({n}), got {len(seeds)}")
+    return seeds
+
+
+def _vector_info(info: dict[str, np.ndarray], rows: np.ndarray) -> dict[str, Any]:
+    """Gymnasium's vector info: each key's array and its ``"_key"`` mask ``rows``."""
+    out: dict[str, Any] = {}
+    for key, value in info.items():
+        out[key] = np.asarray(value)
+        out[f"_{key}"] = rows.copy()
+    return out

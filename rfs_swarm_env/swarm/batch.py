@@ -1,0 +1,617 @@
+"""The batched simulator: ``B`` independent swarms of one configuration, stepped together.
+
+:class:`BatchSimulator` holds every swarm's state with a leading swarm axis ``B``: agents
+``(B, C, 4)`` with an alive mask ``(B, C)`` (``C = config.max_agents`` ids per episode, an id
+is its slot and is never reused within an episode), groups ``(B, K)``, targets ``(B, T)`` and
+the central filter's intensity ``(B, J)``. One :meth:`BatchSimulator.step` of all swarms is
+a fixed sequence of batched array passes and compiled kernels, with no Python loop over swarms,
+agents, components or measurements. The rules are the single simulator's
+(:class:`~rfs_swarm_env.swarm.simulator.SwarmSimulator`, whose docstring gives the step's
+order), called with the swarm axis in front: the double integrator
+(:mod:`~rfs_swarm_env.swarm.dynamics`), the steering law (:mod:`~rfs_swarm_env.swarm.steering`),
+group assignment and moment matching (:mod:`~rfs_swarm_env.swarm.groups`), the cost mixtures
+and divergences (:mod:`~rfs_swarm_env.swarm.reward`), the formation's rigid motion
+(:mod:`~rfs_swarm_env.swarm.formation`) and the central GM-PHD filter
+(:mod:`~rfs_swarm_env.swarm.batch_observers`).
+
+**Randomness.** Each swarm draws from its own stream (:mod:`rfs_swarm_env._kernels.random`,
+xoshiro256**), seeded by :meth:`reset`; swarm ``b``'s trajectory depends on its seed and its
+actions only, so resetting or reseeding one swarm never changes another's. The streams differ
+from the single simulator's ``numpy`` generator: a swarm here follows the same law as a single
+env, not the same bits (the tests compare the two statistically).
+
+**Observers.** ``observer.mode`` ``"none"`` (the commander sees the true groups) and
+``"central"`` (one GM-PHD filter per swarm on the global sensor, all swarms in one batched
+scan). Per-agent filters are not batched here (``ValueError``); they run in the single
+simulator (``RFSSwarmPerAgent-v0``, ``parallel_env``).
+
+**Resetting.** :meth:`reset` (re)starts the swarms of a mask and leaves the others untouched:
+the vector env's autoreset resets the finished swarms in the step after they finished.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from rfs_swarm_env._kernels import random as streams_rng
+from rfs_swarm_env.gm.mixture import GaussianMixture
+from rfs_swarm_env.swarm.config import SwarmConfig
+from rfs_swarm_env.swarm.dynamics import DoubleIntegrator
+from rfs_swarm_env.swarm.footprint import estimate_memory
+from rfs_swarm_env.swarm.formation import Formation, as_formation, make_formation, rigid_motion
+from rfs_swarm_env.swarm.groups import assign_groups, moment_match, present
+from rfs_swarm_env.swarm.observers import core_weights
+from rfs_swarm_env.swarm.population import (
+    as_prior,
+    birth_intensity,
+    initial_mixture,
+    inside_arena,
+)
+from rfs_swarm_env.swarm.reward import cost_mixtures, reward_divergence_batch
+from rfs_swarm_env.swarm.steering import clipped_command, feedback_accelerations, join_radii
+from rfs_swarm_env.utils.memory import check_limit
+
+__all__ = ["BATCH_OBSERVER_MODES", "BATCH_RESET_OPTIONS", "BatchSimulator"]
+
+BATCH_OBSERVER_MODES = ("none", "central")
+"""The ``observer.mode`` values the batched simulator runs."""
+
+BATCH_RESET_OPTIONS = ("targets", "initial_states", "initial_swarm", "n_agents")
+"""Reset options (as the single simulator's; each applies to every swarm of the reset)."""
+
+_STEP_BYTES_PER_ID = 320
+"""Temporaries of one batched step per agent slot: accelerations, noise, uniforms, labels,
+assignment distances (K = 4) and the moment-matching copies."""
+
+
+class BatchSimulator:
+    """``B`` swarms of one configuration in batched arrays (see the module docstring).
+
+    Parameters
+    ----------
+    config : SwarmConfig
+    n_swarms : int
+        ``B >= 1``.
+
+    Attributes (valid after the first :meth:`reset`)
+    ----------
+    states : array, shape (B, C, 4)
+        ``[p_x, p_y, v_x, v_y]`` per swarm and agent id (m, m/s); rows of dead or unborn ids
+        are stale.
+    alive : bool array, shape (B, C)
+    groups : int array, shape (B, C)
+        Group of each id (-1: never born).
+    born_step, death_step : int arrays, shape (B, C)
+        Step of birth (0 for the initial agents) and of death (-1: not dead).
+    n_ids : int array, shape (B,)
+        Ids used so far per swarm.
+    step_count : int array, shape (B,)
+        Steps since each swarm's reset; ``time = step_count * dt`` (s).
+    targets : GaussianMixture, batch (B,), T components
+        Each swarm's formation at its current time (formation weights, unscaled).
+    group_truth, group_estimate : GaussianMixture, batch (B,), K components
+        The true groups and the commander's statistics.
+    group_radii : array, shape (B, K)
+        The join radii of the steering law.
+    last_accel : array, shape (B, K, 2)
+        The last mean commands (zero after a reset).
+    central : BatchCentralPHD or None
+        The central filters (``observer.mode = "central"``).
+    """
+
+    def __init__(self, config: SwarmConfig, n_swarms: int) -> None:
+        if not isinstance(config, SwarmConfig):
+            raise TypeError(f"config must be a SwarmConfig, got {type(config).__name__}")
+        if isinstance(n_swarms, bool) or not isinstance(n_swarms, (int, np.integer)):
+            raise TypeError(f"n_swarms must be an int, got {n_swarms!r}")
+        if n_swarms < 1:
+            raise ValueError(f"n_swarms must be >= 1, got {n_swarms}")
+        if config.observer.mode not in BATCH_OBSERVER_MODES:
+            raise ValueError(
+                f"the batched simulator runs observer.mode in {list(BATCH_OBSERVER_MODES)}, "
+                f"got {config.observer.mode!r}; per-agent filters run in the single env "
+                "(RFSSwarmPerAgent-v0, rfs_swarm_env.parallel_env)"
+            )
+        self.config = config
+        self.n_swarms = B = int(n_swarms)
+        self.capacity = C = config.max_agents
+        self.n_groups = config.n_groups
+        per_swarm = estimate_memory(config)["total"] + _STEP_BYTES_PER_ID * C
+        check_limit(
+            B * per_swarm,
+            config.memory_limit_gb,
+            f"{B:,} swarms x {C:,} agent ids",
+            "lower the number of swarms (num_envs) or the capacity, or raise memory_limit_gb "
+            "(None: no limit)",
+        )
+        self.dynamics = DoubleIntegrator(config.dynamics)
+        self.birth = birth_intensity(config)
+        self._birth_chol = np.linalg.cholesky(self.birth.covs)
+        self._birth_cdf = np.cumsum(self.birth.weights) / max(float(self.birth.mass), 1e-300)
+        self.formation = make_formation(config.formation, np.random.default_rng(0))
+        self.n_targets = self.formation.n_targets
+        self.streams = streams_rng.seed_streams([0] * B)
+        self.states = np.zeros((B, C, 4))
+        self.alive = np.zeros((B, C), dtype=bool)
+        self.groups = np.full((B, C), -1, dtype=np.int64)
+        self.born_step = np.full((B, C), -1, dtype=np.int64)
+        self.death_step = np.full((B, C), -1, dtype=np.int64)
+        self.n_ids = np.zeros(B, dtype=np.int64)
+        self.n_initial = np.zeros(B, dtype=np.int64)
+        self.step_count = np.zeros(B, dtype=np.int64)
+        self.births_dropped_total = np.zeros(B, dtype=np.int64)
+        self.last_accel = np.zeros((B, self.n_groups, 2))
+        self.last_command = np.zeros((B, self.n_groups, 4))
+        self.group_radii = np.full((B, self.n_groups), config.steering.join_radius)
+        self._base = _stack_formations([self.formation] * B, self.n_targets)
+        self.targets = self._base[0]
+        k = self.n_groups
+        self.group_truth = GaussianMixture(
+            np.zeros((B, k)), np.zeros((B, k, 4)), np.broadcast_to(np.eye(4), (B, k, 4, 4))
+        )
+        self.group_estimate = self.group_truth
+        self.central = None
+        if config.observer.central:
+            from rfs_swarm_env.swarm.batch_observers import BatchCentralPHD
+
+            self.central = BatchCentralPHD(config, B)
+        self._is_reset = np.zeros(B, dtype=bool)
+
+    # ------------------------------------------------------------------ queries
+    @property
+    def time(self) -> np.ndarray:
+        """Each swarm's time since its reset (s), shape (B,)."""
+        return self.step_count * self.config.dt
+
+    @property
+    def n_alive(self) -> np.ndarray:
+        """Alive agents per swarm, shape (B,)."""
+        return np.count_nonzero(self.alive, axis=1)
+
+    @property
+    def gates_stragglers(self) -> bool:
+        """As :attr:`SwarmSimulator.gates_stragglers`."""
+        st = self.config.steering
+        return st.mode == "mean_covariance" and bool(np.isfinite(st.join_radius))
+
+    def require_reset(self, what: str) -> None:
+        """``RuntimeError`` unless every swarm has been reset."""
+        if not np.all(self._is_reset):
+            raise RuntimeError(f"call reset() before {what}")
+
+    def target_mass(self) -> np.ndarray:
+        """The formation's total weight in ``"counts"`` mode per swarm (B,): the alive agents
+        (the initial number once a swarm is extinct), at least 1."""
+        n = self.n_alive
+        return np.maximum(np.where(n > 0, n, self.n_initial), 1)
+
+    def reward_divergence(self, groups: GaussianMixture) -> np.ndarray:
+        """``D(f, g)`` of the reward per swarm (B,) for ``groups`` (B, K)."""
+        rc = self.config.reward
+        f, g = cost_mixtures(
+            groups,
+            self.targets,
+            component_var=rc.component_var,
+            weight_mode=rc.weight_mode,
+            target_mass=self.target_mass(),
+        )
+        return reward_divergence_batch(f, g, self.config)
+
+    def reward_targets(self) -> GaussianMixture:
+        """The formations with the weights the reward uses, batch (B,), T components."""
+        from rfs_swarm_env.swarm.reward import scale_targets
+
+        if self.config.reward.weight_mode == "counts":
+            return scale_targets(self.targets, self.target_mass().astype(np.float64))
+        return self.targets
+
+    # ------------------------------------------------------------------ group statistics
+    def predicted_groups(self, previous: GaussianMixture) -> tuple[np.ndarray, np.ndarray]:
+        """As :meth:`SwarmSimulator.predicted_groups`, per swarm: (B, K, 4), (B, K, 4, 4)."""
+        A, Bm = self.dynamics.matrices
+        return previous.means @ A.T + self.last_accel @ Bm.T, A @ previous.covs @ A.T
+
+    def truth_groups(
+        self,
+        fallback_means: np.ndarray,
+        fallback_covs: np.ndarray,
+        centres: np.ndarray | None = None,
+        radii: np.ndarray | None = None,
+    ) -> GaussianMixture:
+        """Moment-matched groups of each swarm's alive agents (B, K); with ``centres`` and
+        ``radii`` only each group's core (as :meth:`SwarmSimulator.truth_groups`)."""
+        labels = np.where(self.alive, self.groups, 0)
+        weights = self.alive.astype(np.float64)
+        if centres is not None:
+            weights *= core_weights(self.states[..., :2], labels, centres, radii)
+        return moment_match(
+            labels,
+            self.states,
+            self.n_groups,
+            weights=weights,
+            floor=self.config.groups.cov_floor,
+            fallback_means=fallback_means,
+            fallback_covs=fallback_covs,
+        )
+
+    def truth_commander_groups(
+        self, previous: GaussianMixture, *, predict: bool = True
+    ) -> tuple[GaussianMixture, np.ndarray]:
+        """The commander's groups from the truth (all agents, or the cores under straggler
+        gating around the predicted means) and the join radii (B, K)."""
+        if not self.gates_stragglers:
+            return self.group_truth, self.group_radii
+        mu, cov = self.predicted_groups(previous) if predict else (previous.means, previous.covs)
+        radii = self._join_radii(self.group_truth)
+        return self.truth_groups(mu, cov, centres=mu, radii=radii), radii
+
+    def _join_radii(self, groups: GaussianMixture) -> np.ndarray:
+        st = self.config.steering
+        return join_radii(groups.covs, st.join_radius, st.join_sigmas)
+
+    def _assign(self, positions: np.ndarray, groups: GaussianMixture, **kw: Any) -> np.ndarray:
+        g = self.config.groups
+        return assign_groups(
+            positions, groups.means, groups.covs, assignment_var=g.assignment_var, rule=g.rule, **kw
+        )
+
+    def _commander(self, previous: GaussianMixture, predict: bool = True) -> None:
+        """The commander's estimate and join radii from the central filter or the truth."""
+        if self.central is not None:
+            est, radii = self.central.commander_groups(self, previous, predict=predict)
+        else:
+            est, radii = self.truth_commander_groups(previous, predict=predict)
+        self.group_estimate, self.group_radii = est, radii
+
+    def _update_groups(self) -> None:
+        """The true groups, the commander's estimate, the paper's re-assignment (all swarms)."""
+        previous = self.group_estimate
+        self.group_truth = self.truth_groups(previous.means, previous.covs)
+        self._commander(previous)
+        if self.config.groups.reassign:
+            est = self.group_estimate
+            new = self._assign(self.states[..., :2], est, eligible=present(est.weights))
+            self.groups = np.where(self.alive, new, self.groups)
+            self.group_truth = self.truth_groups(previous.means, previous.covs)
+            if self.central is None:
+                self._commander(previous)
+
+    # ------------------------------------------------------------------ reset
+    def reset(
+        self,
+        seeds: list[Any] | None = None,
+        mask: np.ndarray | None = None,
+        options: dict[str, Any] | None = None,
+    ) -> dict[str, np.ndarray]:
+        """(Re)start the swarms of ``mask`` (default all); the others are left untouched.
+
+        Parameters
+        ----------
+        seeds : list of length B, optional
+            Per swarm an int >= 0 or a ``numpy.random.SeedSequence`` (reseeds its stream), or
+            None (the stream goes on: a fresh but not reproducible start unless an earlier reset
+            of that swarm was seeded). Entries of swarms outside ``mask`` are ignored.
+        mask : bool array, shape (B,), optional
+        options : dict, optional
+            As :meth:`SwarmSimulator.reset`, applied to every swarm of the mask:
+            ``"targets"``, ``"initial_states"``, ``"initial_swarm"``, ``"n_agents"``.
+
+        Returns
+        -------
+        info : dict of arrays, shape (B,) (see :meth:`step`; rows outside ``mask`` hold the
+            swarms' current values).
+        """
+        B = self.n_swarms
+        rows = _row_mask(mask, B)
+        options = dict(options or {})
+        unknown = set(options) - set(BATCH_RESET_OPTIONS)
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {sorted(unknown)}")
+        if seeds is not None:
+            if len(seeds) != B:
+                raise ValueError(f"seeds must have length {B} (one per swarm), got {len(seeds)}")
+            for b in np.flatnonzero(rows):  # reset only: one SeedSequence per reseeded swarm
+                if seeds[b] is not None:
+                    streams_rng.seed_stream_row(self.streams, int(b), seeds[b])
+        idx = np.flatnonzero(rows)
+        if idx.size == 0:
+            return self._info(np.zeros(B, np.int64), np.zeros(B, np.int64), 0, np.zeros(B))
+        cfg = self.config
+        prior, x0 = self._initial_states(options, idx)
+        n0 = x0.shape[1]
+        if n0 > self.capacity:
+            raise ValueError(
+                f"{n0} initial agents exceed the capacity {self.capacity} (config.capacity)"
+            )
+        self._reset_formations(options, idx)
+        for arr, fill in (
+            (self.states, 0.0),
+            (self.alive, False),
+            (self.groups, -1),
+            (self.born_step, -1),
+            (self.death_step, -1),
+        ):
+            arr[idx] = fill
+        self.states[idx, :n0] = inside_arena(x0, cfg, self.dynamics)
+        self.alive[idx, :n0] = True
+        self.born_step[idx, :n0] = 0
+        self.n_ids[idx] = self.n_initial[idx] = n0
+        self.step_count[idx] = 0
+        self.births_dropped_total[idx] = 0
+        self.last_accel[idx] = 0.0
+        self.last_command[idx] = 0.0
+        self.groups[idx, :n0] = self._assign(self.states[idx, :n0, :2], _broadcast(prior, idx.size))
+        self._targets_now()
+        # the reset swarms' groups from the prior; the others keep theirs
+        pri = _broadcast(prior, B)
+        truth = self.truth_groups(pri.means, pri.covs)
+        self.group_truth = _where_rows(rows, truth, self.group_truth)
+        estimate, radii = self.group_estimate, self.group_radii
+        self.group_estimate = _where_rows(rows, truth, estimate)
+        if self.gates_stragglers:
+            radii_reset = self._join_radii(self.group_truth)
+            core = self.truth_groups(pri.means, pri.covs, centres=pri.means, radii=radii_reset)
+            self.group_estimate = _where_rows(rows, core, self.group_estimate)
+            self.group_radii = np.where(rows[:, None], radii_reset, radii)
+        if self.central is not None:
+            self.central.reset(idx, prior, n0)
+            est, radii_c = self.central.commander_groups(
+                self, self.group_truth, predict=False, rows=rows
+            )
+            self.group_estimate = _where_rows(rows, est, self.group_estimate)
+            self.group_radii = np.where(rows[:, None], radii_c, self.group_radii)
+        self._is_reset[idx] = True
+        zeros = np.zeros(B, dtype=np.int64)
+        return self._info(zeros, zeros, zeros, np.zeros(B))
+
+    def _initial_states(
+        self, options: dict[str, Any], idx: np.ndarray
+    ) -> tuple[GaussianMixture, np.ndarray]:
+        """The prior (K, 4) and initial states (len(idx), n, 4) of the reset swarms."""
+        cfg = self.config
+        prior = initial_mixture(cfg)
+        if options.get("initial_states") is not None:
+            x0 = np.asarray(options["initial_states"], dtype=np.float64)
+            if x0.ndim != 2 or x0.shape[1] not in (2, 4):
+                raise ValueError(f"initial_states must have shape (n, 2) or (n, 4), got {x0.shape}")
+            if not np.all(np.isfinite(x0)):
+                raise ValueError("initial_states must be finite")
+            if x0.shape[1] == 2:
+                x0 = np.concatenate([x0, np.zeros_like(x0)], axis=1)
+            return prior, np.broadcast_to(x0, (idx.size,) + x0.shape).copy()
+        if options.get("initial_swarm") is not None:
+            prior = as_prior(options["initial_swarm"], cfg)
+        n0 = options.get("n_agents", cfg.n_agents)
+        if isinstance(n0, bool) or not isinstance(n0, (int, np.integer)) or n0 < 0:
+            raise ValueError(f"n_agents must be a non-negative integer, got {n0!r}")
+        n0 = int(n0)
+        k = prior.n_components
+        comp = np.repeat(np.arange(k), [n0 // k + (1 if i < n0 % k else 0) for i in range(k)])
+        sub = self.streams[idx]  # the reset swarms' streams only
+        z = streams_rng.standard_normal(sub, np.empty((idx.size, n0, 4)))
+        self.streams[idx] = sub
+        L = np.linalg.cholesky(prior.covs)
+        x0 = prior.means[comp] + np.einsum("nij,bnj->bni", L[comp], z)
+        return prior, x0
+
+    def _reset_formations(self, options: dict[str, Any], idx: np.ndarray) -> None:
+        """The formation of each reset swarm: ``options["targets"]``, the configured one, or a
+        fresh draw of the ``"random"`` preset from the swarm's stream."""
+        cfg = self.config
+        if options.get("targets") is not None:
+            forms = [as_formation(options["targets"], config=cfg.formation)] * idx.size
+        elif cfg.formation.preset == "random" and cfg.formation.means is None:
+            forms = [  # reset only: one generator per swarm seeded from its stream
+                make_formation(cfg.formation, np.random.default_rng(self.streams[b].copy()))
+                for b in idx
+            ]
+        else:
+            forms = [self.formation] * idx.size
+        if max(f.n_targets for f in forms) > self.n_targets:
+            raise ValueError(f"options['targets'] has more than the {self.n_targets} target slots")
+        new = _stack_formations(forms, self.n_targets)
+        for name in ("weights", "means", "covs", "center", "rate"):
+            getattr(self._base, name)[idx] = getattr(new, name)
+
+    def _targets_now(self) -> None:
+        """:attr:`targets` of every swarm at its current time."""
+        base = self._base
+        mix = GaussianMixture(base.weights, base.means, base.covs, validate=False)
+        if not np.any(base.rate):
+            self.targets = mix
+            return
+        moved = rigid_motion(mix, base.center, base.rate, self.time)
+        static = (base.rate == 0.0)[:, None]
+        self.targets = GaussianMixture(
+            base.weights,
+            np.where(static[..., None], base.means, moved.means),
+            np.where(static[..., None, None], base.covs, moved.covs),
+            validate=False,
+        )
+
+    # ------------------------------------------------------------------ step
+    def step(
+        self, *, group_command: np.ndarray | None = None, group_accel: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+        """Advance every swarm by one control step.
+
+        Parameters
+        ----------
+        group_command : array, shape (B, K, 4), optional
+            Covariance-steering commands ``(u_x, u_y, k_p, k_v)`` per swarm and group.
+        group_accel : array, shape (B, K, 2), optional
+            Mean-only commands. Give exactly one (as :meth:`SwarmSimulator.step`).
+
+        Returns
+        -------
+        reward : array, shape (B,)
+        terminated : bool array, shape (B,)
+            The swarm is extinct.
+        info : dict of arrays, shape (B,)
+            ``divergence``, ``divergence_truth``, ``divergence_estimate``, ``control_cost``,
+            ``n_alive``, ``births``, ``deaths``, ``births_dropped``, ``expected_count``,
+            ``time``, ``step`` (as the single simulator's ``info``; no ids, no OSPA).
+        """
+        self.require_reset("step()")
+        cfg = self.config
+        if (group_command is None) == (group_accel is None):
+            raise ValueError("give exactly one of group_accel (B, K, 2) or group_command (B, K, 4)")
+        u, c = clipped_command(
+            cfg, group_accel=group_accel, group_command=group_command, batch_shape=(self.n_swarms,)
+        )
+        labels = np.where(self.alive, self.groups, 0)
+        if group_accel is not None:
+            a = np.take_along_axis(u, labels[..., None], axis=1)
+        else:
+            a = feedback_accelerations(
+                self.states,
+                labels,
+                self.group_estimate.means,
+                c,
+                join_radius=self.group_radii,
+                max_accel=cfg.max_accel,
+            )
+        self.last_accel, self.last_command = u, c
+        noise = None
+        if cfg.dynamics.actuation_noise_std > 0:
+            noise = streams_rng.standard_normal(self.streams, np.empty(a.shape))
+        self.states = self.dynamics.step(self.states, a, noise=noise, mask=self.alive)
+        cost = cfg.reward.control_cost * np.sum(u * u, axis=(1, 2))
+        deaths = self._deaths()
+        births, dropped = self._births()
+        self.step_count += 1
+        self._targets_now()
+        if self.central is not None:
+            self.central.observe(self)
+        self._update_groups()
+        self.births_dropped_total += dropped
+        info = self._info(births, deaths, dropped, cost)
+        reward = -cfg.reward.scale * info["divergence"] - cost
+        return reward, info["n_alive"] == 0, info
+
+    def _deaths(self) -> np.ndarray:
+        """Each alive agent survives with ``p_s``; the deaths per swarm (B,)."""
+        ps = self.config.survival.active_prob
+        if ps >= 1.0:
+            return np.zeros(self.n_swarms, dtype=np.int64)
+        u = streams_rng.random(self.streams, np.empty(self.alive.shape))
+        dead = self.alive & (u >= ps)
+        self.alive &= ~dead
+        self.death_step[dead] = np.broadcast_to(self.step_count[:, None] + 1, dead.shape)[dead]
+        return np.count_nonzero(dead, axis=1)
+
+    def _births(self) -> tuple[np.ndarray, np.ndarray]:
+        """``Poisson(rate)`` newborns per swarm at the next free ids; (births, dropped) (B,)."""
+        B = self.n_swarms
+        rate = self.config.birth.active_rate
+        zeros = np.zeros(B, dtype=np.int64)
+        if rate <= 0:
+            return zeros, zeros
+        n = streams_rng.poisson(self.streams, np.full(B, rate), np.empty(B, dtype=np.int64))
+        take = np.minimum(n, self.capacity - self.n_ids)
+        m = int(take.max())
+        if m == 0:
+            return take, n - take
+        u, z = streams_rng.ragged(self.streams, take, 1, 4, m)
+        comp = np.minimum(
+            np.searchsorted(self._birth_cdf, u[..., 0], side="right"), self._birth_cdf.size - 1
+        )
+        x = self.birth.means[comp] + np.einsum("bmij,bmj->bmi", self._birth_chol[comp], z)
+        x = inside_arena(x, self.config, self.dynamics)
+        est = self.group_estimate
+        lab = self._assign(x[..., :2], est, eligible=present(est.weights))
+        valid = np.arange(m)[None, :] < take[:, None]
+        b, j = np.nonzero(valid)
+        slot = self.n_ids[b] + j
+        self.states[b, slot] = x[b, j]
+        self.alive[b, slot] = True
+        self.groups[b, slot] = lab[b, j]
+        self.born_step[b, slot] = self.step_count[b] + 1
+        self.n_ids += take
+        return take, n - take
+
+    # ------------------------------------------------------------------ info
+    def _info(
+        self, births: np.ndarray, deaths: np.ndarray, dropped: Any, cost: np.ndarray
+    ) -> dict[str, np.ndarray]:
+        d_truth = self.reward_divergence(self.group_truth)
+        d_est = d_truth
+        if self.central is not None or self.gates_stragglers:
+            d_est = self.reward_divergence(self.group_estimate)
+        n_alive = self.n_alive
+        central = self.central
+        B = self.n_swarms
+        return {
+            "divergence": d_truth if self.config.reward.source == "truth" else d_est,
+            "divergence_truth": d_truth,
+            "divergence_estimate": d_est,
+            "control_cost": np.asarray(cost, dtype=np.float64),
+            "n_alive": n_alive,
+            "births": np.asarray(births, dtype=np.int64),
+            "deaths": np.asarray(deaths, dtype=np.int64),
+            "births_dropped": np.broadcast_to(np.asarray(dropped, dtype=np.int64), (B,)).copy(),
+            "expected_count": (
+                central.intensity.weights.sum(axis=-1)
+                if central is not None
+                else n_alive.astype(np.float64)
+            ),
+            "time": self.time,
+            "step": self.step_count.copy(),
+        }
+
+
+# --------------------------------------------------------------------------- helpers
+class _FormationStack:
+    """Per-swarm formations as arrays: weights (B, T), means (B, T, 4), covs (B, T, 4, 4),
+    center (B, 2), rate (B,) (rad/s)."""
+
+    def __init__(self, forms: list[Formation], n_slots: int) -> None:
+        pads = [f.base.pad(n_slots) for f in forms]
+        self.weights = np.stack([p.weights for p in pads])
+        self.means = np.stack([p.means for p in pads])
+        self.covs = np.stack([p.covs for p in pads])
+        self.center = np.stack([f.center for f in forms])
+        self.rate = np.array([f.rotation_rate for f in forms], dtype=np.float64)
+
+    def __getitem__(self, index: Any) -> GaussianMixture:
+        return GaussianMixture(
+            self.weights[index], self.means[index], self.covs[index], validate=False
+        )
+
+
+def _stack_formations(forms: list[Formation], n_slots: int) -> _FormationStack:
+    return _FormationStack(forms, n_slots)
+
+
+def _row_mask(mask: np.ndarray | None, n: int) -> np.ndarray:
+    """``mask`` as a bool array of shape (n,) (default all True); ``ValueError`` otherwise."""
+    if mask is None:
+        return np.ones(n, dtype=bool)
+    m = np.asarray(mask)
+    if m.dtype != np.bool_:
+        raise TypeError(f"reset_mask must be a bool array, got dtype {m.dtype}")
+    if m.shape != (n,):
+        raise ValueError(f"reset_mask must have shape ({n},), got {m.shape}")
+    return m
+
+
+def _broadcast(mix: GaussianMixture, n: int) -> GaussianMixture:
+    """An unbatched mixture repeated as a batch (n,)."""
+    return GaussianMixture(
+        np.broadcast_to(mix.weights, (n,) + mix.weights.shape),
+        np.broadcast_to(mix.means, (n,) + mix.means.shape),
+        np.broadcast_to(mix.covs, (n,) + mix.covs.shape),
+        validate=False,
+    )
+
+
+def _where_rows(rows: np.ndarray, a: GaussianMixture, b: GaussianMixture) -> GaussianMixture:
+    """Batch (B,) mixture taking row ``i`` from ``a`` where ``rows[i]``, else from ``b``."""
+    return GaussianMixture(
+        np.where(rows[:, None], a.weights, b.weights),
+        np.where(rows[:, None, None], a.means, b.means),
+        np.where(rows[:, None, None, None], a.covs, b.covs),
+        validate=False,
+    )

@@ -1,0 +1,207 @@
+"""The batched simulator's central observers: one GM-PHD filter per swarm, one batched scan.
+
+:class:`BatchCentralPHD` is :class:`~rfs_swarm_env.swarm.observers.CentralPHDObserver` with a
+leading swarm axis: the same model (:func:`~rfs_swarm_env.swarm.observers.central_model`), the
+same global sensor (missed detections, Gaussian noise, Poisson clutter uniform over the arena,
+:mod:`~rfs_swarm_env.swarm.sensing`), the same known-input prediction and the same commander's
+group statistics, for all ``B`` swarms in one call of the compiled GM-PHD scan
+(:func:`rfs_swarm_env.gm.phd.scan`). Each swarm's draws come from its own stream
+(:mod:`rfs_swarm_env._kernels.random`).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from rfs_swarm_env._kernels import random as streams_rng
+from rfs_swarm_env.gm.mixture import GaussianMixture
+from rfs_swarm_env.gm.phd import scan as phd_scan
+from rfs_swarm_env.swarm.config import SwarmConfig
+from rfs_swarm_env.swarm.groups import assign_by_likelihood, moment_match, present
+from rfs_swarm_env.swarm.observers import SCAN_GATE, central_model, core_weights
+from rfs_swarm_env.swarm.sensing import pack
+from rfs_swarm_env.swarm.steering import feedback_accelerations, join_radii
+
+if TYPE_CHECKING:
+    from rfs_swarm_env.swarm.batch import BatchSimulator
+
+__all__ = ["BatchCentralPHD", "global_scans"]
+
+
+def global_scans(
+    positions: np.ndarray,
+    alive: np.ndarray,
+    streams: np.ndarray,
+    *,
+    detection_prob: float,
+    noise_std: float,
+    clutter_rate: float,
+    bounds: tuple[float, float, float, float],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One global scan per swarm (the model of :func:`rfs_swarm_env.swarm.sensing.global_scan`).
+
+    Parameters
+    ----------
+    positions : array, shape (B, C, 2)
+        Agent positions, m.
+    alive : bool array, shape (B, C)
+    streams : uint64 array, shape (B, 4)
+        The swarms' random streams (advanced).
+    detection_prob, noise_std, clutter_rate
+        p_d, sigma (m), lambda_c (false alarms per scan, uniform over the arena).
+    bounds : (x_min, x_max, y_min, y_max)
+
+    Returns
+    -------
+    measurements (B, M, 2), mask (B, M), source (B, M): detections (in id order, source the
+    agent id) then clutter (source -1) per swarm, padded to the largest count ``M``.
+    """
+    B, C = alive.shape
+    u = streams_rng.random(streams, np.empty((B, C)))
+    e = streams_rng.standard_normal(streams, np.empty((B, C, 2)))
+    det_b, det_i = np.nonzero(alive & (u < detection_prob))
+    z_det = positions[det_b, det_i] + noise_std * e[det_b, det_i]
+    n_c = np.zeros(B, dtype=np.int64)
+    if clutter_rate > 0:
+        n_c = streams_rng.poisson(streams, np.full(B, clutter_rate), n_c)
+    m_c = int(n_c.max()) if B else 0
+    x0, x1, y0, y1 = bounds
+    clut_b = np.zeros(0, dtype=np.int64)
+    z_clut = np.zeros((0, 2))
+    if m_c:
+        uc, _ = streams_rng.ragged(streams, n_c, 2, 0, m_c)
+        clut_b, slot = np.nonzero(np.arange(m_c)[None, :] < n_c[:, None])
+        lo, span = np.array([x0, y0]), np.array([x1 - x0, y1 - y0])
+        z_clut = lo + span * uc[clut_b, slot]
+    sensor = np.concatenate([det_b, clut_b])
+    values = np.concatenate([z_det, z_clut])
+    source = np.concatenate([det_i, np.full(clut_b.size, -1, dtype=np.int64)])
+    return pack(sensor, values, source, B)
+
+
+class BatchCentralPHD:
+    """The central GM-PHD filters of ``B`` swarms (see the module docstring).
+
+    Attributes
+    ----------
+    intensity : GaussianMixture, batch (B,), J = observer.max_components slots
+    labels : int array, shape (B, J)
+        Group of each component in the last estimate (-1: zero weight or none yet).
+    """
+
+    def __init__(self, config: SwarmConfig, n_swarms: int) -> None:
+        self.config = config
+        self.model = central_model(config)
+        j = max(config.observer.max_components, 1)
+        self.intensity = GaussianMixture(
+            np.zeros((n_swarms, j)),
+            np.zeros((n_swarms, j, 4)),
+            np.broadcast_to(np.eye(4), (n_swarms, j, 4, 4)).copy(),
+            validate=False,
+        )
+        self.labels = np.full((n_swarms, j), -1, dtype=np.int64)
+
+    def reset(self, idx: np.ndarray, prior: GaussianMixture, n0: int) -> None:
+        """Start the filters of swarms ``idx`` from ``prior`` (K, 4) scaled to ``n0`` agents."""
+        j = self.intensity.n_components
+        mass = float(prior.weights.sum())
+        w = prior.weights * (n0 / mass) if mass > 0 else prior.weights
+        start = GaussianMixture(w, prior.means, prior.covs, validate=False).pad(j)
+        self.intensity.weights[idx] = start.weights
+        self.intensity.means[idx] = start.means
+        self.intensity.covs[idx] = start.covs
+        self.labels[idx] = -1
+
+    def observe(self, sim: BatchSimulator) -> None:
+        """Scan every swarm with the global sensor and step its filter (one batched scan)."""
+        cfg, sen = self.config, self.config.sensing
+        meas, mask, _ = global_scans(
+            sim.states[..., :2],
+            sim.alive,
+            sim.streams,
+            detection_prob=sen.global_detection_prob,
+            noise_std=sen.global_noise_std,
+            clutter_rate=sen.global_clutter_rate,
+            bounds=cfg.dynamics.arena,
+        )
+        prev = self.intensity
+        batch = GaussianMixture(
+            prev.weights, self.known_input_means(sim, prev.means), prev.covs, validate=False
+        )
+        post, _ = phd_scan(self.model, batch, meas, mask, gate=SCAN_GATE)
+        self.intensity = GaussianMixture(
+            np.ascontiguousarray(post.weights),
+            np.ascontiguousarray(post.means),
+            np.ascontiguousarray(post.covs),
+            validate=False,
+        )
+
+    def known_input_means(self, sim: BatchSimulator, means: np.ndarray) -> np.ndarray:
+        """:meth:`CentralPHDObserver.known_input_means` per swarm: means (B, J, 4) shifted by
+        ``F^{-1} B a_i`` with ``a_i`` the group command at the component (label -1: none)."""
+        live = self.labels >= 0
+        if not np.any(live):
+            return means
+        a = feedback_accelerations(
+            means,
+            np.where(live, self.labels, 0),
+            sim.group_estimate.means,
+            sim.last_command,
+            join_radius=sim.group_radii,
+            max_accel=self.config.max_accel,
+        )
+        a = np.where(live[..., None], a, 0.0)
+        dt = self.config.dt
+        out = means.copy()
+        out[..., :2] -= 0.5 * dt * dt * a
+        out[..., 2:] += dt * a
+        return out
+
+    def commander_groups(
+        self,
+        sim: BatchSimulator,
+        previous: GaussianMixture,
+        *,
+        predict: bool = True,
+        rows: np.ndarray | None = None,
+    ) -> tuple[GaussianMixture, np.ndarray]:
+        """:meth:`CentralPHDObserver.commander_groups` per swarm: the groups (B, K) and the join
+        radii (B, K); the component labels of the swarms in ``rows`` (default all) are kept."""
+        mix = self.intensity
+        keep = mix.weights > 0
+        w, m, P = mix.weights * keep, mix.means, mix.covs
+        pred_means, pred_covs = previous.means, previous.covs
+        if predict:
+            pred_means, pred_covs = sim.predicted_groups(previous)
+        labels = assign_by_likelihood(
+            m[..., :2],
+            P[..., :2, :2],
+            pred_means[..., :2],
+            pred_covs[..., :2, :2],
+            eligible=present(previous.weights),
+        )
+        new = np.where(keep, labels, -1)
+        if rows is None:
+            self.labels = new
+        else:
+            self.labels = np.where(rows[:, None], new, self.labels)
+        k = sim.n_groups
+        radii = sim.group_radii
+        if sim.gates_stragglers:  # stragglers' components leave the core statistics
+            full = moment_match(labels, m, k, weights=w, covs=P)
+            st = self.config.steering
+            radii = join_radii(full.covs, st.join_radius, st.join_sigmas)
+            w = w * core_weights(m[..., :2], labels, pred_means, radii)
+        groups = moment_match(
+            labels,
+            m,
+            k,
+            weights=w,
+            covs=P,
+            floor=self.config.groups.cov_floor,
+            fallback_means=pred_means,
+            fallback_covs=pred_covs,
+        )
+        return groups, radii
