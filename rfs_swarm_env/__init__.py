@@ -23,6 +23,7 @@ from rfs_swarm_env.envs.observation import ObservationLayout
 from rfs_swarm_env.envs.pettingzoo_env import RFSSwarmParallelEnv
 from rfs_swarm_env.envs.registration import register_envs
 from rfs_swarm_env.envs.rfs_swarm_v0 import parallel_env
+from rfs_swarm_env.envs.vector_env import RFSSwarmVectorEnv
 from rfs_swarm_env.gm.divergence import (
     DIVERGENCES,
     Gradient,
@@ -39,6 +40,7 @@ from rfs_swarm_env.gm.phd import PHDFilter, PHDModel
 from rfs_swarm_env.render.renderer import SwarmRenderer  # pygame: lazily
 from rfs_swarm_env.render.scene import Scene
 from rfs_swarm_env.render.video import VideoWriter
+from rfs_swarm_env.swarm.batch import BatchSimulator
 from rfs_swarm_env.swarm.config import PRESETS, SwarmConfig, make_config
 from rfs_swarm_env.swarm.formation import Formation
 from rfs_swarm_env.swarm.simulator import SwarmSimulator
@@ -54,6 +56,7 @@ __all__ = [
     "PRESETS",
     "RFSMPC",
     "AgentObservationLayout",
+    "BatchSimulator",
     "DecentralizedRFSMPCPolicy",
     "DensityGradientPolicy",
     "Formation",
@@ -67,6 +70,7 @@ __all__ = [
     "RFSMPCPolicy",
     "RFSSwarmEnv",
     "RFSSwarmParallelEnv",
+    "RFSSwarmVectorEnv",
     "Scene",
     "SwarmConfig",
     "SwarmRenderer",
