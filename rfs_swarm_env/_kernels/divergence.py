@@ -35,7 +35,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from rfs_swarm_env._kernels.linalg import (
     cholesky,
@@ -45,6 +45,7 @@ from rfs_swarm_env._kernels.linalg import (
     log_sum_exp_sum,
     lse_push,
 )
+from rfs_swarm_env._kernels.threads import parallel_kernel
 
 _LOG_2PI = math.log(2.0 * math.pi)
 _NJIT = {"cache": True, "error_model": "numpy"}
@@ -461,43 +462,107 @@ def gain_matrix(A, B, kp, kv, M):
 
 
 # --------------------------------------------------------------------------- the reward's call
+@njit(inline="always", **_NJIT)
+def _carve(buf, off, n):
+    """The next ``n`` entries of the scratch buffer ``buf`` from ``off``: ``(view, off + n)``."""
+    return buf[off : off + n], off + n
+
+
+def scratch_size(n_i, n_j, d):
+    """Length of the scratch buffer of :func:`_reward_pass` for ``n_i`` swarm and ``n_j``
+    target components of dimension ``d``."""
+    pairs = n_i * n_i + n_i * n_j + n_j * n_j
+    return (
+        2 * (n_i + n_j) + (n_i + n_j) * d * (d + 1) + pairs * (d * d + 1)
+        + 2 * n_i + 3 * n_i * (d + 1) + 2 * (d + 1) + 2
+    )  # fmt: skip
+
+
 @njit(**_NJIT)
-def _reward_pass(wf, mf, Pf, wg, mg, Pg, kind, attr):
+def _reward_pass(wf, mf, Pf, wg, mg, Pg, kind, attr, buf):
     """:func:`step_terms` (no gradient) on the live components of an unbatched pair.
+
+    ``buf`` is a float scratch buffer of at least :func:`scratch_size` entries (length 0:
+    allocated here), so that a batch of pairs reuses one buffer per thread.
 
     Returns ``(ok, cost, lff, lfg, lgg, quad, soft)`` (``quad``/``soft`` accumulated only for
     ``KIND_L2_QUADRATIC``/``KIND_L2_SOFTMIN`` and those of the swarm's live components).
     """
     d = mf.shape[1]
-    fi = np.flatnonzero(wf > 0.0)
-    gj = np.flatnonzero(wg > 0.0)
-    n_i, n_j = fi.shape[0], gj.shape[0]
-    w = wf[fi].copy()
-    v = wg[gj].copy()
-    x = np.ascontiguousarray(mf[fi])
-    tx = np.ascontiguousarray(mg[gj])
-    P = np.ascontiguousarray(Pf[fi]).reshape((1, n_i, d, d))
-    S = np.ascontiguousarray(Pg[gj]).reshape((1, n_j, d, d))
-    prec_ff = np.empty((1, n_i, n_i, d, d))
-    lnorm_ff = np.empty((1, n_i, n_i))
-    prec_fg = np.empty((1, n_i, n_j, d, d))
-    lnorm_fg = np.empty((1, n_i, n_j))
-    prec_gg = np.empty((1, n_j, n_j, d, d))
-    lnorm_gg = np.empty((1, n_j, n_j))
+    n_i = 0
+    for a in range(wf.shape[0]):
+        n_i += wf[a] > 0.0
+    n_j = 0
+    for a in range(wg.shape[0]):
+        n_j += wg[a] > 0.0
+    pairs = n_i * n_i + n_i * n_j + n_j * n_j
+    need = (
+        2 * (n_i + n_j) + (n_i + n_j) * d * (d + 1) + pairs * (d * d + 1)
+        + 2 * n_i + 3 * n_i * (d + 1) + 2 * (d + 1) + 2
+    )  # fmt: skip
+    if buf.shape[0] < need:
+        buf = np.empty(need)
+    o = 0
+    w, o = _carve(buf, o, n_i)
+    v, o = _carve(buf, o, n_j)
+    x, o = _carve(buf, o, n_i * d)
+    x = x.reshape((n_i, d))
+    tx, o = _carve(buf, o, n_j * d)
+    tx = tx.reshape((n_j, d))
+    P, o = _carve(buf, o, n_i * d * d)
+    P = P.reshape((1, n_i, d, d))
+    S, o = _carve(buf, o, n_j * d * d)
+    S = S.reshape((1, n_j, d, d))
+    k = 0
+    for a in range(wf.shape[0]):
+        if wf[a] > 0.0:
+            w[k] = wf[a]
+            for r in range(d):
+                x[k, r] = mf[a, r]
+                for c in range(d):
+                    P[0, k, r, c] = Pf[a, r, c]
+            k += 1
+    k = 0
+    for a in range(wg.shape[0]):
+        if wg[a] > 0.0:
+            v[k] = wg[a]
+            for r in range(d):
+                tx[k, r] = mg[a, r]
+                for c in range(d):
+                    S[0, k, r, c] = Pg[a, r, c]
+            k += 1
+    prec_ff, o = _carve(buf, o, n_i * n_i * d * d)
+    prec_ff = prec_ff.reshape((1, n_i, n_i, d, d))
+    lnorm_ff, o = _carve(buf, o, n_i * n_i)
+    lnorm_ff = lnorm_ff.reshape((1, n_i, n_i))
+    prec_fg, o = _carve(buf, o, n_i * n_j * d * d)
+    prec_fg = prec_fg.reshape((1, n_i, n_j, d, d))
+    lnorm_fg, o = _carve(buf, o, n_i * n_j)
+    lnorm_fg = lnorm_fg.reshape((1, n_i, n_j))
+    prec_gg, o = _carve(buf, o, n_j * n_j * d * d)
+    prec_gg = prec_gg.reshape((1, n_j, n_j, d, d))
+    lnorm_gg, o = _carve(buf, o, n_j * n_j)
+    lnorm_gg = lnorm_gg.reshape((1, n_j, n_j))
     if not (
         pair_precisions(P, P, prec_ff, lnorm_ff)
         and pair_precisions(P, S, prec_fg, lnorm_fg)
         and pair_precisions(S, S, prec_gg, lnorm_gg)
     ):
         return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-    logw = np.log(w)
-    logv = np.log(v)
+    logw, o = _carve(buf, o, n_i)
+    logv, o = _carve(buf, o, n_j)
+    for a in range(n_i):
+        logw[a] = math.log(w[a])
+    for a in range(n_j):
+        logv[a] = math.log(v[a])
     lgg = log_self_inner(tx, logv, prec_gg, lnorm_gg)
-    rows = np.empty(n_i)
-    qsum = np.empty(n_i)
-    work = np.empty((3, n_i, d + 1))
-    vec = np.empty((2, d + 1))
-    stats = np.empty(2)
+    rows, o = _carve(buf, o, n_i)
+    qsum, o = _carve(buf, o, n_i)
+    work, o = _carve(buf, o, 3 * n_i * (d + 1))
+    work = work.reshape((3, n_i, d + 1))
+    vec, o = _carve(buf, o, 2 * (d + 1))
+    vec = vec.reshape((2, d + 1))
+    stats, o = _carve(buf, o, 2)
     cost = step_terms(
         MODE_PRECISION, x, P[0], logw, w, tx, S[0], logv, v, prec_ff, lnorm_ff, prec_fg,
         lnorm_fg, 0, kind, 1.0, attr, lgg, False, work[0], rows, qsum, work[0],
@@ -532,17 +597,48 @@ def divergence_terms(wf, mf, Pf, wg, mg, Pg):
     ok : bool
         False if some pair covariance is not positive definite.
     """
-    ok, _, lff, lfg, lgg, quad, soft = _reward_pass(wf, mf, Pf, wg, mg, Pg, KIND_L2_QUADRATIC, 0.0)
+    ok, _, lff, lfg, lgg, quad, soft = _reward_pass(
+        wf, mf, Pf, wg, mg, Pg, KIND_L2_QUADRATIC, 0.0, np.empty(0)
+    )
     return lff, lfg, lgg, quad, soft, ok
 
 
 @njit(**_NJIT)
-def divergence_value(wf, mf, Pf, wg, mg, Pg, kind, attr):
+def divergence_value(wf, mf, Pf, wg, mg, Pg, kind, attr, buf=None):
     """``(D(f, g), ok)`` of kind ``kind`` (``KIND_*``, the registry's ``spec.kind``) with the
     attraction weight ``attr`` (``base + attr * extra``), for unbatched mixtures as in
     :func:`divergence_terms`. Cauchy–Schwarz (``>= 0`` by the Cauchy–Schwarz inequality) is
-    clamped at 0 against rounding, and needs ``f`` and ``g`` of positive mass."""
-    ok, cost, _, _, _, _, _ = _reward_pass(wf, mf, Pf, wg, mg, Pg, kind, attr)
+    clamped at 0 against rounding, and needs ``f`` and ``g`` of positive mass. ``buf``: an
+    optional scratch buffer (see :func:`_reward_pass`)."""
+    scratch = np.empty(0) if buf is None else buf
+    ok, cost, _, _, _, _, _ = _reward_pass(wf, mf, Pf, wg, mg, Pg, kind, attr, scratch)
     if kind == KIND_CS and cost < 0.0:
         cost = 0.0
     return cost, ok
+
+
+@parallel_kernel(cache=True, error_model="numpy")
+def _divergence_rows(wf, mf, Pf, wg, mg, Pg, kind, attr, chunk, size, out, ok):
+    n = wf.shape[0]
+    for c in prange((n + chunk - 1) // chunk):  # one scratch buffer per chunk of pairs
+        buf = np.empty(size)
+        for s in range(c * chunk, min(n, (c + 1) * chunk)):
+            out[s], ok[s] = divergence_value(
+                wf[s], mf[s], Pf[s], wg[s], mg[s], Pg[s], kind, attr, buf
+            )
+
+
+def divergence_values(wf, mf, Pf, wg, mg, Pg, kind, attr):
+    """:func:`divergence_value` of each of ``S`` pairs (batch-first, threaded over chunks of
+    pairs): ``wf (S, I)``, ``mf (S, I, d)``, ``Pf (S, I, d, d)``, ``wg (S, J)``, ``mg (S, J,
+    d)``, ``Pg (S, J, d, d)``; returns ``(values (S,), ok (S,))``."""
+    s, n_i, n_j, d = wf.shape[0], wf.shape[1], wg.shape[1], mf.shape[-1]
+    out = np.empty(s)
+    ok = np.empty(s, dtype=np.bool_)
+    chunk = 64
+    n_chunks = (s + chunk - 1) // chunk
+    _divergence_rows(
+        wf, mf, Pf, wg, mg, Pg, kind, attr, chunk, scratch_size(n_i, n_j, d), out, ok,
+        work=s * (n_i + n_j) ** 2 * d * d, tasks=n_chunks,
+    )  # fmt: skip
+    return out, ok

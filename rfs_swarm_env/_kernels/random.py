@@ -286,6 +286,16 @@ def _normal_rows(streams, out):
 
 
 @parallel_kernel(cache=True)
+def _normal_records(streams, mask, out):
+    """Records ``out[b, i, :]`` with ``mask[b, i]``: successive :func:`normal` draws of stream
+    ``b``; the other records are zero."""
+    for b in prange(out.shape[0]):
+        for i in range(out.shape[1]):
+            for j in range(out.shape[2]):
+                out[b, i, j] = normal(streams, b) if mask[b, i] else 0.0
+
+
+@parallel_kernel(cache=True)
 def _uniform_rows(streams, out):
     """Row ``b`` of ``out (B, n)`` = ``n`` successive :func:`uniform` draws of stream ``b``."""
     for b in prange(out.shape[0]):
@@ -314,14 +324,26 @@ def _rows(streams: np.ndarray, out: np.ndarray, dtype: type) -> np.ndarray:
     return out.reshape(out.shape[0], math.prod(out.shape[1:]))
 
 
-def standard_normal(streams: np.ndarray, out: np.ndarray) -> np.ndarray:
+def standard_normal(
+    streams: np.ndarray, out: np.ndarray, mask: np.ndarray | None = None
+) -> np.ndarray:
     """Fill ``out (B, ...) float64`` with standard normals, row ``b`` from stream ``b`` (C order).
 
     Equal to ``out[b].flat[j] = normal(streams, b)`` for ``j = 0, 1, ...`` row by row,
     threaded or not. Advances every stream by ``2 out[b].size`` outputs; returns ``out``.
+    With ``mask (B, n)`` (``out`` of shape ``(B, n, ...)``) only the records ``out[b, i]``
+    with ``mask[b, i]`` are drawn (the others are zero), in order: stream ``b`` advances by
+    what its own records use (the alive agents' noise).
     """
     rows = _rows(streams, out, np.float64)
-    _normal_rows(streams, rows, work=rows.size, tasks=rows.shape[0])
+    if mask is None:
+        _normal_rows(streams, rows, work=rows.size, tasks=rows.shape[0])
+        return out
+    m = np.ascontiguousarray(mask, dtype=np.bool_)
+    if out.ndim < 2 or m.shape != out.shape[:2]:
+        raise ValueError(f"mask must have shape {out.shape[:2]}, got {m.shape}")
+    rec = out.reshape(out.shape[0], out.shape[1], -1)
+    _normal_records(streams, m, rec, work=rows.size, tasks=rows.shape[0])
     return out
 
 

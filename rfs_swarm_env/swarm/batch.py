@@ -49,7 +49,7 @@ from rfs_swarm_env.swarm.population import (
     initial_mixture,
     inside_arena,
 )
-from rfs_swarm_env.swarm.reward import cost_mixtures, reward_divergence_batch
+from rfs_swarm_env.swarm.reward import cost_mixtures, reward_divergence
 from rfs_swarm_env.swarm.steering import clipped_command, feedback_accelerations, join_radii
 from rfs_swarm_env.utils.memory import check_limit
 
@@ -197,7 +197,7 @@ class BatchSimulator:
             weight_mode=rc.weight_mode,
             target_mass=self.target_mass(),
         )
-        return reward_divergence_batch(f, g, self.config)
+        return reward_divergence(f, g, self.config)
 
     def reward_targets(self) -> GaussianMixture:
         """The formations with the weights the reward uses, batch (B,), T components."""
@@ -225,7 +225,7 @@ class BatchSimulator:
         labels = np.where(self.alive, self.groups, 0)
         weights = self.alive.astype(np.float64)
         if centres is not None:
-            weights *= core_weights(self.states[..., :2], labels, centres, radii)
+            weights *= core_weights(self.states, labels, centres, radii)
         return moment_match(
             labels,
             self.states,
@@ -272,7 +272,7 @@ class BatchSimulator:
         self._commander(previous)
         if self.config.groups.reassign:
             est = self.group_estimate
-            new = self._assign(self.states[..., :2], est, eligible=present(est.weights))
+            new = self._assign(self.states, est, eligible=present(est.weights))
             self.groups = np.where(self.alive, new, self.groups)
             self.group_truth = self.truth_groups(previous.means, previous.covs)
             if self.central is None:
@@ -472,11 +472,12 @@ class BatchSimulator:
                 c,
                 join_radius=self.group_radii,
                 max_accel=cfg.max_accel,
+                mask=self.alive,
             )
         self.last_accel, self.last_command = u, c
         noise = None
         if cfg.dynamics.actuation_noise_std > 0:
-            noise = streams_rng.standard_normal(self.streams, np.empty(a.shape))
+            noise = streams_rng.standard_normal(self.streams, np.empty(a.shape), mask=self.alive)
         self.states = self.dynamics.step(self.states, a, noise=noise, mask=self.alive)
         cost = cfg.reward.control_cost * np.sum(u * u, axis=(1, 2))
         deaths = self._deaths()

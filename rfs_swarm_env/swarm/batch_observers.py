@@ -151,8 +151,8 @@ class BatchCentralPHD:
             sim.last_command,
             join_radius=sim.group_radii,
             max_accel=self.config.max_accel,
+            mask=live,
         )
-        a = np.where(live[..., None], a, 0.0)
         dt = self.config.dt
         out = means.copy()
         out[..., :2] -= 0.5 * dt * dt * a

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rfs_swarm_env._kernels.groups import group_moments
+from rfs_swarm_env._kernels.groups import group_moments, nearest_groups
 from rfs_swarm_env.gm.mixture import GaussianMixture, log_overlap
 
 __all__ = [
@@ -72,7 +72,8 @@ def assign_groups(
 
     Parameters
     ----------
-    positions : array, shape (..., n, 2)
+    positions : array, shape (..., n, >= 2)
+        The first two entries are the position (a state ``(..., n, 4)`` may be passed).
     group_means : array, shape (..., K, >= 2)
         Group means (the first two entries are the position).
     group_covs : array, shape (..., K, >= 2, >= 2)
@@ -95,19 +96,25 @@ def assign_groups(
     k = mu.shape[-2]
     if k == 1 or p.shape[-2] == 0:
         return np.zeros(p.shape[:-1], dtype=np.int64)
-    diff = p[..., :, None, :] - mu[..., None, :, :]  # (..., n, K, 2)
+    batch = np.broadcast_shapes(p.shape[:-2], mu.shape[:-2])
+    n = p.shape[-2]
+    nb = int(np.prod(batch, dtype=np.int64))
     if assignment_var is not None:
-        d2 = np.einsum("...nkd,...nkd->...nk", diff, diff) / assignment_var
+        P = np.zeros((1, 2, 2))
+        P_flat = np.zeros((nb, k, 2, 2))
     else:
         P = np.asarray(group_covs, dtype=np.float64)[..., :2, :2]
-        a, b, c = P[..., None, :, 0, 0], P[..., None, :, 0, 1], P[..., None, :, 1, 1]
-        det = a * c - b * b
-        dx, dy = diff[..., 0], diff[..., 1]
-        d2 = (c * dx * dx - 2.0 * b * dx * dy + a * dy * dy) / det
-        if rule == "likelihood":
-            d2 = d2 + np.log(det)
-    d2 = _mask_eligible(d2, eligible, np.inf)
-    return np.argmin(d2, axis=-1).astype(np.int64)
+        P_flat = np.broadcast_to(P, batch + (k, 2, 2)).reshape(nb, k, 2, 2)
+    el = np.ones(batch + (k,), dtype=bool) if eligible is None else np.asarray(eligible, bool)
+    labels = nearest_groups(  # p keeps its trailing entries: the kernel reads the first two
+        np.ascontiguousarray(np.broadcast_to(p, batch + p.shape[-2:]).reshape(nb, n, -1)),
+        np.ascontiguousarray(np.broadcast_to(mu, batch + (k, 2)).reshape(nb, k, 2)),
+        np.ascontiguousarray(P_flat),
+        float(assignment_var) if assignment_var is not None else 0.0,
+        rule == "likelihood",
+        np.ascontiguousarray(np.broadcast_to(el, batch + (k,)).reshape(nb, k)),
+    )
+    return labels.reshape(batch + (n,))
 
 
 def assign_by_likelihood(
@@ -195,66 +202,25 @@ def moment_match(
         raise ValueError(f"labels and weights must have shape {x.shape[:-1]}")
     if lab.size and (lab.min() < 0 or lab.max() >= n_groups):
         raise ValueError(f"labels must lie in [0, {n_groups})")
-    if not batch:  # one member set (the simulator's case): the kernel as is
-        C = (
-            np.ascontiguousarray(covs, dtype=np.float64)
-            if covs is not None
-            else np.zeros((1, d, d))
-        )
-        fm = np.zeros((n_groups, d)) if fallback_means is None else fallback_means
-        fc = (
-            np.broadcast_to(floor * np.eye(d), (n_groups, d, d))
-            if fallback_covs is None
-            else fallback_covs
-        )
-        W, mu, cov = group_moments(
-            lab,
-            x,
-            n_groups,
-            np.ascontiguousarray(w),
-            C,
-            covs is not None,
-            float(floor),
-            np.ascontiguousarray(fm, dtype=np.float64),
-            np.ascontiguousarray(fc, dtype=np.float64),
-        )
-        return GaussianMixture(W, mu, cov, validate=False)
-    return _batched_moments(lab, x, n_groups, w, covs, floor, fallback_means, fallback_covs)
-
-
-def _batched_moments(
-    lab: np.ndarray,
-    x: np.ndarray,
-    n_groups: int,
-    w: np.ndarray,
-    covs: np.ndarray | None,
-    floor: float,
-    fallback_means: np.ndarray | None,
-    fallback_covs: np.ndarray | None,
-) -> GaussianMixture:
-    """:func:`moment_match` of a batch (...) of member sets in one kernel pass."""
-    batch, (n, d) = x.shape[:-2], x.shape[-2:]
+    n = x.shape[-2]
     nb = int(np.prod(batch, dtype=np.int64))
-    # member sets side by side: set b's group k is group b K + k of one pass
-    lab = lab.reshape(nb, n) + (np.arange(nb) * n_groups)[:, None]
-    if fallback_means is not None:
-        fallback_means = np.broadcast_to(fallback_means, batch + (n_groups, d))
-    if fallback_covs is not None:
-        fallback_covs = np.broadcast_to(fallback_covs, batch + (n_groups, d, d))
-    k = nb * n_groups
-    C = np.zeros((1, d, d)) if covs is None else np.asarray(covs, dtype=np.float64)
-    fm = np.zeros((k, d)) if fallback_means is None else fallback_means
-    fc = np.broadcast_to(floor * np.eye(d), (k, d, d)) if fallback_covs is None else fallback_covs
-    W, mu, cov = group_moments(
-        np.ascontiguousarray(lab.reshape(-1)),
-        np.ascontiguousarray(x.reshape(-1, d)),
-        k,
-        np.ascontiguousarray(w.reshape(-1)),
-        np.ascontiguousarray(C.reshape(-1, d, d)),
+    if fallback_means is None:
+        fallback_means = np.zeros((n_groups, d))
+    if fallback_covs is None:
+        fallback_covs = floor * np.eye(d)
+    fm = np.broadcast_to(np.asarray(fallback_means, dtype=np.float64), batch + (n_groups, d))
+    fc = np.broadcast_to(np.asarray(fallback_covs, dtype=np.float64), batch + (n_groups, d, d))
+    C = np.zeros((1, 1, d, d)) if covs is None else np.asarray(covs, dtype=np.float64)
+    W, mu, cov = group_moments(  # one member set is a batch of one
+        lab.reshape(nb, n),
+        x.reshape(nb, n, d),
+        n_groups,
+        w.reshape(nb, n),
+        np.ascontiguousarray(C.reshape((nb if covs is not None else 1), -1, d, d)),
         covs is not None,
         float(floor),
-        np.ascontiguousarray(np.reshape(fm, (k, d)), dtype=np.float64),
-        np.ascontiguousarray(np.reshape(fc, (k, d, d)), dtype=np.float64),
+        np.ascontiguousarray(fm.reshape(nb, n_groups, d)),
+        np.ascontiguousarray(fc.reshape(nb, n_groups, d, d)),
     )
     shape = batch + (n_groups,)
     return GaussianMixture(

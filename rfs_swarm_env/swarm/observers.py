@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
+from rfs_swarm_env._kernels.groups import core_membership
 from rfs_swarm_env.gm.metrics import ospa
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.gm.phd import PHDFilter, PHDModel, extract
@@ -334,12 +335,19 @@ def core_weights(
     positions: np.ndarray, labels: np.ndarray, centres: np.ndarray, radii: np.ndarray
 ) -> np.ndarray:
     """1.0 for members within their group's radius ``radii (..., K)`` of ``centres (..., K,
-    >= 2)``, else 0: shape (..., n) for ``positions (..., n, 2)`` and ``labels (..., n)``."""
-    lab = np.asarray(labels)
-    c = np.take_along_axis(centres[..., :2], lab[..., None], axis=-2)
-    d = positions - c
-    r = np.take_along_axis(radii, lab, axis=-1)
-    return (np.einsum("...nd,...nd->...n", d, d) <= r * r).astype(np.float64)
+    >= 2)``, else 0: shape (..., n) for ``positions (..., n, >= 2)`` (the first two entries;
+    states may be passed) and ``labels (..., n)``."""
+    p = np.asarray(positions, dtype=np.float64)
+    batch, n = p.shape[:-2], p.shape[-2]
+    k = centres.shape[-2]
+    nb = int(np.prod(batch, dtype=np.int64))
+    out = core_membership(
+        np.ascontiguousarray(p).reshape(nb, n, -1),
+        np.ascontiguousarray(labels, dtype=np.int64).reshape(nb, n),
+        np.ascontiguousarray(centres[..., :2], dtype=np.float64).reshape(nb, k, 2),
+        np.ascontiguousarray(np.broadcast_to(radii, batch + (k,)), dtype=np.float64).reshape(nb, k),
+    )
+    return out.reshape(batch + (n,))
 
 
 def central_model(config: SwarmConfig) -> PHDModel:

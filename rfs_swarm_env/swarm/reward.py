@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from rfs_swarm_env._kernels.divergence import divergence_value
+from rfs_swarm_env._kernels.divergence import divergence_value, divergence_values
 from rfs_swarm_env.gm.divergence import divergence_spec
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.swarm.config import SwarmConfig
@@ -140,10 +140,12 @@ def cost_mixtures(
     return with_component_var(f, component_var), with_component_var(g, component_var)
 
 
-def reward_divergence(f: GaussianMixture, g: GaussianMixture, config: SwarmConfig) -> float:
+def reward_divergence(f: GaussianMixture, g: GaussianMixture, config: SwarmConfig) -> Any:
     """``D(f, g)`` of ``config.reward`` (name, dims, term weights) on prepared mixtures.
 
-    ``f`` and ``g`` as :func:`cost_mixtures` returns them. Same value as
+    ``f`` and ``g`` as :func:`cost_mixtures` returns them: unbatched (a float), or of one
+    batch ``(B,)`` (the batched simulator's swarms: an array of shape (B,), every row by the
+    same kernel, threaded over the rows). Same value as
     :func:`rfs_swarm_env.gm.divergence.divergence` on the (position marginals of the)
     mixtures, computed by the one compiled divergence kernel
     (:func:`rfs_swarm_env._kernels.divergence.divergence_value`, kind ``spec.kind`` of the
@@ -152,23 +154,30 @@ def reward_divergence(f: GaussianMixture, g: GaussianMixture, config: SwarmConfi
     """
     rc = config.reward
     if rc.dims == "position":
-        fm, fP = f.means[:, :2], f.covs[:, :2, :2]
-        gm, gP = g.means[:, :2], g.covs[:, :2, :2]
+        fm, fP = f.means[..., :2], f.covs[..., :2, :2]
+        gm, gP = g.means[..., :2], g.covs[..., :2, :2]
     else:
         fm, fP, gm, gP = f.means, f.covs, g.means, g.covs
     spec = divergence_spec(rc.divergence)
+    attr = 0.0 if spec.weight is None else float(getattr(rc, spec.weight))
+    c = np.ascontiguousarray
+    if f.batch_shape:
+        values, ok = divergence_values(
+            c(f.weights), c(fm), c(fP), c(g.weights), c(gm), c(gP), spec.kind, attr
+        )
+        if "f" in spec.needs_mass:  # undefined for an empty swarm: the extinction value
+            empty = ~np.any(f.weights > 0, axis=-1)
+            values = np.where(empty, float(rc.extinction_divergence), values)
+            ok = ok | empty
+        if not np.all(ok):
+            raise ValueError(
+                "a pair covariance of the reward's divergence is not positive definite"
+            )
+        return values
     if "f" in spec.needs_mass and not np.any(f.weights > 0):  # undefined: the extinction value
         return float(rc.extinction_divergence)
-    attr = 0.0 if spec.weight is None else float(getattr(rc, spec.weight))
     value, ok = divergence_value(
-        np.ascontiguousarray(f.weights),
-        np.ascontiguousarray(fm),
-        np.ascontiguousarray(fP),
-        np.ascontiguousarray(g.weights),
-        np.ascontiguousarray(gm),
-        np.ascontiguousarray(gP),
-        spec.kind,
-        attr,
+        c(f.weights), c(fm), c(fP), c(g.weights), c(gm), c(gP), spec.kind, attr
     )
     if not ok:
         raise ValueError("a pair covariance of the reward's divergence is not positive definite")

@@ -35,8 +35,11 @@ The action of the Gymnasium env maps ``[-1, 1]`` affinely onto the command
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
+from rfs_swarm_env._kernels.steering import feedback
 from rfs_swarm_env.gm.motion import transition_matrices
 from rfs_swarm_env.swarm.config import SwarmConfig
 from rfs_swarm_env.utils.validation import finite_array
@@ -163,6 +166,7 @@ def feedback_accelerations(
     *,
     join_radius: float | np.ndarray,
     max_accel: float,
+    mask: np.ndarray | None = None,
 ) -> np.ndarray:
     """Per-agent accelerations of the steering law (module docstring), clipped per axis.
 
@@ -182,39 +186,34 @@ def feedback_accelerations(
         switches the stragglers' extra pull off.
     max_accel : float
         Per-axis bound (m/s^2).
+    mask : bool array, shape (..., n), optional
+        Agents to evaluate (the alive ones); the others get zero (their group may be any).
 
     Returns
     -------
     accel : array, shape (..., n, 2)
+
+    Computed by the compiled kernel :func:`rfs_swarm_env._kernels.steering.feedback`.
     """
     x = np.asarray(states, dtype=np.float64)
-    g = np.asarray(groups, dtype=np.int64)
-    mu = np.asarray(group_means, dtype=np.float64)
-    c = np.asarray(commands, dtype=np.float64)
-    if x.ndim > 2:  # a batch: swarm b's group k is group b K + k of one flat pass
-        batch, (n, k) = x.shape[:-2], (x.shape[-2], mu.shape[-2])
-        nb = int(np.prod(batch, dtype=np.int64))
-        flat = g.reshape(nb, n) + (np.arange(nb) * k)[:, None]
-        r = np.broadcast_to(np.asarray(join_radius, dtype=np.float64), batch + (k,))
-        a = feedback_accelerations(
-            x.reshape(nb * n, 4),
-            flat.reshape(-1),
-            mu.reshape(nb * k, 4),
-            c.reshape(nb * k, 4),
-            join_radius=r.reshape(-1),
-            max_accel=max_accel,
-        )
-        return a.reshape(batch + (n, 2))
-    c = c[g]
-    e = mu[g] - x  # xhat_g - x_i
-    a = c[:, :2] + c[:, 2:3] * e[:, :2] + c[:, 3:4] * e[:, 2:]
-    r = np.broadcast_to(np.asarray(join_radius, dtype=np.float64), (mu.shape[0],))[g]
-    d = np.sqrt(np.einsum("nd,nd->n", e[:, :2], e[:, :2]))
-    far = d > r
-    if np.any(far):
-        k_join = 0.25 * c[far, 3] ** 2 * (1.0 - r[far] / d[far])
-        a[far] += k_join[:, None] * e[far, :2]
-    return np.clip(a, -max_accel, max_accel)
+    batch, (n, k) = x.shape[:-2], (x.shape[-2], np.shape(group_means)[-2])
+    nb = int(np.prod(batch, dtype=np.int64))
+
+    def sets(a: Any, tail: tuple[int, ...], dtype: Any = np.float64) -> np.ndarray:
+        a = np.broadcast_to(np.asarray(a, dtype=dtype), batch + tail)
+        return np.ascontiguousarray(a.reshape((nb, *tail)))
+
+    m = np.zeros((nb, 0), dtype=np.bool_) if mask is None else sets(mask, (n,), np.bool_)
+    a = feedback(
+        sets(x, (n, 4)),
+        sets(groups, (n,), np.int64),
+        sets(group_means, (k, 4)),
+        sets(commands, (k, 4)),
+        sets(join_radius, (k,)),
+        float(max_accel),
+        m,
+    )
+    return a.reshape(batch + (n, 2))
 
 
 def join_radii(covs: np.ndarray, join_radius: float, join_sigmas: float) -> np.ndarray:

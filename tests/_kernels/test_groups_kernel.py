@@ -1,27 +1,98 @@
-"""Tests of rfs_swarm_env._kernels.groups: the moment-matching kernel against numpy."""
+"""Tests of rfs_swarm_env._kernels.groups: moment matching, nearest groups and core membership
+against numpy, set by set, threaded and serial."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
-from rfs_swarm_env._kernels.groups import group_moments
+from rfs_swarm_env._kernels import threads
+from rfs_swarm_env._kernels.groups import core_membership, group_moments, nearest_groups
 
 
-def test_group_moments_against_numpy() -> None:
+@pytest.fixture(params=[None, 0], ids=["serial", "threaded"])
+def policy(request: pytest.FixtureRequest):
+    previous = threads.set_policy(request.param)
+    yield
+    threads.set_policy(previous)
+
+
+def test_group_moments_against_numpy(policy: None) -> None:
     rng = np.random.default_rng(0)
-    n, d, k, floor = 30, 4, 3, 1e-3
-    lab = rng.integers(0, k - 1, n)  # group k - 1 stays empty
-    x = rng.normal(size=(n, d))
-    w = rng.uniform(0.5, 2.0, n)
-    fm, fc = np.full((k, d), 7.0), np.broadcast_to(2.0 * np.eye(d), (k, d, d)).copy()
-    W, mu, cov = group_moments(lab, x, k, w, np.zeros((1, d, d)), False, floor, fm, fc)
-    for g in range(k - 1):
-        sel = lab == g
-        ww = w[sel]
-        m = ww @ x[sel] / ww.sum()
-        dev = x[sel] - m
-        ref = (ww[:, None] * dev).T @ dev / ww.sum() + floor * np.eye(d)
-        np.testing.assert_allclose(W[g], ww.sum())
-        np.testing.assert_allclose(mu[g], m, atol=1e-12)
-        np.testing.assert_allclose(cov[g], ref, atol=1e-12)
-    assert W[k - 1] == 0 and np.all(mu[k - 1] == 7.0) and np.all(cov[k - 1] == fc[k - 1])
+    s, n, d, k, floor = 3, 30, 4, 3, 1e-3
+    lab = rng.integers(0, k - 1, (s, n))  # group k - 1 stays empty
+    x = rng.normal(size=(s, n, d))
+    w = rng.uniform(0.5, 2.0, (s, n))
+    fm = np.full((s, k, d), 7.0)
+    fc = np.broadcast_to(2.0 * np.eye(d), (s, k, d, d)).copy()
+    W, mu, cov = group_moments(lab, x, k, w, np.zeros((1, 1, d, d)), False, floor, fm, fc)
+    for b in range(s):
+        for g in range(k - 1):
+            sel = lab[b] == g
+            ww = w[b, sel]
+            m = ww @ x[b, sel] / ww.sum()
+            dev = x[b, sel] - m
+            ref = (ww[:, None] * dev).T @ dev / ww.sum() + floor * np.eye(d)
+            np.testing.assert_allclose(W[b, g], ww.sum())
+            np.testing.assert_allclose(mu[b, g], m, atol=1e-12)
+            np.testing.assert_allclose(cov[b, g], ref, atol=1e-12)
+        assert W[b, k - 1] == 0 and np.all(mu[b, k - 1] == 7.0)
+        assert np.all(cov[b, k - 1] == fc[b, k - 1])
+
+
+def test_group_moments_adds_the_member_covariances(policy: None) -> None:
+    rng = np.random.default_rng(1)
+    s, n, d, k = 2, 12, 2, 2
+    lab = rng.integers(0, k, (s, n))
+    x = rng.normal(size=(s, n, d))
+    w = rng.uniform(0.5, 2.0, (s, n))
+    A = rng.normal(size=(s, n, d, d))
+    C = A @ np.swapaxes(A, -1, -2) + np.eye(d)
+    fm, fc = np.zeros((s, k, d)), np.broadcast_to(np.eye(d), (s, k, d, d)).copy()
+    _, mu, cov = group_moments(lab, x, k, w, C, True, 0.0, fm, fc)
+    for b in range(s):
+        for g in range(k):
+            sel = lab[b] == g
+            ww = w[b, sel] / w[b, sel].sum()
+            dev = x[b, sel] - mu[b, g]
+            ref = np.einsum("i,ijk->jk", ww, C[b, sel]) + (ww[:, None] * dev).T @ dev
+            np.testing.assert_allclose(cov[b, g], ref, atol=1e-12)
+
+
+@pytest.mark.parametrize("var", [0.0, 1.5])
+@pytest.mark.parametrize("likelihood", [False, True])
+def test_nearest_groups_is_the_argmin_of_the_distance(
+    policy: None, var: float, likelihood: bool
+) -> None:
+    rng = np.random.default_rng(2)
+    s, n, k = 3, 40, 4
+    p = rng.normal(scale=3.0, size=(s, n, 2))
+    mu = rng.normal(scale=3.0, size=(s, k, 2))
+    A = rng.normal(size=(s, k, 2, 2))
+    P = A @ np.swapaxes(A, -1, -2) + 0.5 * np.eye(2)
+    eligible = rng.random((s, k)) < 0.7
+    eligible[0] = False  # no eligible group: every group counts
+    labels = nearest_groups(p, mu, P, var, likelihood, eligible)
+    diff = p[:, :, None, :] - mu[:, None, :, :]
+    if var > 0:
+        d2 = np.sum(diff * diff, axis=-1) / var
+    else:
+        d2 = np.einsum("snki,skij,snkj->snk", diff, np.linalg.inv(P), diff)
+        if likelihood:
+            d2 = d2 + np.log(np.linalg.det(P))[:, None, :]
+    ok = np.where(eligible.any(axis=1, keepdims=True), eligible, True)
+    d2 = np.where(ok[:, None, :], d2, np.inf)
+    np.testing.assert_array_equal(labels, np.argmin(d2, axis=-1))
+
+
+def test_core_membership_is_the_disc_test(policy: None) -> None:
+    rng = np.random.default_rng(3)
+    s, n, k = 2, 50, 3
+    p = rng.normal(scale=2.0, size=(s, n, 2))
+    lab = rng.integers(0, k, (s, n))
+    centres = rng.normal(size=(s, k, 4))
+    radii = rng.uniform(0.5, 2.5, (s, k))
+    out = core_membership(p, lab, centres, radii)
+    c = np.take_along_axis(centres[..., :2], lab[..., None], axis=1)
+    r = np.take_along_axis(radii, lab, axis=1)
+    np.testing.assert_array_equal(out, (np.linalg.norm(p - c, axis=-1) <= r).astype(float))

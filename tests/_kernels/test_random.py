@@ -353,3 +353,32 @@ def test_an_all_zero_state_is_never_returned() -> None:
     state = rnd.seed_streams([Zero(0)])
     assert state.any()
     assert _draws(rnd.next_u64, state, 0, 8).any()  # the zero state would output zeros forever
+
+
+def test_masked_normals_draw_only_the_masked_records_in_order() -> None:
+    streams = rnd.seed_streams([3, 4])
+    mask = np.array([[True, False, True], [False, False, True]])
+    out = rnd.standard_normal(streams.copy(), np.full((2, 3, 2), 7.0), mask=mask)
+    ref = streams.copy()
+    for b in range(2):
+        drawn = _draws(rnd.normal, ref, b, 2 * int(mask[b].sum())).reshape(-1, 2)
+        np.testing.assert_array_equal(out[b][mask[b]], drawn)
+        assert np.all(out[b][~mask[b]] == 0.0)
+    with pytest.raises(ValueError, match="mask"):
+        rnd.standard_normal(streams, np.zeros((2, 3, 2)), mask=np.ones((2, 2), bool))
+
+
+def test_ragged_draws_use_only_each_streams_own_count() -> None:
+    streams = rnd.seed_streams([5, 6, 7])
+    counts = np.array([2, 0, 3])
+    s = streams.copy()
+    u, z = rnd.ragged(s, counts, 1, 2, 4)
+    ref = streams.copy()
+    for b in range(3):
+        for j in range(counts[b]):
+            assert u[b, j, 0] == rnd.uniform(ref, b)
+            np.testing.assert_array_equal(z[b, j], _draws(rnd.normal, ref, b, 2))
+        assert np.all(u[b, counts[b] :] == 0.0) and np.all(z[b, counts[b] :] == 0.0)
+    np.testing.assert_array_equal(s, ref)  # every stream advanced by its own records only
+    with pytest.raises(ValueError, match="counts"):
+        rnd.ragged(streams, np.array([5, 0, 0]), 1, 2, 4)

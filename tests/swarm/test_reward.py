@@ -70,6 +70,32 @@ def test_reward_divergence_batch_equals_row_by_row(name: str) -> None:
     got = reward_divergence_batch(f, gb, cfg)
     ref = [reward_divergence(f[b], gb[b], cfg) for b in range(3)]
     np.testing.assert_allclose(got, ref, rtol=1e-10, atol=1e-10)
+    # the batched kernel call (the batched simulator's) is the unbatched kernel row by row
+    np.testing.assert_array_equal(reward_divergence(f, gb, cfg), ref)
+
+
+@pytest.mark.parametrize("threaded", [False, True])
+def test_batched_reward_divergence_threaded_equals_serial(threaded: bool) -> None:
+    from rfs_swarm_env._kernels import threads
+
+    rng = np.random.default_rng(8)
+    cfg = SwarmConfig()
+    n = 200  # several chunks of the threaded kernel
+    A = rng.normal(size=(n, 4, 4, 4)) * 0.5
+    f = GaussianMixture(
+        rng.uniform(0, 30, (n, 4)) * (rng.random((n, 4)) < 0.8),  # some absent groups
+        rng.normal(size=(n, 4, 4)) * 2,
+        A @ np.swapaxes(A, -1, -2) + 0.1 * np.eye(4),
+    )
+    g = GaussianMixture(
+        np.ones((n, 3)), rng.normal(size=(n, 3, 4)), np.broadcast_to(0.3 * np.eye(4), (n, 3, 4, 4))
+    )
+    previous = threads.set_policy(0 if threaded else None)
+    try:
+        got = reward_divergence(f, g, cfg)
+    finally:
+        threads.set_policy(previous)
+    np.testing.assert_array_equal(got, [reward_divergence(f[b], g[b], cfg) for b in range(n)])
 
 
 def _groups() -> tuple[GaussianMixture, GaussianMixture]:

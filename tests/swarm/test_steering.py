@@ -310,3 +310,30 @@ def test_paper_presets_keep_the_mean_only_command() -> None:
         ), name
     env = gym.make("RFSSwarmPaperCase2-v0")
     assert env.action_space.shape == (4, 2)
+
+
+def test_feedback_accelerations_of_a_batch_are_the_swarms_row_by_row() -> None:
+    rng = np.random.default_rng(11)
+    B, n, k = 3, 25, 4
+    x = rng.normal(scale=3.0, size=(B, n, 4))
+    g = rng.integers(0, k, (B, n))
+    mu = rng.normal(size=(B, k, 4))
+    cmd = np.concatenate([rng.normal(size=(B, k, 2)), rng.uniform(0, 2, (B, k, 2))], axis=-1)
+    radii = rng.uniform(0.5, 3.0, (B, k))
+    mask = rng.random((B, n)) < 0.7
+    got = feedback_accelerations(x, g, mu, cmd, join_radius=radii, max_accel=1.5, mask=mask)
+    for b in range(B):
+        ref = feedback_accelerations(x[b], g[b], mu[b], cmd[b], join_radius=radii[b], max_accel=1.5)
+        np.testing.assert_array_equal(got[b][mask[b]], ref[mask[b]])
+        assert np.all(got[b][~mask[b]] == 0.0)
+
+
+def test_feedback_accelerations_by_hand_with_a_straggler() -> None:
+    # one agent 4 m east of its group mean, at rest; the group mean at rest
+    x = np.array([[4.0, 0.0, 0.0, 0.0]])
+    mu = np.zeros((1, 4))
+    cmd = np.array([[0.1, 0.0, 0.5, 2.0]])
+    a = feedback_accelerations(x, np.zeros(1, np.int64), mu, cmd, join_radius=1.0, max_accel=10.0)
+    # u + k_p e + k_v^2 / 4 (1 - r / d) e with e = (-4, 0), d = 4, r = 1
+    expected = 0.1 + 0.5 * -4.0 + 0.25 * 4.0 * (1.0 - 1.0 / 4.0) * -4.0
+    np.testing.assert_allclose(a, [[expected, 0.0]], rtol=1e-15)
