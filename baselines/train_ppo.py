@@ -212,7 +212,16 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument(
         "--n-envs", type=int, default=2, help="parallel env copies (make_vec_env / slot copies)"
     )
-    g.add_argument("--subproc", action="store_true", help="SubprocVecEnv (single agent)")
+    g.add_argument(
+        "--vec-env",
+        choices=("auto", "native", "dummy", "subproc"),
+        default="auto",
+        help="single agent: 'native' steps the --n-envs swarms in one batched simulator "
+        "(RFSSwarmVectorEnv through SB3VectorEnv); 'dummy'/'subproc' loop over single envs "
+        "(SB3's DummyVecEnv / SubprocVecEnv); 'auto': native where the env id has a "
+        "vector_entry_point",
+    )
+    g.add_argument("--subproc", action="store_true", help="same as --vec-env subproc")
     g.add_argument("--seed", type=int, default=0, help="seed of PPO and of the envs")
     g.add_argument("--device", default="cpu", help="torch device")
     g.add_argument("--torch-threads", type=int, default=1, help="torch.set_num_threads")
@@ -310,14 +319,39 @@ def rollout_budget(total: int, n_steps: int, n_envs: int) -> tuple[int, int, lis
 
 
 # --------------------------------------------------------------------------- environments
+def vec_env_kind(args: argparse.Namespace) -> str:
+    """The single-agent vector env of ``--vec-env`` (``auto``: native if the id has one)."""
+    kind = "subproc" if args.subproc else args.vec_env
+    if kind == "auto":
+        ensure_registered(args.env)
+        spec = gym.spec(args.env)
+        kind = "native" if spec.vector_entry_point is not None else "dummy"
+    return kind
+
+
 def make_single_env(args: argparse.Namespace, n_envs: int, seed: int, monitor_dir: str | None):
     from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
 
     ensure_registered(args.env)
-    cls = SubprocVecEnv if (args.subproc and n_envs > 1) else DummyVecEnv
-    kwargs = {"start_method": "forkserver"} if cls is SubprocVecEnv else None
     repeat = args.action_repeat
+    if vec_env_kind(args) == "native":
+        from rfs_swarm_env.envs.sb3_vector import SB3VectorEnv
+
+        native = gym.make_vec(
+            args.env,
+            num_envs=n_envs,
+            vectorization_mode="vector_entry_point",
+            **args.env_kwargs_dict,
+        )
+        venv = SB3VectorEnv(native, action_repeat=repeat)
+        venv.seed(seed)
+        if monitor_dir is not None:
+            os.makedirs(monitor_dir, exist_ok=True)
+            venv = VecMonitor(venv, filename=os.path.join(monitor_dir, "monitor.csv"))
+        return venv
+    cls = SubprocVecEnv if (vec_env_kind(args) == "subproc" and n_envs > 1) else DummyVecEnv
+    kwargs = {"start_method": "forkserver"} if cls is SubprocVecEnv else None
     return make_vec_env(
         args.env,
         n_envs=n_envs,
@@ -608,7 +642,8 @@ def main(argv: Sequence[str] | None = None) -> Path:
         probe.close()
     else:
         venv = make_single_env(args, args.n_envs, args.seed, str(out / "monitor"))
-        eval_venv = make_single_env(args, 1, args.seed + 10_000, None)
+        eval_args = argparse.Namespace(**{**vars(args), "vec_env": "dummy", "subproc": False})
+        eval_venv = make_single_env(eval_args, 1, args.seed + 10_000, None)
         probe = gym.make(args.env, **args.env_kwargs_dict)
         env_config = env_config_dict(probe)
         spec_kwargs = _jsonable(dict(probe.spec.kwargs)) if probe.spec is not None else {}
@@ -681,6 +716,7 @@ def main(argv: Sequence[str] | None = None) -> Path:
         "ppo": _jsonable(hyper),
         "vecnormalize": {"norm_obs": args.norm_obs, "norm_reward": args.norm_reward},
         "action_repeat": args.action_repeat,
+        "vec_env": None if args.multi_agent else vec_env_kind(args),
         "versions": versions(),
         "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }

@@ -90,6 +90,32 @@ def pair_precisions(Pa, Pb, prec, lnorm):
     return True
 
 
+@njit(**_NJIT)
+def pair_precisions_2d(Pa, Pb, prec, lnorm):
+    """:func:`pair_precisions` of planar covariances (``d = 2``) in closed form
+    (:func:`rfs_swarm_env._kernels.linalg.inverse2`): equal to it up to rounding, without its
+    scratch matrices and loops over ``d``. The reward's pass uses it; the MPC keeps the
+    Cholesky form."""
+    n_s, n_i, n_j = Pa.shape[0], Pa.shape[1], Pb.shape[1]
+    for s in range(n_s):
+        for i in range(n_i):
+            for j in range(n_j):
+                ok, det, i00, i01, i11 = inverse2(
+                    Pa[s, i, 0, 0] + Pb[s, j, 0, 0],
+                    Pa[s, i, 1, 0] + Pb[s, j, 1, 0],
+                    Pa[s, i, 1, 1] + Pb[s, j, 1, 1],
+                    False,
+                )
+                if not ok:
+                    return False
+                prec[s, i, j, 0, 0] = i00
+                prec[s, i, j, 0, 1] = i01
+                prec[s, i, j, 1, 0] = i01
+                prec[s, i, j, 1, 1] = i11
+                lnorm[s, i, j] = -0.5 * (2.0 * _LOG_2PI + math.log(det))
+    return True
+
+
 @njit(inline="always", **_NJIT)
 def _pair(mode, x, i, y, j, Px, Py, prec, lnorm, slot, a, b, diff, t):
     """One pair term ``ln phi = base - q / 2`` between ``x[i]`` and ``y[j]``.
@@ -543,11 +569,19 @@ def _reward_pass(wf, mf, Pf, wg, mg, Pg, kind, attr, buf):
     prec_gg = prec_gg.reshape((1, n_j, n_j, d, d))
     lnorm_gg, o = _carve(buf, o, n_j * n_j)
     lnorm_gg = lnorm_gg.reshape((1, n_j, n_j))
-    if not (
-        pair_precisions(P, P, prec_ff, lnorm_ff)
-        and pair_precisions(P, S, prec_fg, lnorm_fg)
-        and pair_precisions(S, S, prec_gg, lnorm_gg)
-    ):
+    if d == 2:
+        ok = (
+            pair_precisions_2d(P, P, prec_ff, lnorm_ff)
+            and pair_precisions_2d(P, S, prec_fg, lnorm_fg)
+            and pair_precisions_2d(S, S, prec_gg, lnorm_gg)
+        )
+    else:
+        ok = (
+            pair_precisions(P, P, prec_ff, lnorm_ff)
+            and pair_precisions(P, S, prec_fg, lnorm_fg)
+            and pair_precisions(S, S, prec_gg, lnorm_gg)
+        )
+    if not ok:
         return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     logw, o = _carve(buf, o, n_i)
     logv, o = _carve(buf, o, n_j)

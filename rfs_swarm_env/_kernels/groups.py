@@ -27,7 +27,9 @@ def _moments(labels, x, w, covs, use_covs, floor, fb_means, fb_covs, W, mu, cov)
     with ``labels (n,)`` and weights ``w (n,)``."""
     n, d = x.shape
     n_groups = W.shape[0]
-    for i in range(n):
+    for i in range(n):  # members of weight 0 (dead agents, empty slots) add nothing
+        if w[i] == 0.0:
+            continue
         k = labels[i]
         W[k] += w[i]
         for a in range(d):
@@ -37,6 +39,8 @@ def _moments(labels, x, w, covs, use_covs, floor, fb_means, fb_covs, W, mu, cov)
             for a in range(d):
                 mu[k, a] /= W[k]
     for i in range(n):
+        if w[i] == 0.0:
+            continue
         k = labels[i]
         for a in range(d):
             da = x[i, a] - mu[k, a]

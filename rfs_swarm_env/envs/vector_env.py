@@ -103,6 +103,7 @@ class RFSSwarmVectorEnv(gym.vector.VectorEnv):
         render_envs: Sequence[int] | None = None,
         **overrides: Any,
     ) -> None:
+        self._renderer: Any = None  # first: close() must work if construction fails
         cfg = resolve_config(config, preset, overrides)
         check_render_mode(render_mode, self.metadata["render_modes"])
         self.config = cfg
@@ -112,7 +113,6 @@ class RFSSwarmVectorEnv(gym.vector.VectorEnv):
         self._render_size = (int(render_width), int(render_height))
         self._show_heatmap = bool(show_heatmap)
         self._render_envs = _indices(render_envs, self.num_envs)
-        self._renderer: Any = None
         self._view = view_bounds(cfg)
         self.observation_layout = commander_layout(cfg, cfg.max_agents)
         lay = self.observation_layout

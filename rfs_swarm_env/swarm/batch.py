@@ -139,7 +139,6 @@ class BatchSimulator:
         self.born_step = np.full((B, C), -1, dtype=np.int64)
         self.death_step = np.full((B, C), -1, dtype=np.int64)
         self.n_ids = np.zeros(B, dtype=np.int64)
-        self.n_initial = np.zeros(B, dtype=np.int64)
         self.step_count = np.zeros(B, dtype=np.int64)
         self.births_dropped_total = np.zeros(B, dtype=np.int64)
         self.last_accel = np.zeros((B, self.n_groups, 2))
@@ -183,9 +182,10 @@ class BatchSimulator:
 
     def target_mass(self) -> np.ndarray:
         """The formation's total weight in ``"counts"`` mode per swarm (B,): the alive agents
-        (the initial number once a swarm is extinct), at least 1."""
+        (``config.n_agents`` once a swarm is extinct, as :meth:`SwarmSimulator.target_mass`),
+        at least 1."""
         n = self.n_alive
-        return np.maximum(np.where(n > 0, n, self.n_initial), 1)
+        return np.maximum(np.where(n > 0, n, self.config.n_agents), 1)
 
     def reward_divergence(self, groups: GaussianMixture) -> np.ndarray:
         """``D(f, g)`` of the reward per swarm (B,) for ``groups`` (B, K)."""
@@ -337,7 +337,7 @@ class BatchSimulator:
         self.states[idx, :n0] = inside_arena(x0, cfg, self.dynamics)
         self.alive[idx, :n0] = True
         self.born_step[idx, :n0] = 0
-        self.n_ids[idx] = self.n_initial[idx] = n0
+        self.n_ids[idx] = n0
         self.step_count[idx] = 0
         self.births_dropped_total[idx] = 0
         self.last_accel[idx] = 0.0
@@ -592,7 +592,7 @@ def _row_mask(mask: np.ndarray | None, n: int) -> np.ndarray:
         return np.ones(n, dtype=bool)
     m = np.asarray(mask)
     if m.dtype != np.bool_:
-        raise TypeError(f"reset_mask must be a bool array, got dtype {m.dtype}")
+        raise ValueError(f"reset_mask must be a bool array, got dtype {m.dtype}")
     if m.shape != (n,):
         raise ValueError(f"reset_mask must have shape ({n},), got {m.shape}")
     return m

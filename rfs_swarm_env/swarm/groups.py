@@ -107,7 +107,7 @@ def assign_groups(
         P_flat = np.broadcast_to(P, batch + (k, 2, 2)).reshape(nb, k, 2, 2)
     el = np.ones(batch + (k,), dtype=bool) if eligible is None else np.asarray(eligible, bool)
     labels = nearest_groups(  # p keeps its trailing entries: the kernel reads the first two
-        np.ascontiguousarray(np.broadcast_to(p, batch + p.shape[-2:]).reshape(nb, n, -1)),
+        np.ascontiguousarray(np.broadcast_to(p, batch + p.shape[-2:])).reshape(nb, n, p.shape[-1]),
         np.ascontiguousarray(np.broadcast_to(mu, batch + (k, 2)).reshape(nb, k, 2)),
         np.ascontiguousarray(P_flat),
         float(assignment_var) if assignment_var is not None else 0.0,

@@ -342,7 +342,7 @@ def core_weights(
     k = centres.shape[-2]
     nb = int(np.prod(batch, dtype=np.int64))
     out = core_membership(
-        np.ascontiguousarray(p).reshape(nb, n, -1),
+        np.ascontiguousarray(p).reshape(nb, n, p.shape[-1]),
         np.ascontiguousarray(labels, dtype=np.int64).reshape(nb, n),
         np.ascontiguousarray(centres[..., :2], dtype=np.float64).reshape(nb, k, 2),
         np.ascontiguousarray(np.broadcast_to(radii, batch + (k,)), dtype=np.float64).reshape(nb, k),

@@ -224,8 +224,8 @@ class SwarmSimulator:
         return self.group_estimate, self.reward_targets(), self.time
 
     def target_mass(self) -> int:
-        """The formation's total weight in ``"counts"`` mode: the alive agents (the initial
-        number once the swarm is extinct), at least 1."""
+        """The formation's total weight in ``"counts"`` mode: the alive agents
+        (``config.n_agents`` once the swarm is extinct), at least 1."""
         n = self.n_alive if self.n_alive > 0 else self.config.n_agents
         return max(n, 1)
 

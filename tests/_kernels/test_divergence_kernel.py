@@ -115,3 +115,22 @@ def test_both_pair_evaluations_agree_and_gradients_match(name):
                           spec.kind, attr, want_grad=False)  # fmt: skip
             fd = (cp - cm) / (2 * eps) / (2.0 if r != s else 1.0)
             assert g1[i, 2 + c] == pytest.approx(fd, rel=1e-5, abs=1e-8)
+
+
+def test_planar_pair_precisions_equal_the_cholesky_form() -> None:
+    from rfs_swarm_env._kernels.divergence import pair_precisions, pair_precisions_2d
+
+    rng = np.random.default_rng(4)
+    A = rng.normal(size=(2, 3, 2, 2))
+    Pa = A @ np.swapaxes(A, -1, -2) + 0.1 * np.eye(2)
+    Bm = rng.normal(size=(2, 5, 2, 2))
+    Pb = Bm @ np.swapaxes(Bm, -1, -2) + 0.1 * np.eye(2)
+    out = [(np.empty((2, 3, 5, 2, 2)), np.empty((2, 3, 5))) for _ in range(2)]
+    assert pair_precisions(Pa, Pb, *out[0]) and pair_precisions_2d(Pa, Pb, *out[1])
+    np.testing.assert_allclose(out[1][0], out[0][0], rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(out[1][1], out[0][1], rtol=1e-13)
+    C = Pa[:, :, None] + Pb[:, None, :]
+    np.testing.assert_allclose(out[1][0], np.linalg.inv(C), rtol=1e-12)
+    bad = Pb.copy()
+    bad[1, 2] = -np.eye(2)  # C = Pa - I is not positive definite for some pair
+    assert not pair_precisions_2d(Pa - 2.0 * np.eye(2), bad, *out[1])
