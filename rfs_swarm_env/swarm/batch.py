@@ -478,7 +478,7 @@ class BatchSimulator:
         noise = None
         if cfg.dynamics.actuation_noise_std > 0:
             noise = streams_rng.standard_normal(self.streams, np.empty(a.shape), mask=self.alive)
-        self.states = self.dynamics.step(self.states, a, noise=noise, mask=self.alive)
+        self.dynamics.step(self.states, a, noise=noise, mask=self.alive, out=self.states)
         cost = cfg.reward.control_cost * np.sum(u * u, axis=(1, 2))
         deaths = self._deaths()
         births, dropped = self._births()

@@ -56,6 +56,7 @@ class DoubleIntegrator:
         *,
         noise: np.ndarray | None = None,
         mask: np.ndarray | None = None,
+        out: np.ndarray | None = None,
     ) -> np.ndarray:
         """Advance ``states (..., N, 4)`` by one step under ``accel (..., N, 2)`` (m/s^2).
 
@@ -63,7 +64,8 @@ class DoubleIntegrator:
         from ``rng`` (required when ``actuation_noise_std > 0``), or given as ``noise`` (the
         same shape as ``accel``: the batched simulator's per-swarm streams). Leading axes are a
         batch of swarms; ``mask (..., N)`` moves only those rows (the others are returned
-        unchanged). Returns a new array of the shape of ``states``.
+        unchanged). Returns a new array of the shape of ``states``, or ``out`` (a C-contiguous
+        float64 array of that shape, which may be ``states`` itself: an in-place step).
 
         Raises
         ------
@@ -88,7 +90,13 @@ class DoubleIntegrator:
             elif np.shape(noise) != u.shape:
                 raise ValueError(f"noise must have shape {u.shape}, got {np.shape(noise)}")
             u = u + cfg.actuation_noise_std * noise
-        out = np.array(x, dtype=np.float64, order="C", copy=True)
+        if out is None:
+            out = np.array(x, dtype=np.float64, order="C", copy=True)
+        else:
+            if out.shape != x.shape or out.dtype != np.float64 or not out.flags.c_contiguous:
+                raise ValueError(f"out must be a C-contiguous float64 array of shape {x.shape}")
+            if out is not x:
+                out[...] = x
         every = np.zeros(0, dtype=np.bool_)
         m = every if mask is None else np.ascontiguousarray(mask, dtype=np.bool_).reshape(-1)
         if m.size not in (0, out.size // 4):

@@ -87,3 +87,24 @@ def test_bad_inputs() -> None:
     with pytest.raises(ValueError, match="finite"):
         dyn.step(np.zeros((1, 4)), np.array([[np.nan, 0.0]]))
     assert dyn.step(np.zeros((0, 4)), np.zeros((0, 2))).shape == (0, 4)
+
+
+def test_a_batched_masked_in_place_step_is_the_swarms_step_row_by_row() -> None:
+    from rfs_swarm_env.swarm.config_world import DynamicsConfig
+
+    dyn = DoubleIntegrator(DynamicsConfig(actuation_noise_std=0.1))
+    rng = np.random.default_rng(6)
+    x = rng.normal(scale=4.0, size=(3, 7, 4))
+    u = rng.normal(size=(3, 7, 2))
+    z = rng.normal(size=(3, 7, 2))
+    mask = rng.random((3, 7)) < 0.6
+    got = x.copy()
+    assert dyn.step(got, u, noise=z, mask=mask, out=got) is got
+    for b in range(3):
+        ref = dyn.step(x[b][mask[b]], u[b][mask[b]], noise=z[b][mask[b]])
+        np.testing.assert_array_equal(got[b][mask[b]], ref)
+        np.testing.assert_array_equal(got[b][~mask[b]], x[b][~mask[b]])
+    with pytest.raises(ValueError, match="noise"):
+        dyn.step(x, u, noise=z[:, :3])
+    with pytest.raises(ValueError, match="out"):
+        dyn.step(x, u, noise=z, out=np.zeros((3, 7, 4), dtype=np.float32))
