@@ -52,6 +52,7 @@ from rfs_swarm_env.swarm.population import (
 from rfs_swarm_env.swarm.reward import cost_mixtures, reward_divergence
 from rfs_swarm_env.swarm.steering import clipped_command, feedback_accelerations, join_radii
 from rfs_swarm_env.utils.memory import check_limit
+from rfs_swarm_env.utils.validation import real_array
 
 __all__ = ["BATCH_OBSERVER_MODES", "BATCH_RESET_OPTIONS", "BatchSimulator"]
 
@@ -151,6 +152,7 @@ class BatchSimulator:
             np.zeros((B, k)), np.zeros((B, k, 4)), np.broadcast_to(np.eye(4), (B, k, 4, 4))
         )
         self.group_estimate = self.group_truth
+        self.agents: Any = None  # per-agent filters: not batched yet (BATCH_OBSERVER_MODES)
         self.central = None
         if config.observer.central:
             from rfs_swarm_env.swarm.batch_observers import BatchCentralPHD
@@ -433,7 +435,11 @@ class BatchSimulator:
 
     # ------------------------------------------------------------------ step
     def step(
-        self, *, group_command: np.ndarray | None = None, group_accel: np.ndarray | None = None
+        self,
+        *,
+        group_command: np.ndarray | None = None,
+        group_accel: np.ndarray | None = None,
+        agent_accel: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
         """Advance every swarm by one control step.
 
@@ -442,7 +448,11 @@ class BatchSimulator:
         group_command : array, shape (B, K, 4), optional
             Covariance-steering commands ``(u_x, u_y, k_p, k_v)`` per swarm and group.
         group_accel : array, shape (B, K, 2), optional
-            Mean-only commands. Give exactly one (as :meth:`SwarmSimulator.step`).
+            Mean-only commands.
+        agent_accel : array, shape (B, C, 2), optional
+            Per-agent accelerations by swarm and id (m/s^2; the multi-agent task): rows of
+            agents that are not alive are ignored. Give exactly one of the three (as
+            :meth:`SwarmSimulator.step`).
 
         Returns
         -------
@@ -456,14 +466,60 @@ class BatchSimulator:
         """
         self.require_reset("step()")
         cfg = self.config
-        if (group_command is None) == (group_accel is None):
-            raise ValueError("give exactly one of group_accel (B, K, 2) or group_command (B, K, 4)")
+        a, cost = self._accelerations(group_command, group_accel, agent_accel)
+        noise = None
+        if cfg.dynamics.actuation_noise_std > 0:
+            noise = streams_rng.standard_normal(self.streams, np.empty(a.shape), mask=self.alive)
+        self.dynamics.step(self.states, a, noise=noise, mask=self.alive, out=self.states)
+        deaths = self._deaths()
+        births, dropped = self._births()
+        self.step_count += 1
+        self._targets_now()
+        if self.central is not None:
+            self.central.observe(self)
+        if self.agents is not None:
+            self.agents.observe(self)
+        self._update_groups()
+        self.births_dropped_total += dropped
+        info = self._info(births, deaths, dropped, cost)
+        reward = -cfg.reward.scale * info["divergence"] - cost
+        return reward, info["n_alive"] == 0, info
+
+    def _accelerations(
+        self,
+        group_command: np.ndarray | None,
+        group_accel: np.ndarray | None,
+        agent_accel: np.ndarray | None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Every slot's acceleration (B, C, 2) (zero where not alive) and the control cost per
+        swarm (B,): ``R sum_g ||u_g||^2`` of the group commands, or of every alive agent's
+        acceleration (as :meth:`SwarmSimulator._accelerations`)."""
+        cfg = self.config
+        B, r = self.n_swarms, cfg.reward.control_cost
+        if sum(x is not None for x in (group_command, group_accel, agent_accel)) != 1:
+            raise ValueError(
+                "give exactly one of group_accel (B, K, 2), group_command (B, K, 4) or "
+                "agent_accel (B, C, 2)"
+            )
+        if agent_accel is not None:
+            acc = real_array("agent_accel", agent_accel)
+            if acc.shape != self.states.shape[:2] + (2,):
+                raise ValueError(
+                    f"agent_accel must have shape {self.states.shape[:2] + (2,)}, got {acc.shape}"
+                )
+            a = np.where(self.alive[..., None], acc, 0.0)
+            if not np.all(np.isfinite(a)):
+                raise ValueError("agent_accel must be finite for alive agents (found NaN or inf)")
+            a = np.clip(a, -cfg.max_accel, cfg.max_accel)
+            self.last_accel = np.zeros((B, self.n_groups, 2))
+            self.last_command = np.zeros((B, self.n_groups, 4))  # no group command: no shift
+            return a, r * np.sum(a * a, axis=(1, 2))
         u, c = clipped_command(
-            cfg, group_accel=group_accel, group_command=group_command, batch_shape=(self.n_swarms,)
+            cfg, group_accel=group_accel, group_command=group_command, batch_shape=(B,)
         )
         labels = np.where(self.alive, self.groups, 0)
         if group_accel is not None:
-            a = np.take_along_axis(u, labels[..., None], axis=1)
+            a = np.where(self.alive[..., None], np.take_along_axis(u, labels[..., None], 1), 0.0)
         else:
             a = feedback_accelerations(
                 self.states,
@@ -475,22 +531,7 @@ class BatchSimulator:
                 mask=self.alive,
             )
         self.last_accel, self.last_command = u, c
-        noise = None
-        if cfg.dynamics.actuation_noise_std > 0:
-            noise = streams_rng.standard_normal(self.streams, np.empty(a.shape), mask=self.alive)
-        self.dynamics.step(self.states, a, noise=noise, mask=self.alive, out=self.states)
-        cost = cfg.reward.control_cost * np.sum(u * u, axis=(1, 2))
-        deaths = self._deaths()
-        births, dropped = self._births()
-        self.step_count += 1
-        self._targets_now()
-        if self.central is not None:
-            self.central.observe(self)
-        self._update_groups()
-        self.births_dropped_total += dropped
-        info = self._info(births, deaths, dropped, cost)
-        reward = -cfg.reward.scale * info["divergence"] - cost
-        return reward, info["n_alive"] == 0, info
+        return a, r * np.sum(u * u, axis=(1, 2))
 
     def _deaths(self) -> np.ndarray:
         """Each alive agent survives with ``p_s``; the deaths per swarm (B,)."""

@@ -128,6 +128,35 @@ def test_each_swarm_steps_as_the_single_simulator(overrides: dict) -> None:
     assert at_wall  # the walls were part of the comparison
 
 
+def test_per_agent_accelerations_step_as_the_single_simulator() -> None:
+    cfg = make_config("no_birth_death", **DETERMINISTIC)
+    rng = np.random.default_rng(4)
+    x0 = _initial_states(rng, cfg.n_agents)
+    B, C = 2, cfg.max_agents
+    batch = BatchSimulator(cfg, B)
+    batch.reset(seeds=[0, 1], options={"initial_states": x0})
+    singles = [SwarmSimulator(cfg) for _ in range(B)]
+    for s in singles:
+        s.reset(np.random.default_rng(0), options={"initial_states": x0})
+    for _ in range(10):
+        acc = rng.uniform(-3.0, 3.0, (B, C, 2))  # beyond max_accel: clipped
+        acc[:, cfg.n_agents :] = np.nan  # slots without an agent are ignored
+        reward, _, info = batch.step(agent_accel=acc)
+        for b, s in enumerate(singles):
+            res = s.step(agent_accel=acc[b, : cfg.n_agents])
+            np.testing.assert_allclose(batch.states[b][s.alive], s.states[s.alive], atol=1e-12)
+            assert reward[b] == pytest.approx(res.reward, rel=1e-12)
+            assert info["control_cost"][b] == pytest.approx(res.info["control_cost"], rel=1e-12)
+    bad = np.zeros((B, C, 2))
+    bad[0, 0, 0] = np.nan  # an alive agent
+    with pytest.raises(ValueError, match="finite"):
+        batch.step(agent_accel=bad)
+    with pytest.raises(ValueError, match="agent_accel must have shape"):
+        batch.step(agent_accel=np.zeros((B, 3, 2)))
+    with pytest.raises(ValueError, match="exactly one"):
+        batch.step(agent_accel=np.zeros((B, C, 2)), group_accel=np.zeros((B, 4, 2)))
+
+
 def test_reset_lays_out_the_swarms() -> None:
     cfg = make_config("default", n_agents=30, observer="none")
     sim = _batch(cfg, 3)
