@@ -176,7 +176,7 @@ class AgentObservationLayout:
         groups: np.ndarray,
         intensity: GaussianMixture,
         targets: GaussianMixture,
-        time: float,
+        time: float | np.ndarray,
         *,
         rows: np.ndarray | None = None,
     ) -> np.ndarray:
@@ -191,7 +191,8 @@ class AgentObservationLayout:
         intensity : GaussianMixture, batch (n,) (or (B,) with ``rows``), J' components, d = 4
             Each agent's own PHD intensity.
         targets : GaussianMixture, unbatched, <= T components, d = 4
-        time : float
+            Or a batch ``(n,)``: one formation per agent (agents of several swarms).
+        time : float, or array of shape (n,)
             s.
         rows : int array, shape (n,), optional
             Agent ``i`` uses ``intensity[rows[i]]`` (avoids gathering a large batch).
@@ -231,9 +232,11 @@ class AgentObservationLayout:
             )
         tg = targets.pad(t)
         out[:, sl["target_weights"]] = tg.weights
-        out[:, sl["target_means"]] = (tg.means[None] - x[:, None, :]).reshape(n, 4 * t)
-        out[:, sl["target_chol"]] = chol_rows(tg.covs, "target").reshape(-1)
-        out[:, sl["time"]] = float(time)
+        rel = (tg.means if tg.batch_shape else tg.means[None]) - x[:, None, :]
+        out[:, sl["target_means"]] = rel.reshape(n, 4 * t)
+        chol = chol_rows(tg.covs, "target")
+        out[:, sl["target_chol"]] = chol.reshape(n, -1) if tg.batch_shape else chol.reshape(-1)
+        out[:, sl["time"]] = np.broadcast_to(np.asarray(time, dtype=np.float64), (n,))[:, None]
         if not np.all(np.isfinite(out)):
             raise ValueError("agent observation contains NaN or inf")
         np.clip(out, self.low.astype(np.float64), self.high.astype(np.float64), out=out)

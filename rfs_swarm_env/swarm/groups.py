@@ -281,7 +281,12 @@ def group_components(
 
 
 def leave_one_out_groups(
-    groups: GaussianMixture, labels: np.ndarray, points: np.ndarray, floor: float = 1e-3
+    groups: GaussianMixture,
+    labels: np.ndarray,
+    points: np.ndarray,
+    floor: float = 1e-3,
+    *,
+    rows: np.ndarray | None = None,
 ) -> GaussianMixture:
     r"""The moment-matched groups without one member, for each of ``m`` members at once.
 
@@ -299,12 +304,15 @@ def leave_one_out_groups(
     Parameters
     ----------
     groups : GaussianMixture, unbatched, K components of dimension d
+        Or a batch ``(B,)`` (several swarms) with ``rows``.
     labels : int array, shape (m,)
         Group of each removed member.
     points : array, shape (m, d)
         State of each removed member.
     floor : float
         The ``floor`` that ``groups`` was moment-matched with.
+    rows : int array, shape (m,), optional
+        The swarm of each member (an index of the batch of ``groups``).
 
     Returns
     -------
@@ -313,29 +321,38 @@ def leave_one_out_groups(
     lab = np.asarray(labels, dtype=np.int64)
     x = np.asarray(points, dtype=np.float64)
     m = lab.size
-    d = groups.means.shape[1]
+    d = groups.means.shape[-1]
     if x.shape != (m, d):
         raise ValueError(f"points must have shape ({m}, {d}), got {x.shape}")
-    W = groups.weights[lab]
+    gw, gm_, gc = groups.weights, groups.means, groups.covs
+    if rows is None:
+        if groups.batch_shape:
+            raise ValueError("a batch of groups needs rows (the swarm of each member)")
+        rows = np.zeros(m, dtype=np.int64)
+        gw, gm_, gc = gw[None], gm_[None], gc[None]
+    rows = np.asarray(rows, dtype=np.int64)
+    if rows.shape != (m,):
+        raise ValueError(f"rows must have shape ({m},), got {rows.shape}")
+    W = gw[rows, lab]
     W1 = W - 1.0
     alone = W1 <= 0.5  # integer counts: alone in the group
     safe = np.where(alone, 1.0, W1)
-    mu = groups.means[lab]
+    mu = gm_[rows, lab]
     dx = x - mu
     eye = floor * np.eye(d)
-    scatter = W[:, None, None] * (groups.covs[lab] - eye) - (W / safe)[:, None, None] * (
+    scatter = W[:, None, None] * (gc[rows, lab] - eye) - (W / safe)[:, None, None] * (
         dx[:, :, None] * dx[:, None, :]
     )
     cov1 = scatter / safe[:, None, None] + eye
     cov1 = 0.5 * (cov1 + np.swapaxes(cov1, -1, -2))
     mu1 = mu - dx / safe[:, None]
     mu1[alone] = mu[alone]
-    cov1[alone] = groups.covs[lab[alone]]
-    rows = np.arange(m)
-    w = np.repeat(groups.weights[None], m, axis=0)
-    means = np.repeat(groups.means[None], m, axis=0)
-    covs = np.repeat(groups.covs[None], m, axis=0)
-    w[rows, lab] = np.maximum(W1, 0.0)
-    means[rows, lab] = mu1
-    covs[rows, lab] = cov1
+    cov1[alone] = gc[rows[alone], lab[alone]]
+    i = np.arange(m)
+    w = gw[rows]
+    means = gm_[rows]
+    covs = gc[rows]
+    w[i, lab] = np.maximum(W1, 0.0)
+    means[i, lab] = mu1
+    covs[i, lab] = cov1
     return GaussianMixture(w, means, covs, validate=False)

@@ -232,8 +232,10 @@ def difference_divergence(
     labels: np.ndarray,
     states: np.ndarray,
     targets: GaussianMixture,
-    d_full: float,
+    d_full: float | np.ndarray,
     config: SwarmConfig,
+    *,
+    rows: np.ndarray | None = None,
 ) -> np.ndarray:
     """``D(f, g) - D(f_{-a}, g_{-a})`` for each of ``m`` members ``a`` (the difference reward).
 
@@ -245,30 +247,40 @@ def difference_divergence(
     Parameters
     ----------
     groups : GaussianMixture, unbatched, K components (agent counts)
+        Or a batch ``(B,)`` of swarms with ``rows``.
     labels : int array, shape (m,)
         Group of each member.
     states : array, shape (m, d)
     targets : GaussianMixture
-        The formation with its own weights.
-    d_full : float
+        The formation with its own weights (a batch ``(B,)`` with ``rows``: each swarm's).
+    d_full : float, or array of shape (B,) with ``rows``
         ``D(f, g)`` of the whole swarm.
     config : SwarmConfig
+    rows : int array, shape (m,), optional
+        The swarm of each member.
 
     Returns
     -------
     array, shape (m,)
     """
     rc = config.reward
-    n = round(float(groups.weights.sum()))
-    f_minus = leave_one_out_groups(groups, labels, states, config.groups.cov_floor)
+    if rows is None:
+        n = round(float(groups.weights.sum()))
+        tg, full = targets, d_full
+    else:
+        rows = np.asarray(rows, dtype=np.int64)
+        n = np.rint(groups.weights.sum(axis=-1))[rows]
+        tg = targets[rows] if targets.batch_shape else targets
+        full = np.asarray(d_full, dtype=np.float64)[rows]
+    f_minus = leave_one_out_groups(groups, labels, states, config.groups.cov_floor, rows=rows)
     f, g = cost_mixtures(
         f_minus,
-        targets,
+        tg,
         component_var=rc.component_var,
         weight_mode=rc.weight_mode,
         target_mass=n - 1,
     )
-    return d_full - reward_divergence_batch(f, g, config)
+    return full - reward_divergence_batch(f, g, config)
 
 
 def local_divergence(
@@ -288,7 +300,7 @@ def local_divergence(
     ----------
     intensity : GaussianMixture, batch (n,), J components (4-D)
     own_states : array, shape (n, 4)
-    targets : GaussianMixture, unbatched
+    targets : GaussianMixture, unbatched, or a batch (n,): each agent's formation
     config : SwarmConfig
 
     Returns

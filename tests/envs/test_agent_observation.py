@@ -132,3 +132,24 @@ def test_compiled_encoder_matches_numpy_reference(jmax):
                 np.testing.assert_allclose(got_L, L, atol=1e-5)
             else:
                 assert np.all(got_m == 0) and np.all(got_L == 0)
+
+
+def test_encode_batch_with_one_formation_and_time_per_agent():
+    rng = np.random.default_rng(3)
+    lay = layout(j=3, t=2)
+    x = rng.normal(size=(4, 4))
+    est = GaussianMixture(
+        rng.uniform(0, 2, (4, 5)), rng.normal(size=(4, 5, 4)), spd(rng, 20).reshape(4, 5, 4, 4)
+    )
+    tg = GaussianMixture(
+        rng.uniform(1, 2, (2, 2)), rng.normal(size=(2, 2, 4)), spd(rng, 4).reshape(2, 2, 4, 4)
+    )
+    swarm = np.array([0, 1, 1, 0])
+    times = np.array([1.0, 2.5, 2.5, 1.0])
+    got = lay.encode_batch(x, np.array([0, 1, -1, 1]), est, tg[swarm], times)
+    for i in range(4):
+        b = swarm[i]
+        ref = lay.encode_batch(
+            x[i : i + 1], np.array([[0, 1, -1, 1][i]]), est[i : i + 1], tg[b], times[i]
+        )
+        np.testing.assert_array_equal(got[i], ref[0])

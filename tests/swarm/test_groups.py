@@ -158,3 +158,21 @@ def test_leave_one_out_accepts_a_mixture() -> None:
     loo = leave_one_out_groups(full, np.zeros(1, np.int64), x[:1], 1e-3)
     assert isinstance(loo, GaussianMixture)
     np.testing.assert_allclose(loo.means[0, 0], [3.0, 0.0])
+
+
+def test_leave_one_out_groups_of_several_swarms_are_each_swarms() -> None:
+    rng = np.random.default_rng(12)
+    B, n, K, floor = 3, 9, 3, 1e-3
+    labels = rng.integers(0, K, (B, n))
+    x = rng.normal(size=(B, n, 4))
+    full = moment_match(labels, x, K, floor=floor)  # batch (B,)
+    rows = np.repeat(np.arange(B), n)
+    got = leave_one_out_groups(full, labels.reshape(-1), x.reshape(-1, 4), floor, rows=rows)
+    for b in range(B):
+        ref = leave_one_out_groups(full[b], labels[b], x[b], floor)
+        sl = slice(b * n, (b + 1) * n)
+        np.testing.assert_array_equal(got.weights[sl], ref.weights)
+        np.testing.assert_array_equal(got.means[sl], ref.means)
+        np.testing.assert_array_equal(got.covs[sl], ref.covs)
+    with pytest.raises(ValueError, match="rows"):
+        leave_one_out_groups(full, labels.reshape(-1), x.reshape(-1, 4), floor)

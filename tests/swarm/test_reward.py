@@ -155,3 +155,28 @@ def test_local_divergence_of_an_empty_estimate_is_the_agent_alone() -> None:
         f = GaussianMixture(np.ones(1), own[a : a + 1], np.diag([0.01] * 4)[None])
         f, gg = cost_mixtures(f, g)
         assert got[a] == pytest.approx(reward_divergence(f, gg, cfg), rel=1e-10)
+
+
+def test_difference_divergence_of_several_swarms_is_each_swarms() -> None:
+    from rfs_swarm_env.swarm.groups import moment_match
+    from rfs_swarm_env.swarm.reward import difference_divergence
+
+    rng = np.random.default_rng(13)
+    cfg = SwarmConfig()
+    B, n, K = 2, 12, 4
+    labels = rng.integers(0, K, (B, n))
+    x = rng.normal(scale=3.0, size=(B, n, 4))
+    groups = moment_match(labels, x, K, floor=cfg.groups.cov_floor)
+    tg = GaussianMixture(
+        rng.uniform(1, 2, (B, 3)),
+        rng.normal(size=(B, 3, 4)),
+        np.broadcast_to(np.eye(4), (B, 3, 4, 4)),
+    )
+    d_full = np.array([5.0, 7.0])
+    rows = np.repeat(np.arange(B), n)
+    got = difference_divergence(
+        groups, labels.reshape(-1), x.reshape(-1, 4), tg, d_full, cfg, rows=rows
+    )
+    for b in range(B):
+        ref = difference_divergence(groups[b], labels[b], x[b], tg[b], d_full[b], cfg)
+        np.testing.assert_array_equal(got[b * n : (b + 1) * n], ref)
