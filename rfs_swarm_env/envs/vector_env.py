@@ -75,9 +75,10 @@ class RFSSwarmVectorEnv(gym.vector.VectorEnv):
     ``gymnasium.make_vec(env_id, num_envs=B, render_mode=None, **kwargs)`` with every keyword
     of ``gymnasium.make`` (``preset``, ``config``, any override of
     :meth:`~rfs_swarm_env.SwarmConfig.replace`, ``render_width``, ``render_height``,
-    ``show_heatmap``) plus ``render_envs`` (the env indices :meth:`render` draws, default
-    all). ``render_mode`` ``"rgb_array"``: :meth:`render` returns a tuple of frames,
-    :meth:`render_env` one env's frame.
+    ``show_heatmap``, ``max_episode_steps``: a time limit that, as ``gym.make``'s
+    ``TimeLimit``, can only end episodes earlier than ``max_steps``) plus ``render_envs`` (the
+    env indices :meth:`render` draws, default all). ``render_mode`` ``"rgb_array"``:
+    :meth:`render` returns a tuple of frames, :meth:`render_env` one env's frame.
 
     ## Version History
 
@@ -101,6 +102,7 @@ class RFSSwarmVectorEnv(gym.vector.VectorEnv):
         render_height: int = 640,
         show_heatmap: bool = False,
         render_envs: Sequence[int] | None = None,
+        max_episode_steps: int | None = None,
         **overrides: Any,
     ) -> None:
         self._renderer: Any = None  # first: close() must work if construction fails
@@ -123,6 +125,13 @@ class RFSSwarmVectorEnv(gym.vector.VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.metadata = {**self.metadata, "render_fps": int(min(30, max(1, round(1 / cfg.dt))))}
+        self.max_episode_steps = cfg.max_steps
+        if max_episode_steps is not None:  # gym.make's TimeLimit: it can only end earlier
+            if isinstance(max_episode_steps, bool) or int(max_episode_steps) != max_episode_steps:
+                raise TypeError(f"max_episode_steps must be an int, got {max_episode_steps!r}")
+            if max_episode_steps < 1:
+                raise ValueError(f"max_episode_steps must be >= 1, got {max_episode_steps}")
+            self.max_episode_steps = min(cfg.max_steps, int(max_episode_steps))
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
         self._divergence = np.zeros(self.num_envs)
         self._started = False
@@ -184,7 +193,7 @@ class RFSSwarmVectorEnv(gym.vector.VectorEnv):
             reward, terminated, info = self.sim.step(group_command=command)
         else:
             reward, terminated, info = self.sim.step(group_accel=command)
-        truncated = ~terminated & (self.sim.step_count >= self.config.max_steps)
+        truncated = ~terminated & (self.sim.step_count >= self.max_episode_steps)
         auto = self._autoreset.copy()
         if auto.any():  # NEXT_STEP: the envs that ended last step start again instead
             reset_info = self.sim.reset(None, auto)

@@ -403,19 +403,19 @@ class BatchSimulator:
         fresh draw of the ``"random"`` preset from the swarm's stream."""
         cfg = self.config
         if options.get("targets") is not None:
-            forms = [as_formation(options["targets"], config=cfg.formation)] * idx.size
+            forms = [as_formation(options["targets"], config=cfg.formation)]
         elif cfg.formation.preset == "random" and cfg.formation.means is None:
             forms = [  # reset only: one generator per swarm seeded from its stream
                 make_formation(cfg.formation, np.random.default_rng(self.streams[b].copy()))
                 for b in idx
             ]
         else:
-            forms = [self.formation] * idx.size
+            forms = [self.formation]  # one formation for every reset swarm
         if max(f.n_targets for f in forms) > self.n_targets:
             raise ValueError(f"options['targets'] has more than the {self.n_targets} target slots")
         new = _stack_formations(forms, self.n_targets)
         for name in ("weights", "means", "covs", "center", "rate"):
-            getattr(self._base, name)[idx] = getattr(new, name)
+            getattr(self._base, name)[idx] = getattr(new, name)  # broadcasts a single one
 
     def _targets_now(self) -> None:
         """:attr:`targets` of every swarm at its current time."""
