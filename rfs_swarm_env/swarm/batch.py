@@ -49,7 +49,7 @@ from rfs_swarm_env.swarm.population import (
     initial_mixture,
     inside_arena,
 )
-from rfs_swarm_env.swarm.reward import cost_mixtures, reward_divergence
+from rfs_swarm_env.swarm.reward import formation_divergence, formation_targets, target_mass
 from rfs_swarm_env.swarm.steering import clipped_command, feedback_accelerations, join_radii
 from rfs_swarm_env.utils.memory import check_limit
 from rfs_swarm_env.utils.validation import real_array
@@ -183,31 +183,17 @@ class BatchSimulator:
             raise RuntimeError(f"call reset() before {what}")
 
     def target_mass(self) -> np.ndarray:
-        """The formation's total weight in ``"counts"`` mode per swarm (B,): the alive agents
-        (``config.n_agents`` once a swarm is extinct, as :meth:`SwarmSimulator.target_mass`),
-        at least 1."""
-        n = self.n_alive
-        return np.maximum(np.where(n > 0, n, self.config.n_agents), 1)
+        """The formation's total weight in ``"counts"`` mode per swarm, shape (B,)
+        (:func:`.reward.target_mass`)."""
+        return target_mass(self.n_alive, self.config)
 
     def reward_divergence(self, groups: GaussianMixture) -> np.ndarray:
         """``D(f, g)`` of the reward per swarm (B,) for ``groups`` (B, K)."""
-        rc = self.config.reward
-        f, g = cost_mixtures(
-            groups,
-            self.targets,
-            component_var=rc.component_var,
-            weight_mode=rc.weight_mode,
-            target_mass=self.target_mass(),
-        )
-        return reward_divergence(f, g, self.config)
+        return formation_divergence(groups, self.targets, self.n_alive, self.config)
 
     def reward_targets(self) -> GaussianMixture:
         """The formations with the weights the reward uses, batch (B,), T components."""
-        from rfs_swarm_env.swarm.reward import scale_targets
-
-        if self.config.reward.weight_mode == "counts":
-            return scale_targets(self.targets, self.target_mass().astype(np.float64))
-        return self.targets
+        return formation_targets(self.targets, self.n_alive, self.config)
 
     # ------------------------------------------------------------------ group statistics
     def predicted_groups(self, previous: GaussianMixture) -> tuple[np.ndarray, np.ndarray]:

@@ -36,10 +36,13 @@ __all__ = [
     "control_cost",
     "cost_mixtures",
     "difference_divergence",
+    "formation_divergence",
+    "formation_targets",
     "local_divergence",
     "reward_divergence",
     "reward_divergence_batch",
     "scale_targets",
+    "target_mass",
     "with_component_var",
 ]
 
@@ -138,6 +141,47 @@ def cost_mixtures(
     else:
         raise ValueError(f"weight_mode must be 'counts' or 'unit', got {weight_mode!r}")
     return with_component_var(f, component_var), with_component_var(g, component_var)
+
+
+def target_mass(n_alive: int | np.ndarray, config: SwarmConfig) -> Any:
+    """The formation's total weight in ``"counts"`` mode: the alive agents
+    (``config.n_agents`` once a swarm is extinct), at least 1; an int, or an array for the
+    swarms of a batch ``n_alive (B,)``."""
+    n = np.asarray(n_alive)
+    mass = np.maximum(np.where(n > 0, n, config.n_agents), 1)
+    return int(mass) if mass.ndim == 0 else mass
+
+
+def formation_targets(
+    targets: GaussianMixture, n_alive: int | np.ndarray, config: SwarmConfig
+) -> GaussianMixture:
+    """The formation with the weights the reward uses: rescaled to :func:`target_mass` in
+    ``"counts"`` mode, as is in ``"unit"`` mode (unbatched, or a batch of swarms)."""
+    if config.reward.weight_mode == "counts":
+        mass = target_mass(n_alive, config)
+        return scale_targets(targets, mass if np.ndim(mass) == 0 else mass.astype(np.float64))
+    return targets
+
+
+def formation_divergence(
+    groups: GaussianMixture,
+    targets: GaussianMixture,
+    n_alive: int | np.ndarray,
+    config: SwarmConfig,
+) -> Any:
+    """``D(f, g)`` of the reward for ``groups`` against the formation ``targets`` (its own
+    weights) of a swarm with ``n_alive`` agents: :func:`cost_mixtures` with the configured rules
+    and :func:`target_mass`, then :func:`reward_divergence` (a float, or an array of shape (B,)
+    for a batch of swarms)."""
+    rc = config.reward
+    f, g = cost_mixtures(
+        groups,
+        targets,
+        component_var=rc.component_var,
+        weight_mode=rc.weight_mode,
+        target_mass=target_mass(n_alive, config),
+    )
+    return reward_divergence(f, g, config)
 
 
 def reward_divergence(f: GaussianMixture, g: GaussianMixture, config: SwarmConfig) -> Any:

@@ -54,7 +54,12 @@ from rfs_swarm_env.swarm.formation import as_formation, make_formation
 from rfs_swarm_env.swarm.groups import assign_groups, moment_match, present
 from rfs_swarm_env.swarm.observers import Observer, core_weights, observers_for, warn_neighbours
 from rfs_swarm_env.swarm.population import birth_intensity, initial_states, inside_arena
-from rfs_swarm_env.swarm.reward import control_cost, cost_mixtures, reward_divergence, scale_targets
+from rfs_swarm_env.swarm.reward import (
+    control_cost,
+    formation_divergence,
+    formation_targets,
+    target_mass,
+)
 from rfs_swarm_env.swarm.steering import clipped_command, feedback_accelerations, join_radii
 from rfs_swarm_env.utils.validation import real_array
 
@@ -224,29 +229,17 @@ class SwarmSimulator:
         return self.group_estimate, self.reward_targets(), self.time
 
     def target_mass(self) -> int:
-        """The formation's total weight in ``"counts"`` mode: the alive agents
-        (``config.n_agents`` once the swarm is extinct), at least 1."""
-        n = self.n_alive if self.n_alive > 0 else self.config.n_agents
-        return max(n, 1)
+        """The formation's total weight in ``"counts"`` mode (:func:`.reward.target_mass`)."""
+        return target_mass(self.n_alive, self.config)
 
     def reward_targets(self) -> GaussianMixture:
         """The formation at the current time with the weights the reward uses (4-D)."""
         self.require_reset("reward_targets()")
-        if self.config.reward.weight_mode == "counts":
-            return scale_targets(self.targets, self.target_mass())
-        return self.targets
+        return formation_targets(self.targets, self.n_alive, self.config)
 
     def reward_divergence(self, groups: GaussianMixture) -> float:
         """``D(f, g)`` of the reward for ``groups`` (K, 4) against the current formation."""
-        rc = self.config.reward
-        f, g = cost_mixtures(
-            groups,
-            self.targets,
-            component_var=rc.component_var,
-            weight_mode=rc.weight_mode,
-            target_mass=self.target_mass(),
-        )
-        return reward_divergence(f, g, self.config)
+        return formation_divergence(groups, self.targets, self.n_alive, self.config)
 
     # ------------------------------------------------------------------ group statistics
     @property

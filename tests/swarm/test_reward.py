@@ -180,3 +180,14 @@ def test_difference_divergence_of_several_swarms_is_each_swarms() -> None:
     for b in range(B):
         ref = difference_divergence(groups[b], labels[b], x[b], tg[b], d_full[b], cfg)
         np.testing.assert_array_equal(got[b * n : (b + 1) * n], ref)
+
+
+def test_target_mass_counts_the_alive_agents_or_the_initial_number() -> None:
+    from rfs_swarm_env.swarm.reward import target_mass
+
+    cfg = SwarmConfig().replace(n_agents=30)
+    assert target_mass(12, cfg) == 12 and isinstance(target_mass(12, cfg), int)
+    assert target_mass(0, cfg) == 30
+    np.testing.assert_array_equal(target_mass(np.array([5, 0, 1]), cfg), [5, 30, 1])
+    one = SwarmConfig().replace(n_agents=1, groups={"n_groups": 1})
+    assert target_mass(0, one) == 1
