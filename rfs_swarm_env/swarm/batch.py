@@ -43,12 +43,7 @@ from rfs_swarm_env.swarm.footprint import estimate_memory
 from rfs_swarm_env.swarm.formation import Formation, as_formation, make_formation, rigid_motion
 from rfs_swarm_env.swarm.groups import assign_groups, moment_match, present
 from rfs_swarm_env.swarm.observers import core_weights
-from rfs_swarm_env.swarm.population import (
-    as_prior,
-    birth_intensity,
-    initial_mixture,
-    inside_arena,
-)
+from rfs_swarm_env.swarm.population import birth_intensity, initial_states, inside_arena
 from rfs_swarm_env.swarm.reward import formation_divergence, formation_targets, target_mass
 from rfs_swarm_env.swarm.steering import clipped_command, feedback_accelerations, join_radii
 from rfs_swarm_env.utils.memory import check_limit
@@ -357,31 +352,18 @@ class BatchSimulator:
     def _initial_states(
         self, options: dict[str, Any], idx: np.ndarray
     ) -> tuple[GaussianMixture, np.ndarray]:
-        """The prior (K, 4) and initial states (len(idx), n, 4) of the reset swarms."""
-        cfg = self.config
-        prior = initial_mixture(cfg)
-        if options.get("initial_states") is not None:
-            x0 = np.asarray(options["initial_states"], dtype=np.float64)
-            if x0.ndim != 2 or x0.shape[1] not in (2, 4):
-                raise ValueError(f"initial_states must have shape (n, 2) or (n, 4), got {x0.shape}")
-            if not np.all(np.isfinite(x0)):
-                raise ValueError("initial_states must be finite")
-            if x0.shape[1] == 2:
-                x0 = np.concatenate([x0, np.zeros_like(x0)], axis=1)
-            return prior, np.broadcast_to(x0, (idx.size,) + x0.shape).copy()
-        if options.get("initial_swarm") is not None:
-            prior = as_prior(options["initial_swarm"], cfg)
-        n0 = options.get("n_agents", cfg.n_agents)
-        if isinstance(n0, bool) or not isinstance(n0, (int, np.integer)) or n0 < 0:
-            raise ValueError(f"n_agents must be a non-negative integer, got {n0!r}")
-        n0 = int(n0)
-        k = prior.n_components
-        comp = np.repeat(np.arange(k), [n0 // k + (1 if i < n0 % k else 0) for i in range(k)])
-        sub = self.streams[idx]  # the reset swarms' streams only
-        z = streams_rng.standard_normal(sub, np.empty((idx.size, n0, 4)))
-        self.streams[idx] = sub
-        L = np.linalg.cholesky(prior.covs)
-        x0 = prior.means[comp] + np.einsum("nij,bnj->bni", L[comp], z)
+        """The prior (K, 4) and initial states (len(idx), n, 4) of the reset swarms
+        (:func:`.population.initial_states`, the normals from the reset swarms' streams)."""
+
+        def normals(n: int) -> np.ndarray:
+            sub = self.streams[idx]  # the reset swarms' streams only
+            z = streams_rng.standard_normal(sub, np.empty((idx.size, n, 4)))
+            self.streams[idx] = sub
+            return z
+
+        prior, x0 = initial_states(options, self.config, normals=normals)
+        if x0.ndim == 2:  # given states: the same for every reset swarm
+            x0 = np.broadcast_to(x0, (idx.size,) + x0.shape).copy()
         return prior, x0
 
     def _reset_formations(self, options: dict[str, Any], idx: np.ndarray) -> None:

@@ -68,21 +68,37 @@ def as_prior(mix: object, config: SwarmConfig) -> GaussianMixture:
     return mix
 
 
-def draw_agents(prior: GaussianMixture, n: int, rng: np.random.Generator) -> np.ndarray:
-    """``n`` agent states (n, 4) split as evenly as possible over the prior's components."""
+def draw_agents(
+    prior: GaussianMixture, n: int, rng: np.random.Generator | None = None, *, z=None
+) -> np.ndarray:
+    """``n`` agent states (n, 4) split as evenly as possible over the prior's components.
+
+    The standard normals come from ``rng`` or are given as ``z (..., n, 4)`` (the batched
+    simulator's per-swarm streams: a batch ``(..., n, 4)`` of swarms).
+    """
     k = prior.n_components
     comp = np.repeat(np.arange(k), [n // k + (1 if i < n % k else 0) for i in range(k)])
     L = np.linalg.cholesky(prior.covs)
-    z = rng.standard_normal((n, 4))
-    return prior.means[comp] + np.einsum("nij,nj->ni", L[comp], z)
+    if z is None:
+        z = rng.standard_normal((n, 4))
+    if z.ndim == 2:
+        return prior.means[comp] + np.einsum("nij,nj->ni", L[comp], z)
+    flat = z.reshape(int(np.prod(z.shape[:-2], dtype=np.int64)), n, 4)
+    return prior.means[comp] + np.einsum("nij,bnj->bni", L[comp], flat).reshape(z.shape)
 
 
 def initial_states(
-    options: dict[str, Any], config: SwarmConfig, rng: np.random.Generator
+    options: dict[str, Any],
+    config: SwarmConfig,
+    rng: np.random.Generator | None = None,
+    *,
+    normals: Any = None,
 ) -> tuple[GaussianMixture, np.ndarray]:
     """The prior (K, 4) and the initial states (n, 4) of ``reset(options=...)``:
     ``"initial_states"`` (n, 4) / (n, 2) as given, else ``"n_agents"`` (default
-    ``initial.n_agents``) drawn from ``"initial_swarm"`` (default the configured prior)."""
+    ``initial.n_agents``) drawn from ``"initial_swarm"`` (default the configured prior), with
+    the normals of ``rng`` or of ``normals(n)`` (a callable returning ``(..., n, 4)``: the
+    batched simulator draws a batch of swarms, states ``(..., n, 4)``)."""
     prior = initial_mixture(config)
     if options.get("initial_states") is not None:
         x0 = np.asarray(options["initial_states"], dtype=np.float64)
@@ -98,7 +114,9 @@ def initial_states(
     n0 = options.get("n_agents", config.n_agents)
     if isinstance(n0, bool) or not isinstance(n0, (int, np.integer)) or n0 < 0:
         raise ValueError(f"n_agents must be a non-negative integer, got {n0!r}")
-    return prior, draw_agents(prior, int(n0), rng)
+    n0 = int(n0)
+    z = None if normals is None else normals(n0)
+    return prior, draw_agents(prior, n0, rng, z=z)
 
 
 def inside_arena(x: np.ndarray, config: SwarmConfig, dynamics) -> np.ndarray:
