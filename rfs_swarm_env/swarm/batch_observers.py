@@ -19,10 +19,10 @@ from rfs_swarm_env._kernels import random as streams_rng
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.gm.phd import scan as phd_scan
 from rfs_swarm_env.swarm.config import SwarmConfig
-from rfs_swarm_env.swarm.groups import assign_by_likelihood, moment_match, present
-from rfs_swarm_env.swarm.observers import SCAN_GATE, central_model, core_weights
+from rfs_swarm_env.swarm.groups import present
+from rfs_swarm_env.swarm.observers import SCAN_GATE, central_model, intensity_groups
 from rfs_swarm_env.swarm.sensing import pack
-from rfs_swarm_env.swarm.steering import feedback_accelerations, join_radii
+from rfs_swarm_env.swarm.steering import feedback_accelerations
 
 if TYPE_CHECKING:
     from rfs_swarm_env.swarm.batch import BatchSimulator
@@ -169,39 +169,16 @@ class BatchCentralPHD:
     ) -> tuple[GaussianMixture, np.ndarray]:
         """:meth:`CentralPHDObserver.commander_groups` per swarm: the groups (B, K) and the join
         radii (B, K); the component labels of the swarms in ``rows`` (default all) are kept."""
-        mix = self.intensity
-        keep = mix.weights > 0
-        w, m, P = mix.weights * keep, mix.means, mix.covs
         pred_means, pred_covs = previous.means, previous.covs
         if predict:
             pred_means, pred_covs = sim.predicted_groups(previous)
-        labels = assign_by_likelihood(
-            m[..., :2],
-            P[..., :2, :2],
-            pred_means[..., :2],
-            pred_covs[..., :2, :2],
-            eligible=present(previous.weights),
+        groups, labels, radii = intensity_groups(
+            self.intensity,
+            pred_means,
+            pred_covs,
+            present(previous.weights),
+            self.config,
+            gates=sim.gates_stragglers,
         )
-        new = np.where(keep, labels, -1)
-        if rows is None:
-            self.labels = new
-        else:
-            self.labels = np.where(rows[:, None], new, self.labels)
-        k = sim.n_groups
-        radii = sim.group_radii
-        if sim.gates_stragglers:  # stragglers' components leave the core statistics
-            full = moment_match(labels, m, k, weights=w, covs=P)
-            st = self.config.steering
-            radii = join_radii(full.covs, st.join_radius, st.join_sigmas)
-            w = w * core_weights(m[..., :2], labels, pred_means, radii)
-        groups = moment_match(
-            labels,
-            m,
-            k,
-            weights=w,
-            covs=P,
-            floor=self.config.groups.cov_floor,
-            fallback_means=pred_means,
-            fallback_covs=pred_covs,
-        )
-        return groups, radii
+        self.labels = labels if rows is None else np.where(rows[:, None], labels, self.labels)
+        return groups, sim.group_radii if radii is None else radii

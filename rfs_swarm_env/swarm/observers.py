@@ -32,7 +32,7 @@ from rfs_swarm_env.swarm.footprint import expected_neighbours
 from rfs_swarm_env.swarm.groups import assign_by_likelihood, moment_match, present
 from rfs_swarm_env.swarm.population import birth_intensity
 from rfs_swarm_env.swarm.sensing import agent_scan, global_scan
-from rfs_swarm_env.swarm.steering import feedback_accelerations
+from rfs_swarm_env.swarm.steering import feedback_accelerations, join_radii
 
 if TYPE_CHECKING:
     from rfs_swarm_env.swarm.simulator import SwarmSimulator
@@ -43,6 +43,7 @@ __all__ = [
     "GroundTruthObserver",
     "Observer",
     "disc_ospa",
+    "intensity_groups",
     "observers_for",
 ]
 
@@ -200,36 +201,20 @@ class CentralPHDObserver(Observer):
         component and the estimate collapses into one group (an absorbing state). Under
         straggler gating the components beyond their group's join radius are left out.
         """
-        mix = self.intensity
-        keep = mix.weights > 0
-        w, m, P = mix.weights[keep], mix.means[keep], mix.covs[keep]
         pred_means, pred_covs = previous.means, previous.covs
         if predict:
             pred_means, pred_covs = sim.predicted_groups(previous)
-        labels = assign_by_likelihood(
-            m[:, :2],
-            P[:, :2, :2],
-            pred_means[:, :2],
-            pred_covs[:, :2, :2],
-            eligible=present(previous.weights),
+        groups, self.labels, radii = intensity_groups(
+            self.intensity,
+            pred_means,
+            pred_covs,
+            present(previous.weights),
+            self.config,
+            gates=sim.gates_stragglers,
         )
-        self.labels = np.full(keep.shape, -1, dtype=np.int64)
-        self.labels[keep] = labels
-        k = sim.n_groups
-        if sim.gates_stragglers:  # stragglers' components leave the core statistics
-            full = moment_match(labels, m, k, weights=w, covs=P)
-            sim.group_radii = sim.join_radii(full)
-            w = w * core_weights(m[:, :2], labels, pred_means, sim.group_radii)
-        return moment_match(
-            labels,
-            m,
-            k,
-            weights=w,
-            covs=P,
-            floor=self.config.groups.cov_floor,
-            fallback_means=pred_means,
-            fallback_covs=pred_covs,
-        )
+        if radii is not None:
+            sim.group_radii = radii
+        return groups
 
     def diagnostics(self, sim: SwarmSimulator) -> dict[str, float]:
         """``{"ospa": ...}``: OSPA of the extracted estimate vs the true positions."""
@@ -348,6 +333,66 @@ def core_weights(
         np.ascontiguousarray(np.broadcast_to(radii, batch + (k,)), dtype=np.float64).reshape(nb, k),
     )
     return out.reshape(batch + (n,))
+
+
+def intensity_groups(
+    intensity: GaussianMixture,
+    pred_means: np.ndarray,
+    pred_covs: np.ndarray,
+    eligible: np.ndarray,
+    config: SwarmConfig,
+    *,
+    gates: bool,
+) -> tuple[GaussianMixture, np.ndarray, np.ndarray | None]:
+    """The commander's group statistics from a PHD intensity (the central filters').
+
+    Each component ``i`` of positive weight joins the group of highest likelihood
+    ``N(m_i; mu_k, Sigma_k + P_i)`` on position (:func:`.groups.assign_by_likelihood`, groups
+    ``eligible``) around the predicted groups, and the groups are moment-matched with the
+    components' covariances; with ``gates`` the components beyond their group's join radius
+    (:func:`.steering.join_radii` of the whole groups) are left out.
+
+    Parameters
+    ----------
+    intensity : GaussianMixture, unbatched (J,) or a batch (B, J) of swarms, 4-D
+    pred_means, pred_covs : arrays, shapes (..., K, 4), (..., K, 4, 4)
+        The predicted groups (the fallback of a group without components).
+    eligible : bool array, shape (..., K)
+    config : SwarmConfig
+    gates : bool
+        Straggler gating (covariance steering with a finite join radius).
+
+    Returns
+    -------
+    groups : GaussianMixture, batch (...), K components
+    labels : int array, shape (..., J)
+        Each component's group, -1 for zero weight.
+    radii : array, shape (..., K), or None without gating
+    """
+    w, m, P = intensity.weights, intensity.means, intensity.covs
+    keep = w > 0
+    w = np.where(keep, w, 0.0)  # zero-weight slots add nothing (their label is -1)
+    labels = assign_by_likelihood(
+        m[..., :2], P[..., :2, :2], pred_means[..., :2], pred_covs[..., :2, :2], eligible=eligible
+    )
+    k = pred_means.shape[-2]
+    radii = None
+    if gates:  # stragglers' components leave the core statistics
+        full = moment_match(labels, m, k, weights=w, covs=P)
+        st = config.steering
+        radii = join_radii(full.covs, st.join_radius, st.join_sigmas)
+        w = w * core_weights(m, labels, pred_means, radii)
+    groups = moment_match(
+        labels,
+        m,
+        k,
+        weights=w,
+        covs=P,
+        floor=config.groups.cov_floor,
+        fallback_means=pred_means,
+        fallback_covs=pred_covs,
+    )
+    return groups, np.where(keep, labels, -1), radii
 
 
 def central_model(config: SwarmConfig) -> PHDModel:
