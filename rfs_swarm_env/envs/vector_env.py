@@ -149,25 +149,10 @@ class RFSSwarmVectorEnv(gym.vector.VectorEnv):
         The other ``options`` are the single env's (``"targets"``, ``"initial_states"``,
         ``"initial_swarm"``, ``"n_agents"``), applied to every env that is reset.
         """
-        B = self.num_envs
-        options = dict(options or {})
-        mask = options.pop("reset_mask", None)
-        if mask is not None:
-            mask = np.asarray(mask)
-            if mask.dtype != np.bool_ or mask.shape != (B,):
-                raise ValueError(
-                    f"options['reset_mask'] must be a bool array of shape ({B},), got "
-                    f"{mask.dtype} {mask.shape}"
-                )
-            if not self._started and not mask.all():
-                raise ValueError("the first reset must reset every env (no reset_mask)")
-        seeds = _seeds(seed, B)
-        if not self._started:  # envs without a seed start from fresh entropy
-            seeds = [s if s is not None else np.random.SeedSequence() for s in seeds]
+        options, mask, rows, seeds = reset_arguments(seed, options, self.num_envs, self._started)
         options = targets_option(options, self.config, self.observation_layout.n_targets)
         info = self.sim.reset(seeds, mask, options)
         self._started = True
-        rows = np.ones(B, dtype=bool) if mask is None else mask
         self._autoreset[rows] = False
         self._divergence = np.where(rows, info["divergence"], self._divergence)
         return self._observation(), _vector_info(info, rows)
@@ -288,18 +273,44 @@ def _indices(values: Sequence[int] | None, n: int) -> list[int]:
     return out
 
 
-def _seeds(seed: int | Sequence[int | None] | None, n: int) -> list[Any]:
-    """Gymnasium's seed convention: None, ``seed + i`` for an int, or one entry per env."""
+def reset_arguments(
+    seed: int | Sequence[int | None] | None,
+    options: dict[str, Any] | None,
+    n: int,
+    started: bool,
+) -> tuple[dict[str, Any], np.ndarray | None, np.ndarray, list[Any]]:
+    """A batched env's ``reset`` arguments checked: ``(options without "reset_mask", mask or
+    None, the rows reset (bool (n,)), one seed per env)``.
+
+    ``seed``: Gymnasium's convention (None, ``seed + i`` for an int, or one entry per env); the
+    first reset (``started`` False) must reset every env, and an env without a seed then
+    starts from fresh entropy.
+    """
+    options = dict(options or {})
+    mask = options.pop("reset_mask", None)
+    if mask is not None:
+        mask = np.asarray(mask)
+        if mask.dtype != np.bool_ or mask.shape != (n,):
+            raise ValueError(
+                f"options['reset_mask'] must be a bool array of shape ({n},), got "
+                f"{mask.dtype} {mask.shape}"
+            )
+        if not started and not mask.all():
+            raise ValueError("the first reset must reset every env (no reset_mask)")
     if seed is None:
-        return [None] * n
-    if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
-        return [int(seed) + i for i in range(n)]
-    if isinstance(seed, (str, bytes)) or not isinstance(seed, Sequence | np.ndarray):
+        seeds: list[Any] = [None] * n
+    elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+        seeds = [int(seed) + i for i in range(n)]
+    elif isinstance(seed, (str, bytes)) or not isinstance(seed, Sequence | np.ndarray):
         raise TypeError(f"seed must be None, an int or a list of {n} ints, got {seed!r}")
-    seeds = list(seed)
-    if len(seeds) != n:
-        raise ValueError(f"seed must have one entry per env ({n}), got {len(seeds)}")
-    return seeds
+    else:
+        seeds = list(seed)
+        if len(seeds) != n:
+            raise ValueError(f"seed must have one entry per env ({n}), got {len(seeds)}")
+    if not started:
+        seeds = [s if s is not None else np.random.SeedSequence() for s in seeds]
+    rows = np.ones(n, dtype=bool) if mask is None else mask
+    return options, mask, rows, seeds
 
 
 def _vector_info(info: dict[str, np.ndarray], rows: np.ndarray) -> dict[str, Any]:

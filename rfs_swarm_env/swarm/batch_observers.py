@@ -168,7 +168,8 @@ class BatchCentralPHD:
         rows: np.ndarray | None = None,
     ) -> tuple[GaussianMixture, np.ndarray]:
         """:meth:`CentralPHDObserver.commander_groups` per swarm: the groups (B, K) and the join
-        radii (B, K); the component labels of the swarms in ``rows`` (default all) are kept."""
+        radii (B, K) (:func:`.observers.intensity_groups`); only the swarms in ``rows``
+        (default all) take the new component labels."""
         pred_means, pred_covs = previous.means, previous.covs
         if predict:
             pred_means, pred_covs = sim.predicted_groups(previous)
