@@ -14,6 +14,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from rfs_swarm_env.envs.agent_observation import AgentObservationLayout
 from rfs_swarm_env.envs.observation import ObservationLayout
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.swarm.config import SwarmConfig, make_config
@@ -21,6 +22,7 @@ from rfs_swarm_env.swarm.formation import as_formation, make_formation
 
 __all__ = [
     "MultiAgentStep",
+    "agent_layout",
     "as_action_repeat",
     "check_near_misses",
     "check_render_mode",
@@ -88,6 +90,20 @@ def commander_layout(cfg: SwarmConfig, capacity: int) -> ObservationLayout:
     env's observation and the PettingZoo env's global state."""
     return ObservationLayout(
         n_groups=cfg.n_groups,
+        n_targets=n_targets(cfg),
+        arena=cfg.dynamics.arena,
+        max_speed=cfg.dynamics.max_speed,
+        max_weight=float(max(capacity, 1)),
+        t_max=cfg.max_steps * cfg.dt,
+    )
+
+
+def agent_layout(cfg: SwarmConfig, n_components: int, capacity: int) -> AgentObservationLayout:
+    """The per-agent observation layout of ``cfg`` (the PettingZoo env's and the batched
+    multi-agent env's), with ``n_components`` observed PHD components."""
+    return AgentObservationLayout(
+        n_groups=cfg.n_groups,
+        n_components=int(n_components),
         n_targets=n_targets(cfg),
         arena=cfg.dynamics.arena,
         max_speed=cfg.dynamics.max_speed,

@@ -13,6 +13,7 @@ from pettingzoo import ParallelEnv
 
 from rfs_swarm_env.envs._common import (
     MultiAgentStep,
+    agent_layout,
     check_near_misses,
     check_render_mode,
     commander_layout,
@@ -21,7 +22,6 @@ from rfs_swarm_env.envs._common import (
     scene,
     targets_option,
 )
-from rfs_swarm_env.envs.agent_observation import AgentObservationLayout
 from rfs_swarm_env.render.renderer import SceneRendering
 from rfs_swarm_env.swarm.config import SwarmConfig
 from rfs_swarm_env.swarm.reward import control_cost, difference_divergence, local_divergence
@@ -281,15 +281,7 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
             raise ValueError(f"render_agent {render_agent!r} is not one of possible_agents")
         self.render_agent = render_agent
         self.state_layout = commander_layout(cfg, self.simulator.capacity)
-        self.observation_layout = AgentObservationLayout(
-            n_groups=cfg.n_groups,
-            n_components=int(n_observed_components),
-            n_targets=self.state_layout.n_targets,
-            arena=cfg.dynamics.arena,
-            max_speed=cfg.dynamics.max_speed,
-            max_weight=float(max(self.simulator.capacity, 1)),
-            t_max=cfg.max_steps * cfg.dt,
-        )
+        self.observation_layout = agent_layout(cfg, n_observed_components, self.simulator.capacity)
         self.state_space = spaces.Box(
             self.state_layout.low, self.state_layout.high, dtype=np.float32
         )
