@@ -22,6 +22,8 @@ Draws
 - Fillers, Python functions over a compiled loop that is parallel over the streams:
   :func:`standard_normal`, :func:`random` (``(streams, out)``, ``out (B, ...) float64``) and
   :func:`poisson` (``(streams, lam, out)``, ``lam (B,) float64``, ``out (B,) int64``).
+- Ragged draws, a count of records per stream: :func:`ragged` (uniforms and normals) and
+  :func:`poisson_ragged` (Poisson counts).
 
 Algorithms
 ----------
@@ -76,6 +78,7 @@ __all__ = [
     "normal",
     "poisson",
     "poisson_one",
+    "poisson_ragged",
     "ragged",
     "random",
     "seed_stream_row",
@@ -423,3 +426,56 @@ def ragged(
     z = np.zeros((c.size, rows, n_normal))
     _ragged_rows(streams, c, u, z, work=int(c.sum()) * (n_uniform + n_normal), tasks=c.size)
     return u, z
+
+
+@parallel_kernel(cache=True)
+def _poisson_ragged_rows(streams, counts, lam, out):
+    """``out[b, j]`` for ``j < counts[b]``: successive :func:`poisson_one` draws of stream ``b``
+    with mean ``lam[b]``; the other entries are left as they are (zero)."""
+    for b in prange(counts.shape[0]):
+        for j in range(counts[b]):
+            out[b, j] = poisson_one(streams, b, lam[b])
+
+
+def poisson_ragged(
+    streams: np.ndarray, counts: np.ndarray, lam: float | np.ndarray, rows: int
+) -> np.ndarray:
+    """Ragged Poisson counts: ``counts[b]`` draws of Poisson(``lam[b]``) from stream ``b`` (e.g.
+    one clutter count per alive agent of swarm ``b``), padded with zeros to ``rows``.
+
+    Equal to ``out[b, j] = poisson_one(streams, b, lam[b])`` for ``j < counts[b]`` row by row;
+    stream ``b`` advances by what its own ``counts[b]`` draws use, so a swarm's counts never
+    depend on another swarm's.
+
+    Parameters
+    ----------
+    streams : uint64 array, shape (B, 4)
+    counts : int array, shape (B,)
+        ``0 <= counts[b] <= rows``.
+    lam : float or array, shape (B,)
+        Poisson means, finite, in ``[0, POISSON_LAM_MAX]`` (a float: the same for every stream).
+    rows : int
+
+    Returns
+    -------
+    out : int64 array, shape (B, rows)
+        Zero beyond each stream's count.
+    """
+    _check_streams(streams)
+    B = streams.shape[0]
+    c = np.ascontiguousarray(counts, dtype=np.int64)
+    if c.shape != (B,) or (c.size and (c.min() < 0 or c.max() > rows)):
+        raise ValueError(f"counts must have shape ({B},) with entries in [0, {rows}]")
+    means = np.asarray(lam, dtype=np.float64)
+    if means.shape not in ((), (B,)):
+        raise ValueError(f"lam must be a float or have shape ({B},), got {means.shape}")
+    means = np.ascontiguousarray(np.broadcast_to(means, (B,)))
+    bad = ~((means >= 0.0) & (means <= POISSON_LAM_MAX))
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise ValueError(
+            f"lam must be finite, >= 0 and <= POISSON_LAM_MAX, got lam[{i}] = {float(means[i])!r}"
+        )
+    out = np.zeros((B, rows), dtype=np.int64)
+    _poisson_ragged_rows(streams, c, means, out, work=int(c.sum()), tasks=B)
+    return out

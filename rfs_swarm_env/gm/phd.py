@@ -207,7 +207,9 @@ class PHDFilter:
     pending_birth : GaussianMixture or None
         Measurement-driven births of the last scan, one row per filter of ``pending_rows``.
     pending_rows : int array or None
-        The filters that ran at the last scan (None: all).
+        The filters whose births are pending (None: all), increasing: those that ran at the
+        last scan, and with ``step(..., keep_other_pending=True)`` also those that ran at an
+        earlier scan and not since (less the ones cleared since).
     """
 
     def __init__(
@@ -311,6 +313,7 @@ class PHDFilter:
         detection_prob: DetectionProb = None,
         clutter_intensity: float | np.ndarray | None = None,
         gate: float = np.inf,
+        keep_other_pending: bool = False,
     ) -> GaussianMixture:
         """One scan of the filters ``rows`` (increasing ids; default all) with
         ``measurements (R, M, m)`` / ``mask (R, M)``, one row per filter that runs.
@@ -320,11 +323,18 @@ class PHDFilter:
         callable of the predicted means ``(R, J, d)`` (e.g. wrapping
         :func:`detection_prob_in_range`) or an array matching :meth:`predicted`. Returns the
         new posteriors of the rows (also stored in :attr:`intensity`).
+
+        The births of this scan replace the pending births of every filter (a filter that did
+        not run has none at the next scan), or with ``keep_other_pending`` only those of
+        ``rows``: the filters that did not run keep theirs, so that stepping disjoint subsets
+        one after the other (independent batches sharing the object, e.g. swarms reset while
+        the others run) leaves the same pending births as one step of their union.
         """
         ids = self._rows(rows)
         prev = self.intensity if ids is None else self.intensity[ids]
         if prev.weights.shape[0] == 0:
-            self.pending_birth = self.pending_rows = None
+            if not keep_other_pending:
+                self.pending_birth = self.pending_rows = None
             return prev
         births = self.births(ids)
         if detection_prob is None:
@@ -366,13 +376,56 @@ class PHDFilter:
         if self.model.adaptive_birth:
             empty = prev.weights.sum(axis=1) <= 0 if self.seed_empty else None
             new = birth_from_measurements(self.model, measurements, mask, u, empty=empty)
-            self.pending_birth = compact_births(new, self.birth_threshold)
-            self.pending_rows = ids
+            new = compact_births(new, self.birth_threshold)
+            if keep_other_pending and ids is not None:
+                self._merge_pending(new, ids)
+            else:
+                self.pending_birth, self.pending_rows = new, ids
         return post
 
+    def _pending_ids(self) -> np.ndarray:
+        """The filters of :attr:`pending_birth`'s rows (int array, increasing)."""
+        if self.pending_rows is None:
+            return np.arange(self.n_observers)
+        return self.pending_rows
+
+    def _merge_pending(self, new: GaussianMixture, ids: np.ndarray) -> None:
+        """Pending births = ``new`` for the filters ``ids`` (one row each) and the previous
+        births of every other filter, padded to the wider of the two (zero-weight slots)."""
+        old = self.pending_birth
+        have = self._pending_ids() if old is not None else ids[:0]
+        keep = ~np.isin(have, ids)
+        if not keep.any():
+            self.pending_birth, self.pending_rows = new, ids
+            return
+        width = max(old.n_components, new.n_components)
+        kept, fresh = old[keep].pad(width), new.pad(width)
+        rows = np.concatenate([have[keep], ids])
+        order = np.argsort(rows, kind="stable")
+        self.pending_rows = rows[order]
+        self.pending_birth = GaussianMixture(
+            np.concatenate([kept.weights, fresh.weights])[order],
+            np.concatenate([kept.means, fresh.means])[order],
+            np.concatenate([kept.covs, fresh.covs])[order],
+            validate=False,
+        )
+
     def clear(self, rows: np.ndarray) -> None:
-        """Forget the intensity of filters ``rows`` (zero weight; e.g. observers that left)."""
-        self.intensity.weights[np.asarray(rows)] = 0.0
+        """Forget filters ``rows`` (int ids or a bool mask of shape (B,); e.g. observers that
+        left, or restart): zero intensity weight and no pending births."""
+        r = np.asarray(rows)
+        self.intensity.weights[r] = 0.0
+        if self.pending_birth is None or r.size == 0:
+            return
+        gone = np.flatnonzero(r) if r.dtype == np.bool_ else r.ravel()
+        have = self._pending_ids()
+        keep = ~np.isin(have, gone)
+        if keep.all():
+            return
+        if not keep.any():
+            self.pending_birth = self.pending_rows = None
+            return
+        self.pending_birth, self.pending_rows = self.pending_birth[keep], have[keep]
 
     def estimate(self) -> tuple[np.ndarray, np.ndarray]:
         """:func:`extract` of the current intensity with ``model.extract_threshold``."""

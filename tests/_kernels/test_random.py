@@ -382,3 +382,47 @@ def test_ragged_draws_use_only_each_streams_own_count() -> None:
     np.testing.assert_array_equal(s, ref)  # every stream advanced by its own records only
     with pytest.raises(ValueError, match="counts"):
         rnd.ragged(streams, np.array([5, 0, 0]), 1, 2, 4)
+
+
+def test_ragged_poisson_counts_use_only_each_streams_own_count() -> None:
+    streams = rnd.seed_streams([8, 9, 10, 11])
+    counts = np.array([3, 0, 5, 1])
+    lam = np.array([0.7, 2.0, 25.0, 0.0])
+    s = streams.copy()
+    out = rnd.poisson_ragged(s, counts, lam, 6)
+    assert out.shape == (4, 6) and out.dtype == np.int64
+    ref = streams.copy()
+    for b in range(4):
+        want = [rnd.poisson_one(ref, b, lam[b]) for _ in range(counts[b])]
+        np.testing.assert_array_equal(out[b, : counts[b]], want)
+        assert np.all(out[b, counts[b] :] == 0)
+    np.testing.assert_array_equal(s, ref)  # every stream advanced by its own draws only
+    np.testing.assert_array_equal(out[3], 0)  # lam = 0: zero counts
+    # a scalar mean is every stream's; threaded == serial
+    big = rnd.seed_streams(np.random.SeedSequence(7).spawn(64))
+    n = np.random.default_rng(0).integers(0, 2000, 64)
+    previous = threads.set_policy(0)
+    try:
+        threaded = rnd.poisson_ragged(big.copy(), n, 1.5, 2000)
+    finally:
+        threads.set_policy(previous)
+    previous = threads.set_policy(None)
+    try:
+        serial = rnd.poisson_ragged(big.copy(), n, np.full(64, 1.5), 2000)
+    finally:
+        threads.set_policy(previous)
+    np.testing.assert_array_equal(threaded, serial)
+    # the law: Poisson(1.5) (chi-square against the pmf)
+    valid = np.arange(2000)[None, :] < n[:, None]
+    draws = threaded[valid]
+    assert np.all(threaded[~valid] == 0)
+    observed = np.bincount(np.minimum(draws, 6), minlength=7)
+    expected = stats.poisson.pmf(np.arange(7), 1.5)
+    expected[-1] = stats.poisson.sf(5, 1.5)
+    assert stats.chisquare(observed, expected * draws.size).pvalue > 1e-4
+    with pytest.raises(ValueError, match="counts"):
+        rnd.poisson_ragged(streams, np.array([7, 0, 0, 0]), 1.0, 6)
+    with pytest.raises(ValueError, match="lam"):
+        rnd.poisson_ragged(streams, counts, np.array([1.0, -1.0, 1.0, 1.0]), 6)
+    with pytest.raises(ValueError, match="lam"):
+        rnd.poisson_ragged(streams, counts, np.ones(3), 6)

@@ -193,3 +193,94 @@ def test_same_inputs_same_outputs_bit_for_bit():
         runs.append(filt.intensity)
     np.testing.assert_array_equal(runs[0].weights, runs[1].weights)
     np.testing.assert_array_equal(runs[0].means, runs[1].means)
+
+
+def _trimmed(Z: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The measurement rows without their trailing all-empty slots."""
+    used = np.flatnonzero(mask.any(axis=0))
+    m = int(used[-1]) + 1 if used.size else 0
+    return Z[:, :m], mask[:, :m]
+
+
+def _same_births(a: GaussianMixture, b: GaussianMixture) -> None:
+    """Equal births up to zero-weight padding slots (compacted alike, compared bit for bit)."""
+    a, b = phd.compact_births(a, 0.0), phd.compact_births(b, 0.0)
+    for name in ("weights", "means", "covs"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+
+
+def test_stepping_disjoint_subsets_keeps_the_pending_births_of_each():
+    """keep_other_pending: rows A then rows B == all rows at once (posteriors and births, bit
+    for bit, over several scans); without it A's births are lost."""
+    model = vo_ma_model(adaptive_birth=True, adaptive_birth_rate=0.2)
+    rng = np.random.default_rng(11)
+    n = 7
+    subsets = (np.array([0, 2, 3, 6]), np.array([1, 4, 5]))
+    target = rng.uniform(-200.0, 200.0, (n, 4, 2))
+    whole = phd.PHDFilter(model, n, birth_threshold=1e-4, seed_empty=True)
+    parts = phd.PHDFilter(model, n, birth_threshold=1e-4, seed_empty=True)
+    for k in range(5):
+        Z = target + rng.normal(0.0, 10.0, target.shape)
+        mask = rng.uniform(size=(n, 4)) < 0.7
+        whole.step(Z, mask)
+        for rows in subsets if k % 2 == 0 else subsets[::-1]:
+            parts.step(*_trimmed(Z[rows], mask[rows]), rows=rows, keep_other_pending=True)
+        for name in ("weights", "means", "covs"):
+            np.testing.assert_array_equal(
+                getattr(parts.intensity, name), getattr(whole.intensity, name)
+            )
+        assert parts.births().weights.sum() > 0
+        _same_births(parts.births(), whole.births())
+        np.testing.assert_array_equal(parts.pending_rows, np.arange(n))
+    # without the option the first subset's births are gone
+    plain = phd.PHDFilter(model, n, birth_threshold=1e-4, seed_empty=True)
+    for rows in subsets:
+        plain.step(Z[rows], mask[rows], rows=rows)
+    a = subsets[0]
+    assert not np.any(plain.births(a).weights)
+    assert np.any(whole.births(a).weights)
+    # an empty subset keeps every pending birth with the option, drops them without
+    before = parts.births()
+    parts.step(
+        np.zeros((0, 0, 2)), np.zeros((0, 0), bool), rows=np.zeros(0, int), keep_other_pending=True
+    )
+    _same_births(parts.births(), before)
+    parts.step(np.zeros((0, 0, 2)), np.zeros((0, 0), bool), rows=np.zeros(0, int))
+    assert parts.births() is None
+
+
+def test_clear_forgets_the_pending_births_of_its_rows():
+    model = vo_ma_model(adaptive_birth=True, adaptive_birth_rate=0.2)
+    rng = np.random.default_rng(12)
+    n = 5
+    target = rng.uniform(-200.0, 200.0, (n, 3, 2))
+    filt = phd.PHDFilter(model, n, birth_threshold=1e-4, seed_empty=True)
+    for _ in range(2):
+        filt.step(target + rng.normal(0.0, 10.0, target.shape))
+    before = filt.births()
+    assert np.all(before.weights.sum(axis=1) > 0)
+    gone = np.array([1, 3])
+    filt.clear(gone)
+    after = filt.births()
+    assert not np.any(after.weights[gone]) and not np.any(filt.intensity.weights[gone])
+    kept = np.array([0, 2, 4])
+    _same_births(after[kept], before[kept])
+    np.testing.assert_array_equal(filt.pending_rows, kept)
+    # the cleared filters restart as new ones: their next scan is a fresh filter's first
+    Z = target + rng.normal(0.0, 10.0, target.shape)
+    post = filt.step(Z[gone], rows=gone, keep_other_pending=True)
+    fresh = phd.PHDFilter(model, gone.size, birth_threshold=1e-4, seed_empty=True)
+    ref = fresh.step(Z[gone])
+    np.testing.assert_array_equal(post.weights, ref.weights)
+    live = ref.weights > 0
+    np.testing.assert_array_equal(post.means[live], ref.means[live])
+    _same_births(filt.births(gone), fresh.births())
+    _same_births(filt.births(kept), before[kept])  # the others still hold theirs
+    # a bool mask clears too; clearing every pending row leaves none
+    mask = np.zeros(n, dtype=bool)
+    mask[[0, 2]] = True
+    filt.clear(mask)
+    np.testing.assert_array_equal(filt.pending_rows, [1, 3, 4])
+    filt.clear(np.arange(n))
+    assert filt.births() is None and filt.pending_rows is None
+    assert not np.any(filt.intensity.weights)
