@@ -6,8 +6,8 @@ works after the import, and ``gymnasium.make("rfs_swarm_env:RFSSwarm-v0")`` work
 plugins, so a bare ``gymnasium.make("RFSSwarm-v0")`` without either fails.
 
 ``gymnasium.make_vec(env_id, num_envs=B)`` gives the native batched vector env
-(:class:`~rfs_swarm_env.envs.vector_env.RFSSwarmVectorEnv`) for every id but
-``RFSSwarmPerAgent-v0``, whose per-agent filters are not batched (``SyncVectorEnv``).
+(:class:`~rfs_swarm_env.envs.vector_env.RFSSwarmVectorEnv`) for every id
+(``vectorization_mode="sync"``: Gymnasium's ``SyncVectorEnv`` over single envs).
 
 The "steps" column is each preset's ``max_steps``: the env truncates itself after
 ``config.max_steps`` steps (no ``TimeLimit`` is registered), so ``gymnasium.make("RFSSwarm-v0",
@@ -67,24 +67,16 @@ ENV_IDS: dict[str, str] = {
 
 
 def register_envs() -> None:
-    """Register every id of :data:`ENV_IDS` with gymnasium (idempotent).
-
-    Ids whose observer the batched simulator runs (``"none"``, ``"central"``) also get the
-    native vector env as ``vector_entry_point``, so ``gymnasium.make_vec(env_id, num_envs=B)``
-    returns :class:`~rfs_swarm_env.envs.vector_env.RFSSwarmVectorEnv`; the per-agent id
-    vectorizes with Gymnasium's ``SyncVectorEnv``.
-    """
-    from rfs_swarm_env.swarm.batch import BATCH_OBSERVER_MODES
-    from rfs_swarm_env.swarm.config import make_config
-
+    """Register every id of :data:`ENV_IDS` with gymnasium (idempotent), each with the native
+    vector env as ``vector_entry_point``: ``gymnasium.make_vec(env_id, num_envs=B)`` returns
+    :class:`~rfs_swarm_env.envs.vector_env.RFSSwarmVectorEnv`."""
     for env_id, preset in ENV_IDS.items():
         if env_id in gym.registry:
             continue
-        batched = make_config(preset).observer.mode in BATCH_OBSERVER_MODES
         gym.register(
             id=env_id,
             entry_point=ENTRY_POINT,
-            vector_entry_point=VECTOR_ENTRY_POINT if batched else None,
+            vector_entry_point=VECTOR_ENTRY_POINT,
             # no TimeLimit: the env truncates itself after config.max_steps, so that a
             # ``max_steps`` override is the episode length (a registered limit would not follow)
             max_episode_steps=None,

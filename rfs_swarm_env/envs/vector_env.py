@@ -36,9 +36,8 @@ class RFSSwarmVectorEnv(gym.vector.VectorEnv):
     (the commander task) stepped together by one
     :class:`~rfs_swarm_env.swarm.batch.BatchSimulator`: one step of all swarms is one batched
     pass, with no Python loop over envs. ``gymnasium.make_vec("RFSSwarm-v0", num_envs=B)``
-    returns it for every registered id whose observer is ``"none"`` or ``"central"``
-    (``vectorization_mode="sync"`` gives Gymnasium's ``SyncVectorEnv`` over single envs
-    instead; per-agent observers are not batched and need it).
+    returns it for every registered id (``vectorization_mode="sync"`` gives Gymnasium's
+    ``SyncVectorEnv`` over single envs instead).
 
     Each env follows the single env's dynamics, observation, reward and episode end; its
     random numbers come from its own stream (xoshiro256**, seeded by ``reset(seed=...)``), so

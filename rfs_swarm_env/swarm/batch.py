@@ -20,10 +20,11 @@ actions only, so resetting or reseeding one swarm never changes another's. The s
 from the single simulator's ``numpy`` generator: a swarm here follows the same law as a single
 env, not the same bits (the tests compare the two statistically).
 
-**Observers.** ``observer.mode`` ``"none"`` (the commander sees the true groups) and
+**Observers.** ``observer.mode`` ``"none"`` (the commander sees the true groups),
 ``"central"`` (one GM-PHD filter per swarm on the global sensor, all swarms in one batched
-scan). Per-agent filters are not batched here (``ValueError``); they run in the single
-simulator (``RFSSwarmPerAgent-v0``, ``parallel_env``).
+scan: :mod:`~rfs_swarm_env.swarm.batch_observers`), ``"per_agent"`` (one GM-PHD filter per
+agent of every swarm on its own sensor, all agents of all swarms in one batched scan:
+:mod:`~rfs_swarm_env.swarm.batch_agents`) and ``"both"``.
 
 **Resetting.** :meth:`reset` (re)starts the swarms of a mask and leaves the others untouched:
 the vector env's autoreset resets the finished swarms in the step after they finished.
@@ -42,17 +43,15 @@ from rfs_swarm_env.swarm.dynamics import DoubleIntegrator
 from rfs_swarm_env.swarm.footprint import estimate_memory
 from rfs_swarm_env.swarm.formation import Formation, as_formation, make_formation, rigid_motion
 from rfs_swarm_env.swarm.groups import assign_groups, moment_match, present
-from rfs_swarm_env.swarm.observers import core_weights
+from rfs_swarm_env.swarm.observers import core_weights, warn_neighbours
 from rfs_swarm_env.swarm.population import birth_intensity, initial_states, inside_arena
 from rfs_swarm_env.swarm.reward import formation_divergence, formation_targets, target_mass
 from rfs_swarm_env.swarm.steering import clipped_command, feedback_accelerations, join_radii
 from rfs_swarm_env.utils.memory import check_limit
 from rfs_swarm_env.utils.validation import real_array
 
-__all__ = ["BATCH_OBSERVER_MODES", "BATCH_RESET_OPTIONS", "BatchSimulator"]
+__all__ = ["BATCH_RESET_OPTIONS", "BatchSimulator"]
 
-BATCH_OBSERVER_MODES = ("none", "central")
-"""The ``observer.mode`` values the batched simulator runs."""
 
 BATCH_RESET_OPTIONS = ("targets", "initial_states", "initial_swarm", "n_agents")
 """Reset options (as the single simulator's; each applies to every swarm of the reset)."""
@@ -94,7 +93,9 @@ class BatchSimulator:
     last_accel : array, shape (B, K, 2)
         The last mean commands (zero after a reset).
     central : BatchCentralPHD or None
-        The central filters (``observer.mode = "central"``).
+        The central filters (``observer.mode`` ``"central"``, ``"both"``).
+    agents : BatchAgentPHD or None
+        The per-agent filters (``observer.mode`` ``"per_agent"``, ``"both"``).
     """
 
     def __init__(self, config: SwarmConfig, n_swarms: int) -> None:
@@ -104,12 +105,6 @@ class BatchSimulator:
             raise TypeError(f"n_swarms must be an int, got {n_swarms!r}")
         if n_swarms < 1:
             raise ValueError(f"n_swarms must be >= 1, got {n_swarms}")
-        if config.observer.mode not in BATCH_OBSERVER_MODES:
-            raise ValueError(
-                f"the batched simulator runs observer.mode in {list(BATCH_OBSERVER_MODES)}, "
-                f"got {config.observer.mode!r}; per-agent filters run in the single env "
-                "(RFSSwarmPerAgent-v0, rfs_swarm_env.parallel_env)"
-            )
         self.config = config
         self.n_swarms = B = int(n_swarms)
         self.capacity = C = config.max_agents
@@ -147,7 +142,12 @@ class BatchSimulator:
             np.zeros((B, k)), np.zeros((B, k, 4)), np.broadcast_to(np.eye(4), (B, k, 4, 4))
         )
         self.group_estimate = self.group_truth
-        self.agents: Any = None  # per-agent filters: not batched yet (BATCH_OBSERVER_MODES)
+        self.agents: Any = None
+        if config.observer.per_agent:
+            from rfs_swarm_env.swarm.batch_agents import BatchAgentPHD
+
+            warn_neighbours(config)
+            self.agents = BatchAgentPHD(config, B)
         self.central = None
         if config.observer.central:
             from rfs_swarm_env.swarm.batch_observers import BatchCentralPHD
@@ -345,6 +345,8 @@ class BatchSimulator:
             )
             self.group_estimate = _where_rows(rows, est, self.group_estimate)
             self.group_radii = np.where(rows[:, None], radii_c, self.group_radii)
+        if self.agents is not None:
+            self.agents.reset(self, idx)
         self._is_reset[idx] = True
         zeros = np.zeros(B, dtype=np.int64)
         return self._info(zeros, zeros, zeros, np.zeros(B))

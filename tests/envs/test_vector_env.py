@@ -470,11 +470,10 @@ def test_bad_resets_raise_value_errors() -> None:
 
 
 def test_bad_construction() -> None:
-    for kwargs in ({"observer": "per_agent"}, {"observer": "both"}):
-        with pytest.raises(ValueError, match=r"RFSSwarmPerAgent-v0|parallel_env"):
-            gym.make_vec("RFSSwarm-v0", num_envs=2, n_agents=20, **kwargs)
     per_agent = gym.make_vec("RFSSwarmPerAgent-v0", num_envs=2, n_agents=20)
-    assert isinstance(per_agent, gym.vector.SyncVectorEnv)
+    assert isinstance(per_agent, RFSSwarmVectorEnv)  # per-agent filters are batched too
+    per_agent.reset(seed=0)
+    per_agent.step(per_agent.action_space.sample())
     per_agent.close()
     with pytest.raises(ValueError, match="n_swarms"):
         RFSSwarmVectorEnv(0, **FAST)
@@ -495,7 +494,7 @@ def test_a_failed_construction_leaves_nothing_to_clean_up() -> None:
     hook = sys.unraisablehook
     sys.unraisablehook = seen.append
     try:
-        for kwargs in ({"observer": "per_agent"}, {"render_envs": [5]}):
+        for kwargs in ({"observer": "unknown"}, {"render_envs": [5]}):
             with pytest.raises(ValueError):
                 RFSSwarmVectorEnv(2, n_agents=20, **kwargs)
             gc.collect()
@@ -547,10 +546,8 @@ def test_config_overrides_change_spaces_as_in_the_single_env(kwargs: dict) -> No
     single.close()
 
 
-def test_every_batched_id_gives_the_native_vector_env() -> None:
-    for env_id, preset in ENV_IDS.items():
-        if preset == "per_agent":
-            continue
+def test_every_id_gives_the_native_vector_env() -> None:
+    for env_id in ENV_IDS:
         vec = gym.make_vec(env_id, num_envs=2)
         single = gym.make(env_id)
         assert isinstance(vec, RFSSwarmVectorEnv), env_id

@@ -415,9 +415,9 @@ def test_seedless_reset_continues_the_stream() -> None:
 # --------------------------------------------------------------------------- bad inputs
 def test_bad_construction_and_inputs() -> None:
     cfg = make_config("default", observer="none", n_agents=20)
-    for mode in ("per_agent", "both"):
-        with pytest.raises(ValueError, match=r"RFSSwarmPerAgent-v0|parallel_env"):
-            BatchSimulator(cfg.replace(observer=mode), 2)
+    for mode in ("per_agent", "both"):  # every observer mode is batched
+        sim = BatchSimulator(cfg.replace(observer=mode), 2)
+        assert sim.agents is not None and (sim.central is not None) == (mode == "both")
     with pytest.raises(ValueError, match="n_swarms"):
         BatchSimulator(cfg, 0)
     with pytest.raises(TypeError, match="n_swarms"):
