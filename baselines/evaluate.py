@@ -737,14 +737,18 @@ def load_learning_curve(run: Path) -> dict[str, np.ndarray]:
     """Eval returns (``eval/evaluations.npz``) and training-episode returns (monitor csv).
 
     Both on one axis in the unit of ``train_ppo.py --total-timesteps`` (``config.json``'s
-    ``timesteps_unit``): commander decisions (single agent; the monitor files count env steps,
-    so they are divided by the run's ``action_repeat``) or parallel-env steps (multi-agent; runs
-    written before ``timesteps_unit`` existed logged agent-slot samples, divided by the slots).
+    ``timesteps_unit``): commander decisions (single agent; the monitor files of single envs
+    count env steps, so they are divided by the run's ``action_repeat``; those of the native
+    batched env count decisions) or, multi-agent, the run's unit (agent-slot steps; parallel-env
+    steps for runs recorded before the batched envs; runs written before ``timesteps_unit``
+    existed logged agent-slot samples, divided by the slots).
     """
     out: dict[str, np.ndarray] = {}
     cfg_path = run / "config.json"
     cfg = json.loads(cfg_path.read_text()) if cfg_path.exists() else {}
     repeat = int(cfg.get("action_repeat", 1) or 1)
+    if cfg.get("vec_env") == "native":  # VecMonitor of the batched env counts decisions
+        repeat = 1
     per_eval = 1
     if cfg.get("setting") == "multi-agent" and "timesteps_unit" not in cfg:
         copies = int((cfg.get("args") or {}).get("n_envs", 1) or 1)
@@ -774,7 +778,7 @@ def load_learning_curve(run: Path) -> dict[str, np.ndarray]:
     return out
 
 
-CURVE_X_LABEL = "training timesteps (single agent: decisions; multi-agent: env steps)"
+CURVE_X_LABEL = "training timesteps (single agent: decisions; multi-agent: each run's unit)"
 
 
 def plot_learning_curves(runs: dict[str, Path], path: Path) -> bool:

@@ -48,13 +48,21 @@ Everything lands in ``--out``:
 ``tb/``                    TensorBoard logs (``tensorboard --logdir OUT/tb``)
 =========================  =================================================================
 
-Units. ``--total-timesteps``, ``--eval-freq`` and ``--checkpoint-freq`` count, summed over the
-``--n-envs`` copies:
+Vector envs (``--vec-env``). ``native`` (the default where it exists) steps the ``--n-envs``
+swarms in one batched simulator: single agent, ``RFSSwarmVectorEnv`` through
+:class:`rfs_swarm_env.envs.sb3_vector.SB3VectorEnv` (every registered id); multi-agent,
+:class:`rfs_swarm_env.envs.multiagent_vector.RFSSwarmMultiAgentVectorEnv`
+through :class:`rfs_swarm_env.envs.sb3_agents.AgentSlotVecEnv` (the default
+``--parallel-env``). ``dummy`` (and ``subproc``, single agent) loops over single envs as
+before; the committed runs of ``docs/results`` used it.
+
+Units. ``--total-timesteps``, ``--eval-freq`` and ``--checkpoint-freq`` count SB3's samples,
+summed over the ``--n-envs`` copies:
 
 * single agent: **decisions** of the commander (each held for ``--action-repeat`` env steps, so
   env steps = decisions x action repeat);
-* multi-agent: **env steps** of the parallel env (one step moves every agent; SB3 itself counts
-  ``--n-slots`` agent-slot samples per env step, as its progress bar shows).
+* multi-agent: **agent-slot steps** (one env step of one swarm is ``--n-slots`` samples, the
+  unit SB3's progress bar shows).
 
 Training stops at the budget: it runs whole rollouts of ``--n-steps`` x copies, so the budget is
 rounded down to a whole number of rollouts (and ``--n-steps`` shrunk when one rollout would
@@ -287,7 +295,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 # --------------------------------------------------------------------------- budget
-TIMESTEP_UNITS = {"single": "decisions", "multi": "env steps"}
+TIMESTEP_UNITS = {"single": "decisions", "multi": "agent-slot steps"}
 """The unit of ``--total-timesteps``, ``--eval-freq`` and ``--checkpoint-freq`` per setting."""
 
 
@@ -346,10 +354,11 @@ def make_single_env(args: argparse.Namespace, n_envs: int, seed: int, monitor_di
         )
         venv = SB3VectorEnv(native, action_repeat=repeat)
         venv.seed(seed)
+        filename = None  # training and evaluation envs wrapped alike (VecNormalize syncing)
         if monitor_dir is not None:
             os.makedirs(monitor_dir, exist_ok=True)
-            venv = VecMonitor(venv, filename=os.path.join(monitor_dir, "monitor.csv"))
-        return venv
+            filename = os.path.join(monitor_dir, "train")  # -> train.monitor.csv
+        return VecMonitor(venv, filename=filename)
     cls = SubprocVecEnv if (vec_env_kind(args) == "subproc" and n_envs > 1) else DummyVecEnv
     kwargs = {"start_method": "forkserver"} if cls is SubprocVecEnv else None
     return make_vec_env(
@@ -374,10 +383,30 @@ def parallel_env_fn(args: argparse.Namespace) -> Callable[[], Any]:
     return make
 
 
-def make_multi_env(args: argparse.Namespace, n_copies: int, seed: int):
-    from rfs_swarm_env.envs.sb3 import ParallelSlotVecEnv
+def multi_vec_env_kind(args: argparse.Namespace) -> str:
+    """The multi-agent vector env: ``native`` (the batched env) or ``dummy`` (slots over
+    parallel envs); ``auto``: native with the default parallel env."""
+    kind = args.vec_env
+    if kind == "subproc" or args.subproc:
+        raise SystemExit("--vec-env subproc is for the single-agent setting")
+    if kind == "auto":
+        kind = "native" if args.parallel_env == DEFAULT_PARALLEL else "dummy"
+    if kind == "native" and args.parallel_env != DEFAULT_PARALLEL:
+        raise SystemExit("--vec-env native needs the default --parallel-env")
+    return kind
 
-    venv = ParallelSlotVecEnv([parallel_env_fn(args)] * n_copies, n_slots=args.n_slots)
+
+def make_multi_env(args: argparse.Namespace, n_copies: int, seed: int):
+    if multi_vec_env_kind(args) == "native":
+        from rfs_swarm_env.envs.multiagent_vector import RFSSwarmMultiAgentVectorEnv
+        from rfs_swarm_env.envs.sb3_agents import AgentSlotVecEnv
+
+        native = RFSSwarmMultiAgentVectorEnv(n_copies, **args.env_kwargs_dict)
+        venv = AgentSlotVecEnv(native, n_slots=args.n_slots)
+    else:
+        from rfs_swarm_env.envs.sb3 import ParallelSlotVecEnv
+
+        venv = ParallelSlotVecEnv([parallel_env_fn(args)] * n_copies, n_slots=args.n_slots)
     venv.seed(seed)
     return venv
 
@@ -442,14 +471,14 @@ def divergence_of(info: dict[str, Any]) -> float:
 
 
 # --------------------------------------------------------------------------- callbacks
-def make_callbacks(args: argparse.Namespace, out: Path, eval_env: Any, slots: int = 1):
+def make_callbacks(args: argparse.Namespace, out: Path, eval_env: Any, per_step: int = 1):
     """Evaluation, checkpoint and time-budget callbacks.
 
-    ``--eval-freq`` / ``--checkpoint-freq`` are in the unit of ``--total-timesteps``, summed over
-    the ``--n-envs`` copies; a callback call is one vec-env step, i.e. ``--n-envs`` of them.
-    ``slots`` is the number of SB3 samples per timestep (agent slots per parallel-env step;
-    1 for the single agent): evaluation logs divide SB3's ``num_timesteps`` by it.
+    ``--eval-freq`` / ``--checkpoint-freq`` are in the unit of ``--total-timesteps`` (SB3
+    samples: decisions, or agent-slot steps); a callback call is one vec-env step, i.e.
+    ``per_step`` samples (the vec env's ``num_envs``).
     """
+    slots = 1  # evaluation logs count SB3's samples, the unit of --total-timesteps
     from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
 
     class DivergenceEvalCallback(EvalCallback):
@@ -505,7 +534,7 @@ def make_callbacks(args: argparse.Namespace, out: Path, eval_env: Any, slots: in
             env.close()
             returns = [r["return"] for r in results]
             divs = [divergence_of(r["infos"][-1]) if r["infos"] else np.nan for r in results]
-            self.evaluations_timesteps.append(self.num_timesteps // slots)  # env steps
+            self.evaluations_timesteps.append(self.num_timesteps // slots)  # samples
             self.evaluations_results.append(returns)
             self.evaluations_length.append([r["length"] for r in results])
             self.evaluations_divergence.append(divs)
@@ -517,7 +546,7 @@ def make_callbacks(args: argparse.Namespace, out: Path, eval_env: Any, slots: in
             self.logger.record("eval/mean_ep_length", float(np.mean(self.evaluations_length[-1])))
             if self.verbose >= 1:
                 print(
-                    f"Eval env steps={self.num_timesteps // slots}, "
+                    f"Eval agent-slot steps={self.num_timesteps // slots}, "
                     f"team return={mean_reward:.2f}, "
                     f"final divergence={nanmean(divs):.4g}"
                 )
@@ -563,8 +592,8 @@ def make_callbacks(args: argparse.Namespace, out: Path, eval_env: Any, slots: in
                 return False
             return True
 
-    eval_calls = max(1, args.eval_freq // args.n_envs)
-    ckpt_calls = max(1, args.checkpoint_freq // args.n_envs)
+    eval_calls = max(1, args.eval_freq // per_step)
+    ckpt_calls = max(1, args.checkpoint_freq // per_step)
     (out / "eval").mkdir(parents=True, exist_ok=True)
     if args.multi_agent:
         eval_cb: EvalCallback = TeamEvalCallback(
@@ -642,15 +671,14 @@ def main(argv: Sequence[str] | None = None) -> Path:
         probe.close()
     else:
         venv = make_single_env(args, args.n_envs, args.seed, str(out / "monitor"))
-        eval_args = argparse.Namespace(**{**vars(args), "vec_env": "dummy", "subproc": False})
-        eval_venv = make_single_env(eval_args, 1, args.seed + 10_000, None)
+        eval_venv = make_single_env(args, 1, args.seed + 10_000, None)
         probe = gym.make(args.env, **args.env_kwargs_dict)
         env_config = env_config_dict(probe)
         spec_kwargs = _jsonable(dict(probe.spec.kwargs)) if probe.spec is not None else {}
         probe.close()
-    n_total = venv.num_envs
-    slots = n_total // args.n_envs  # SB3 samples per timestep (agent slots; 1 single agent)
-    n_steps, budget, notes = rollout_budget(args.total_timesteps, args.n_steps, args.n_envs)
+    n_total = venv.num_envs  # SB3 samples per vec-env step (decisions or agent slots)
+    slots = n_total // args.n_envs  # agent slots per swarm (1: single agent)
+    n_steps, budget, notes = rollout_budget(args.total_timesteps, args.n_steps, n_total)
     for note in notes:
         print(f"note: {note}", flush=True)
     if args.eval_freq > budget:
@@ -698,7 +726,7 @@ def main(argv: Sequence[str] | None = None) -> Path:
         verbose=args.verbose,
         **hyper,
     )
-    callbacks = make_callbacks(args, out, eval_venv, slots)
+    callbacks = make_callbacks(args, out, eval_venv, n_total)
     unit = TIMESTEP_UNITS["multi" if args.multi_agent else "single"]
     record: dict[str, Any] = {
         "command": [sys.executable, *sys.argv] if argv is None else ["train_ppo.py", *argv],
@@ -716,7 +744,7 @@ def main(argv: Sequence[str] | None = None) -> Path:
         "ppo": _jsonable(hyper),
         "vecnormalize": {"norm_obs": args.norm_obs, "norm_reward": args.norm_reward},
         "action_repeat": args.action_repeat,
-        "vec_env": None if args.multi_agent else vec_env_kind(args),
+        "vec_env": multi_vec_env_kind(args) if args.multi_agent else vec_env_kind(args),
         "versions": versions(),
         "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
@@ -725,13 +753,13 @@ def main(argv: Sequence[str] | None = None) -> Path:
     (out / "config.json").write_text(json.dumps(record, indent=2))
     if args.verbose and slots > 1:
         print(
-            f"training {budget} {unit} = {budget * slots} agent-slot samples ({slots} slots per "
-            "env step; the progress bar counts the samples)",
+            f"training {budget} {unit} = {budget // n_total} steps of {args.n_envs} swarms x "
+            f"{slots} agent slots",
             flush=True,
         )
     t0 = time.perf_counter()
     model.learn(
-        total_timesteps=budget * slots,
+        total_timesteps=budget,
         callback=callbacks,
         progress_bar=not args.no_progress_bar,
         tb_log_name="PPO",
@@ -742,14 +770,16 @@ def main(argv: Sequence[str] | None = None) -> Path:
     if vn is not None:
         vn.save(str(out / "vecnormalize.pkl"))
     eval_cb = callbacks[0]
-    trained = int(model.num_timesteps) // slots
+    trained = int(model.num_timesteps)  # SB3 samples: the unit of --total-timesteps
     record.update(
         {
             "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             "wall_clock_s": round(wall, 1),
             "timesteps_trained": trained,
             # single agent: at most (an episode's last decision may be cut by its end)
-            "env_steps_trained": trained * args.action_repeat,
+            # single agent: env steps = decisions x action repeat (at most: an episode's last
+            # decision may be cut by its end); multi-agent: steps of every swarm
+            "env_steps_trained": trained * args.action_repeat if slots == 1 else trained // slots,
             "agent_slot_steps": int(model.num_timesteps),
             "stopped_by_time_budget": bool(getattr(callbacks[-1], "stopped_early", False)),
             "timesteps_per_s": round(trained / max(wall, 1e-9), 1),

@@ -88,9 +88,9 @@ def _check_run(out: Path, setting: str) -> dict:
         assert "policy.pth" in zf.namelist()
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["setting"] == setting
-    # stops at the budget, in the documented unit (multi-agent: env steps, not slot samples)
+    # stops at the budget, in the documented unit (SB3's samples: decisions or agent slots)
     assert cfg["timesteps_trained"] == cfg["timesteps_requested"] == 256
-    unit = "env steps" if setting == "multi-agent" else "decisions"
+    unit = "agent-slot steps" if setting == "multi-agent" else "decisions"
     assert cfg["timesteps_unit"] == unit
     for pkg in ("torch", "stable_baselines3", "gymnasium", "rfs_swarm_env", "numpy"):
         assert cfg["versions"][pkg] not in ("", "not installed")
@@ -183,13 +183,15 @@ def test_multi_agent_train_evaluate(tmp_path, train_ppo, evaluate):
     small = {"n_agents": 8, "max_cycles": 10}
     run = tmp_path / "ppo_ma"
     args = _train_args(
-        run, "--multi-agent", "--n-envs", "1", "--n-steps", "32", "--batch-size", "96"
-    )
+        run, "--multi-agent", "--n-envs", "2", "--n-slots", "8", "--n-steps", "16",
+        "--batch-size", "64",
+    )  # fmt: skip
     # trained on the per-agent difference reward (as the committed run), evaluated on the default
     args[1] = json.dumps({**small, "team_reward": "difference", "observer": {"mode": "per_agent"}})
     train_ppo.main(args)
     cfg = _check_run(run, "multi-agent")
-    assert cfg["agent_slot_steps"] == 256 * cfg["num_envs"]  # SB3's samples: slots x env steps
+    assert cfg["agent_slot_steps"] == 256 and cfg["num_envs"] == 16  # 2 swarms x 8 slots
+    assert cfg["env_steps_trained"] == 256 // 8 and cfg["vec_env"] == "native"
     assert evaluate.load_learning_curve(run)["eval_t"].max() == 256
     assert json.loads((run / "config.json").read_text())["env_kwargs"]["team_reward"] == (
         "difference"

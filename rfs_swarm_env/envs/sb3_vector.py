@@ -46,10 +46,43 @@ from stable_baselines3.common.vec_env.base_vec_env import (  # noqa: E402
     VecEnvStepReturn,
 )
 
-__all__ = ["SB3VectorEnv"]
+__all__ = ["OneVenvAttributes", "SB3VectorEnv"]
 
 
-class SB3VectorEnv(VecEnv):
+class OneVenvAttributes:
+    """``get_attr``/``set_attr``/``env_method``/``env_is_wrapped`` of an SB3 ``VecEnv`` whose
+    envs are the rows of one batched env ``self.venv``: an attribute or a method is the batched
+    env's, repeated once per index asked for."""
+
+    venv: Any
+    num_envs: int
+
+    def _count(self, indices: VecEnvIndices) -> int:
+        if indices is None:
+            return self.num_envs
+        return 1 if isinstance(indices, (int, np.integer)) else len(list(indices))
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        if "venv" not in self.__dict__:  # during VecEnv.__init__ probing
+            raise AttributeError(attr_name)
+        return [getattr(self.venv, attr_name)] * self._count(indices)
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        setattr(self.venv, attr_name, value)
+
+    def env_method(
+        self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **kw: Any
+    ) -> list[Any]:
+        result = getattr(self.venv, method_name)(*method_args, **kw)
+        return [result] * self._count(indices)
+
+    def env_is_wrapped(
+        self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None
+    ) -> list[bool]:
+        return [False] * self._count(indices)
+
+
+class SB3VectorEnv(OneVenvAttributes, VecEnv):
     """SB3 ``VecEnv`` of a native Gymnasium vector env (see the module docstring).
 
     Parameters
@@ -151,33 +184,6 @@ class SB3VectorEnv(VecEnv):
             seed = int(np.random.default_rng().integers(0, np.iinfo(np.uint32).max))
         self._seeds = [int(seed) + i for i in range(self.num_envs)]
         return list(self._seeds)
-
-    # ------------------------------------------------------------------ attributes
-    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        if not hasattr(self, "venv"):  # during VecEnv.__init__ probing
-            raise AttributeError(attr_name)
-        return [getattr(self.venv, attr_name)] * len(self._indices(indices))
-
-    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        setattr(self.venv, attr_name, value)
-
-    def env_method(
-        self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **kw: Any
-    ) -> list[Any]:
-        result = getattr(self.venv, method_name)(*method_args, **kw)
-        return [result] * len(self._indices(indices))
-
-    def env_is_wrapped(
-        self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None
-    ) -> list[bool]:
-        return [False] * len(self._indices(indices))
-
-    def _indices(self, indices: VecEnvIndices) -> list[int]:
-        if indices is None:
-            return list(range(self.num_envs))
-        if isinstance(indices, (int, np.integer)):
-            return [int(indices)]
-        return [int(i) for i in indices]
 
     def get_images(self) -> Sequence[np.ndarray | None]:
         frames = self.venv.render()
