@@ -9,7 +9,10 @@ that load the numba kernels. Every baseline is measured in the same run:
 * VMAS ``dispersion`` with 100 agents (``benchmarks/vmas_anchor.py``; the ``bench`` extra),
 * ``gym.make_vec(ID, num_envs=B, vectorization_mode="sync")``: a ``SyncVectorEnv`` over ``B``
   single ``RFSSwarmEnv`` (timed over a few steps: it is slow),
-* one ``gym.make(ID)`` env.
+* one ``gym.make(ID)`` env;
+* per-agent observers: the batched multi-agent env
+  (``RFSSwarmMultiAgentVectorEnv(16)``, the PettingZoo task) against one PettingZoo
+  ``rfs_swarm_env.parallel_env()``, in agent-steps/s.
 
 Rates count sub-environment steps and alive agents:
 
@@ -28,9 +31,9 @@ One table is printed: setting, ours, baseline, ratio (ours / baseline), goal, me
 function decorated with ``@row(name)``; ``--rows`` picks rows by name. ``--no-native`` skips every
 measurement of the native env (its cells say so) and still measures the baselines.
 
-Usage: ``python benchmarks/bench_vector_env.py [--seconds 2] [--rows vmas sync central memory
-scaling] [--scaling-sizes 1 16 256 1024 4096] [--vmas-sizes 1 1024] [--torch-threads 2]
-[--no-native] [--plot [PATH]]``
+Usage: ``python benchmarks/bench_vector_env.py [--seconds 2] [--rows vmas sync central
+per_agent memory scaling] [--scaling-sizes 1 16 256 1024 4096] [--vmas-sizes 1 1024]
+[--torch-threads 2] [--no-native] [--plot [PATH]]``
 """
 
 from __future__ import annotations
@@ -53,7 +56,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import vmas_anchor
 
-import rfs_swarm_env  # noqa: F401  (registers the ids)
+import rfs_swarm_env  # registers the ids; parallel_env
 from rfs_swarm_env.utils.extras import require_extra
 
 N_AGENTS = 100
@@ -375,6 +378,64 @@ def row_central(ctx: Context) -> list[Row]:
             ratio(ours, base),
             ">= 2,000 env-steps/s and >= 2x single",
             met(None if ours is None else ours >= 2000, None if ours is None else ours >= 2 * base),
+        )
+    ]
+
+
+PER_AGENT_STEPS = (3, 40)
+"""The per-agent row times steps 3 .. 42 after a reset in both envs: a filter's cost follows its
+number of components, which is largest in the first steps (every measurement of the first scan
+seeds a component), so both envs are timed over the same window of the episode."""
+
+
+def time_multiagent(num_envs: int) -> Timing:
+    """Agent-steps of the batched multi-agent env (per-agent filters) under random actions."""
+    from rfs_swarm_env.envs.multiagent_vector import RFSSwarmMultiAgentVectorEnv
+
+    warmup, n = PER_AGENT_STEPS
+    env = RFSSwarmMultiAgentVectorEnv(num_envs)
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    actions = [rng.uniform(-1, 1, env.action_space.shape) for _ in range(4)]
+    for i in range(warmup):
+        env.step(actions[i % 4])
+    alive, start = 0.0, time.perf_counter()
+    for i in range(n):
+        *_, info = env.step(actions[i % 4])
+        alive += float(np.mean(info["n_alive"]))
+    return Timing(num_envs, n, time.perf_counter() - start, alive / n)
+
+
+def time_parallel() -> Timing:
+    """Agent-steps of one PettingZoo parallel env (per-agent filters) under random actions."""
+    warmup, n = PER_AGENT_STEPS
+    env = rfs_swarm_env.parallel_env()
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(warmup):
+        env.step({a: rng.uniform(-1, 1, 2) for a in env.agents})
+    alive, start = 0.0, time.perf_counter()
+    for _ in range(n):
+        alive += len(env.agents)
+        env.step({a: rng.uniform(-1, 1, 2) for a in env.agents})
+    return Timing(1, n, time.perf_counter() - start, alive / n)
+
+
+@row("per_agent")
+def row_per_agent(ctx: Context) -> list[Row]:
+    """Per-agent observers, B = 16: the batched multi-agent env vs one PettingZoo env."""
+    b = 16
+    ours = None if not ctx.native else time_multiagent(b).agent_steps_per_s
+    base = time_parallel().agent_steps_per_s
+    return [
+        Row(
+            f"per-agent observers, B={b} x {N_AGENTS}, steps {PER_AGENT_STEPS[0]}-"
+            f"{sum(PER_AGENT_STEPS) - 1} (vs one PettingZoo parallel env)",
+            "native env skipped" if ours is None else fmt_rate(ours, "agent-steps/s"),
+            fmt_rate(base, "agent-steps/s"),
+            ratio(ours, base),
+            ">= 1.5x its agent-steps/s",
+            met(None if ours is None else ours >= 1.5 * base),
         )
     ]
 
