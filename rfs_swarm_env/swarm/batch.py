@@ -191,10 +191,14 @@ class BatchSimulator:
         return formation_targets(self.targets, self.n_alive, self.config)
 
     # ------------------------------------------------------------------ group statistics
-    def predicted_groups(self, previous: GaussianMixture) -> tuple[np.ndarray, np.ndarray]:
-        """As :meth:`SwarmSimulator.predicted_groups`, per swarm: (B, K, 4), (B, K, 4, 4)."""
+    def predicted_groups(
+        self, previous: GaussianMixture, rows: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """As :meth:`SwarmSimulator.predicted_groups`, per swarm: (B, K, 4), (B, K, 4, 4)
+        (with ``rows``, an int array: those swarms only; ``previous`` is then theirs)."""
         A, Bm = self.dynamics.matrices
-        return previous.means @ A.T + self.last_accel @ Bm.T, A @ previous.covs @ A.T
+        u = self.last_accel if rows is None else self.last_accel[rows]
+        return previous.means @ A.T + u @ Bm.T, A @ previous.covs @ A.T
 
     def truth_groups(
         self,
@@ -202,16 +206,21 @@ class BatchSimulator:
         fallback_covs: np.ndarray,
         centres: np.ndarray | None = None,
         radii: np.ndarray | None = None,
+        rows: np.ndarray | None = None,
     ) -> GaussianMixture:
         """Moment-matched groups of each swarm's alive agents (B, K); with ``centres`` and
-        ``radii`` only each group's core (as :meth:`SwarmSimulator.truth_groups`)."""
-        labels = np.where(self.alive, self.groups, 0)
-        weights = self.alive.astype(np.float64)
+        ``radii`` only each group's core (as :meth:`SwarmSimulator.truth_groups`); with
+        ``rows`` (an int array) the groups of those swarms only (the other arguments theirs)."""
+        alive, groups, states = self.alive, self.groups, self.states
+        if rows is not None:
+            alive, groups, states = alive[rows], groups[rows], states[rows]
+        labels = np.where(alive, groups, 0)
+        weights = alive.astype(np.float64)
         if centres is not None:
-            weights *= core_weights(self.states, labels, centres, radii)
+            weights *= core_weights(states, labels, centres, radii)
         return moment_match(
             labels,
-            self.states,
+            states,
             self.n_groups,
             weights=weights,
             floor=self.config.groups.cov_floor,
@@ -220,15 +229,21 @@ class BatchSimulator:
         )
 
     def truth_commander_groups(
-        self, previous: GaussianMixture, *, predict: bool = True
+        self, previous: GaussianMixture, *, predict: bool = True, rows: np.ndarray | None = None
     ) -> tuple[GaussianMixture, np.ndarray]:
         """The commander's groups from the truth (all agents, or the cores under straggler
-        gating around the predicted means) and the join radii (B, K)."""
+        gating around the predicted means) and the join radii (B, K); with ``rows`` (an int
+        array) those swarms only (``previous`` is still the whole batch's)."""
+        truth, radii = self.group_truth, self.group_radii
+        if rows is not None:
+            previous, truth, radii = previous[rows], truth[rows], radii[rows]
         if not self.gates_stragglers:
-            return self.group_truth, self.group_radii
-        mu, cov = self.predicted_groups(previous) if predict else (previous.means, previous.covs)
-        radii = self._join_radii(self.group_truth)
-        return self.truth_groups(mu, cov, centres=mu, radii=radii), radii
+            return truth, radii
+        mu, cov = (
+            self.predicted_groups(previous, rows) if predict else (previous.means, previous.covs)
+        )
+        radii = self._join_radii(truth)
+        return self.truth_groups(mu, cov, centres=mu, radii=radii, rows=rows), radii
 
     def _join_radii(self, groups: GaussianMixture) -> np.ndarray:
         st = self.config.steering
@@ -249,17 +264,33 @@ class BatchSimulator:
         self.group_estimate, self.group_radii = est, radii
 
     def _update_groups(self) -> None:
-        """The true groups, the commander's estimate, the paper's re-assignment (all swarms)."""
+        """The true groups, the commander's estimate, the paper's re-assignment (all swarms).
+
+        After the re-assignment only the swarms where an agent changed group are recomputed
+        (the others' groups are the same moments of the same members)."""
         previous = self.group_estimate
         self.group_truth = self.truth_groups(previous.means, previous.covs)
         self._commander(previous)
         if self.config.groups.reassign:
             est = self.group_estimate
             new = self._assign(self.states, est, eligible=present(est.weights))
-            self.groups = np.where(self.alive, new, self.groups)
-            self.group_truth = self.truth_groups(previous.means, previous.covs)
-            if self.central is None:
-                self._commander(previous)
+            new = np.where(self.alive, new, self.groups)
+            changed = np.flatnonzero(np.any(new != self.groups, axis=1))
+            self.groups = new
+            if changed.size == 0:
+                return
+            prev = previous[changed]
+            truth = self.truth_groups(prev.means, prev.covs, rows=changed)
+            self.group_truth = _set_rows(self.group_truth, changed, truth)
+            if self.central is not None:
+                return
+            if not self.gates_stragglers:
+                self.group_estimate = self.group_truth
+                return
+            est_r, radii_r = self.truth_commander_groups(previous, rows=changed)
+            self.group_estimate = _set_rows(self.group_estimate, changed, est_r)
+            self.group_radii = self.group_radii.copy()
+            self.group_radii[changed] = radii_r
 
     # ------------------------------------------------------------------ reset
     def reset(
@@ -617,6 +648,13 @@ def _broadcast(mix: GaussianMixture, n: int) -> GaussianMixture:
         np.broadcast_to(mix.covs, (n,) + mix.covs.shape),
         validate=False,
     )
+
+
+def _set_rows(mix: GaussianMixture, rows: np.ndarray, new: GaussianMixture) -> GaussianMixture:
+    """A copy of the batch ``mix`` with the rows ``rows`` (int array) replaced by ``new``."""
+    w, m, c = mix.weights.copy(), mix.means.copy(), mix.covs.copy()
+    w[rows], m[rows], c[rows] = new.weights, new.means, new.covs
+    return GaussianMixture(w, m, c, validate=False)
 
 
 def _where_rows(rows: np.ndarray, a: GaussianMixture, b: GaussianMixture) -> GaussianMixture:
