@@ -149,8 +149,6 @@ class _Ledger:
         self.n_alive = int(n_alive)
 
     def check(self, rep: Report, where: str, info: dict[str, Any]) -> None:
-        born = [int(i) for i in info["born_ids"]]
-        dead = [int(i) for i in info["dead_ids"]]
         births, deaths, n_alive = int(info["births"]), int(info["deaths"]), int(info["n_alive"])
         rep.births += births
         rep.deaths += deaths
@@ -159,6 +157,11 @@ class _Ledger:
                 where,
                 f"n_alive {n_alive} != previous {self.n_alive} + births {births} - deaths {deaths}",
             )
+        self.n_alive = n_alive
+        if "born_ids" not in info:  # the native vector env reports counts, not ids
+            return
+        born = [int(i) for i in info["born_ids"]]
+        dead = [int(i) for i in info["dead_ids"]]
         if births != len(born):
             rep.defect(where, f"births {births} but {len(born)} born_ids")
         if deaths != len(dead):
