@@ -154,7 +154,10 @@ class RFSSwarmMultiAgentVectorEnv:
         if a.shape != self.action_space.shape:
             raise ValueError(f"actions must have shape {self.action_space.shape}, got {a.shape}")
         acted = sim.alive.copy()
-        a = np.where(acted[..., None], a, 0.0)
+        # slots without an alive agent, and the swarms that restart this step, ignore theirs
+        # (an ended swarm still steps before its reset: with zero actions, so that its new
+        # episode does not depend on the ignored actions)
+        a = np.where(acted[..., None] & ~self._autoreset[:, None, None], a, 0.0)
         if not np.all(np.isfinite(a)):
             raise ValueError("actions of alive agents contain NaN or inf")
         accel = np.clip(a, -1.0, 1.0) * cfg.max_accel

@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from rfs_swarm_env.envs.sb3_vector import OneVenvAttributes
+from rfs_swarm_env.envs.sb3_vector import OneVenvAttributes, batch_options
 from rfs_swarm_env.utils.extras import require_extra
 
 require_extra("train", "rfs_swarm_env.envs.sb3_agents")
@@ -115,7 +115,7 @@ class AgentSlotVecEnv(OneVenvAttributes, VecEnv):
     # ------------------------------------------------------------------ VecEnv API
     def reset(self) -> VecEnvObs:
         seeds = self._seeds[:: self.n_slots] if any(s is not None for s in self._seeds) else None
-        obs, info = self.venv.reset(seed=seeds)
+        obs, info = self.venv.reset(seed=seeds, options=batch_options(self._options))
         self.owner[:] = -1
         self._ret[:] = 0.0
         self._len[:] = 0
@@ -188,6 +188,11 @@ class AgentSlotVecEnv(OneVenvAttributes, VecEnv):
         for i in np.flatnonzero((done & ~left).reshape(-1)).tolist():
             infos[i]["terminal_observation"] = zero.copy()
             infos[i]["TimeLimit.truncated"] = False
+        alive = (self.owner >= 0).reshape(-1).tolist()
+        overflow = np.repeat(self._overflow, self.n_slots).tolist()
+        for i, d in enumerate(infos):
+            d["alive"] = alive[i]
+            d["n_overflow"] = overflow[i]
         return (
             self._obs.reshape(self.num_envs, -1).copy(),
             rewards.reshape(-1).astype(np.float32),

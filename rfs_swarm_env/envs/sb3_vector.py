@@ -46,7 +46,7 @@ from stable_baselines3.common.vec_env.base_vec_env import (  # noqa: E402
     VecEnvStepReturn,
 )
 
-__all__ = ["OneVenvAttributes", "SB3VectorEnv"]
+__all__ = ["OneVenvAttributes", "SB3VectorEnv", "batch_options"]
 
 
 class OneVenvAttributes:
@@ -112,7 +112,7 @@ class SB3VectorEnv(OneVenvAttributes, VecEnv):
     def reset(self) -> VecEnvObs:
         """Reset every env (with the seeds set by :meth:`seed`, used once)."""
         seeds = self._seeds if any(s is not None for s in self._seeds) else None
-        obs, info = self.venv.reset(seed=seeds)
+        obs, info = self.venv.reset(seed=seeds, options=batch_options(self._options))
         self._obs = obs
         self._ep_return[:] = 0.0
         self._ep_length[:] = 0
@@ -146,7 +146,8 @@ class SB3VectorEnv(OneVenvAttributes, VecEnv):
             obs, r, term, trunc, info = self.venv.step(actions)
             running = ~done
             reward += np.where(running, r, 0.0)
-            ended = running & (term | trunc)
+            over = term | trunc  # an episode ended (the decision's, or a later one's)
+            ended = running & over
             final[ended] = obs[ended]
             term_any |= ended & term
             trunc_any |= ended & trunc & ~term
@@ -155,8 +156,8 @@ class SB3VectorEnv(OneVenvAttributes, VecEnv):
             else:  # the values of each env's last step within its episode
                 for k, v in info.items():
                     last_info[k] = np.where(running, v, last_info[k])
-            if ended.any():  # reset now: SB3's same-step reset
-                obs, _ = self.venv.reset(options={"reset_mask": ended})
+            if over.any():  # reset now: SB3's same-step reset (no pending autoreset is left)
+                obs, _ = self.venv.reset(options={"reset_mask": over})
             done |= ended
         self._ep_return += reward
         self._ep_length += 1
@@ -194,6 +195,18 @@ class SB3VectorEnv(OneVenvAttributes, VecEnv):
         if self.venv.render_mode is None:
             return None
         return self.venv.render_env(0)
+
+
+def batch_options(options: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """SB3's per-env reset options (``set_options``) as the one dict a batched env takes;
+    ``ValueError`` when they differ between envs."""
+    first = options[0] if options else {}
+    if any(o != first for o in options):
+        raise ValueError(
+            "a batched env resets every env with the same options; set_options() gave "
+            "different ones"
+        )
+    return dict(first) if first else None
 
 
 def _per_env(info: dict[str, Any], n: int) -> list[dict[str, Any]]:

@@ -488,3 +488,20 @@ def test_actions_of_empty_slots_are_ignored_and_out_of_box_clipped():
         out = env.step(junk)
         ref = twin.step(np.clip(a, -1, 1))
         _assert_same(out, ref)
+
+
+def test_the_restarted_episode_does_not_depend_on_the_ignored_actions():
+    kw = {**RANDOM, "max_cycles": 3}
+    envs = [RFSSwarmMultiAgentVectorEnv(1, **kw) for _ in range(2)]
+    rng = np.random.default_rng(0)
+    for e in envs:
+        e.reset(seed=0)
+    for _ in range(3):
+        a = rng.uniform(-1, 1, envs[0].action_space.shape)
+        for e in envs:
+            e.step(a)
+    a = rng.uniform(-1, 1, envs[0].action_space.shape)
+    nan = np.full_like(a, np.nan)  # even NaN: every action of a restarting swarm is ignored
+    out = [envs[0].step(a), envs[1].step(nan)]
+    assert out[0][4]["reset"].all() and out[1][4]["reset"].all()
+    np.testing.assert_array_equal(out[0][0], out[1][0])

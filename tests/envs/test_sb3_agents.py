@@ -351,3 +351,15 @@ def test_ppo_learns_for_exactly_the_budget():
     # the rollout buffer's episode starts are the slots' done flags of the previous step
     assert model.rollout_buffer.episode_starts.shape == (n_steps, env.num_envs)
     assert model.rollout_buffer.episode_starts.any()
+
+
+def test_infos_carry_alive_and_overflow_and_set_options_reach_the_reset():
+    env = AgentSlotVecEnv(RFSSwarmMultiAgentVectorEnv(2, max_cycles=10, **RANDOM), n_slots=5)
+    env.seed(0)
+    env.reset()
+    _, _, _, infos = env.step(np.zeros((env.num_envs, 2), np.float32))
+    assert [d["alive"] for d in infos] == env.alive_mask.tolist()
+    assert all(d["n_overflow"] == 5 for d in infos)  # 10 agents, 5 slots per swarm
+    env.set_options({"n_agents": 4})
+    env.reset()
+    assert env.venv.sim.n_alive.tolist() == [4, 4]

@@ -50,15 +50,16 @@ class ManualSB3:
         for _ in range(self.m):
             running = ~done  # an env that ended earlier in this decision: its rest is dropped
             obs, r, term, trunc, info = self.venv.step(actions)
-            ended = running & (term | trunc)
+            over = term | trunc
+            ended = running & over
             for i in np.flatnonzero(running):
                 reward[i] += r[i]
                 last[i] = {k: info[k][i] for k in info if not k.startswith("_")}
                 if ended[i]:
                     final[i] = obs[i].copy()
                     timelimit[i] = bool(trunc[i] and not term[i])
-            if ended.any():  # same-step reset
-                obs = self.venv.reset(options={"reset_mask": ended})[0]
+            if over.any():  # same-step reset, also of an episode that ends in a dropped rest
+                obs = self.venv.reset(options={"reset_mask": over})[0]
             done |= ended
         self.ret += reward
         self.len += 1
@@ -226,3 +227,24 @@ def test_ppo_learns_for_exactly_the_budget():
     model.learn(total_timesteps=budget)
     assert model.num_timesteps == budget
     assert model.ep_info_buffer and all(ep["l"] == 3 for ep in model.ep_info_buffer)
+
+
+def test_an_episode_ending_in_the_dropped_rest_of_a_decision_is_reset_at_once():
+    nat = _native(1, n_agents=20, birth={"enabled": False}, survival={"survival_prob": 0.0})
+    env = SB3VectorEnv(nat, action_repeat=2)
+    env.seed(0)
+    env.reset()
+    obs, _, done, _ = env.step(np.zeros((1, *env.action_space.shape), np.float32))
+    assert done.all()  # extinct in the first sub-step, the next episode too in the second
+    assert nat.sim.n_alive[0] > 0 and not nat._autoreset.any()  # reset again: no pending one
+    assert obs[0, -1] == 0.0
+
+
+def test_set_options_reach_the_batched_reset():
+    env = SB3VectorEnv(_native(2, n_agents=20))
+    env.set_options({"n_agents": 5})
+    env.reset()
+    assert env.venv.sim.n_alive.tolist() == [5, 5]
+    env.set_options([{"n_agents": 5}, {"n_agents": 6}])
+    with pytest.raises(ValueError, match="same options"):
+        env.reset()
