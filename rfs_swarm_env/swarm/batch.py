@@ -50,8 +50,24 @@ from rfs_swarm_env.swarm.steering import clipped_command, feedback_accelerations
 from rfs_swarm_env.utils.memory import check_limit
 from rfs_swarm_env.utils.validation import real_array
 
-__all__ = ["BATCH_RESET_OPTIONS", "BatchSimulator"]
+__all__ = ["BATCH_INFO_KEYS", "BATCH_RESET_OPTIONS", "BatchSimulator"]
 
+
+BATCH_INFO_KEYS = (
+    "divergence",
+    "divergence_truth",
+    "divergence_estimate",
+    "control_cost",
+    "n_alive",
+    "births",
+    "deaths",
+    "births_dropped",
+    "expected_count",
+    "time",
+    "step",
+)
+"""The keys of :meth:`BatchSimulator.step`'s ``info`` (arrays of shape (B,)): the single
+simulator's, without the id lists and the OSPA diagnostics."""
 
 BATCH_RESET_OPTIONS = ("targets", "initial_states", "initial_swarm", "n_agents")
 """Reset options (as the single simulator's; each applies to every swarm of the reset)."""

@@ -27,21 +27,10 @@ from gymnasium.vector.utils import batch_space
 import rfs_swarm_env
 from rfs_swarm_env import MemoryLimitError, RFSSwarmVectorEnv
 from rfs_swarm_env.envs.registration import ENV_IDS
+from rfs_swarm_env.swarm.batch import BATCH_INFO_KEYS
 
 FAST = {"observer": "none", "n_agents": 20}
-INFO_KEYS = (
-    "divergence",
-    "divergence_truth",
-    "divergence_estimate",
-    "control_cost",
-    "n_alive",
-    "births",
-    "deaths",
-    "births_dropped",
-    "expected_count",
-    "time",
-    "step",
-)
+INFO_KEYS = BATCH_INFO_KEYS
 
 
 def _vec(num_envs: int, **kwargs) -> RFSSwarmVectorEnv:

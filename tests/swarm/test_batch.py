@@ -13,6 +13,7 @@ import pytest
 from scipy import stats
 
 from rfs_swarm_env import BatchSimulator
+from rfs_swarm_env.swarm.batch import BATCH_INFO_KEYS
 from rfs_swarm_env.swarm.config import SwarmConfig, make_config
 from rfs_swarm_env.swarm.dynamics import DoubleIntegrator
 from rfs_swarm_env.swarm.population import birth_intensity, inside_arena
@@ -25,19 +26,7 @@ DETERMINISTIC = {
     "dynamics": {"actuation_noise_std": 0.0},
 }
 
-INFO_KEYS = (
-    "divergence",
-    "divergence_truth",
-    "divergence_estimate",
-    "control_cost",
-    "n_alive",
-    "births",
-    "deaths",
-    "births_dropped",
-    "expected_count",
-    "time",
-    "step",
-)
+INFO_KEYS = BATCH_INFO_KEYS
 
 
 def _batch(config: SwarmConfig, n: int, seed: int = 0) -> BatchSimulator:
@@ -451,3 +440,10 @@ def test_bad_construction_and_inputs() -> None:
     with pytest.raises(ValueError, match=r"NaN|finite"):
         sim.step(group_command=bad)
     np.testing.assert_array_equal(sim.step_count, [0, 0])  # nothing was stepped
+
+
+def test_info_holds_exactly_the_documented_keys() -> None:
+    sim = _batch(make_config("default", observer="none", n_agents=20), 2)
+    _, _, info = sim.step(group_command=_zero_command(sim))
+    assert set(info) == set(BATCH_INFO_KEYS)
+    assert all(np.shape(v) == (2,) for v in info.values())
