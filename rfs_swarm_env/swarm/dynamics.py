@@ -78,10 +78,8 @@ class DoubleIntegrator:
             raise ValueError(f"states must have shape (..., N, 4), got {x.shape}")
         if u.shape != x.shape[:-1] + (2,):
             raise ValueError(f"accel must have shape {x.shape[:-1] + (2,)}, got {u.shape}")
-        if not np.all(np.isfinite(u)):
-            raise ValueError("accel must be finite (found NaN or inf)")
         cfg = self.config
-        u = np.clip(u, -cfg.max_accel, cfg.max_accel)
+        z = np.zeros((0, 2))
         if cfg.actuation_noise_std > 0:
             if noise is None:
                 if rng is None:
@@ -89,7 +87,11 @@ class DoubleIntegrator:
                 noise = rng.standard_normal(u.shape)
             elif np.shape(noise) != u.shape:
                 raise ValueError(f"noise must have shape {u.shape}, got {np.shape(noise)}")
-            u = u + cfg.actuation_noise_std * noise
+            z = np.ascontiguousarray(noise, dtype=np.float64).reshape(-1, 2)
+        every = np.zeros(0, dtype=np.bool_)
+        m = every if mask is None else np.ascontiguousarray(mask, dtype=np.bool_).reshape(-1)
+        if m.size not in (0, x.size // 4):
+            raise ValueError(f"mask must have shape {x.shape[:-1]}, got {np.shape(mask)}")
         if out is None:
             out = np.array(x, dtype=np.float64, order="C", copy=True)
         else:
@@ -97,14 +99,13 @@ class DoubleIntegrator:
                 raise ValueError(f"out must be a C-contiguous float64 array of shape {x.shape}")
             if out is not x:
                 out[...] = x
-        every = np.zeros(0, dtype=np.bool_)
-        m = every if mask is None else np.ascontiguousarray(mask, dtype=np.bool_).reshape(-1)
-        if m.size not in (0, out.size // 4):
-            raise ValueError(f"mask must have shape {x.shape[:-1]}, got {np.shape(mask)}")
         x_min, x_max, y_min, y_max = cfg.arena
-        integrate(
+        ok = integrate(  # clip, noise and move in one pass (bad input: nothing moves)
             out.reshape(-1, 4),
             np.ascontiguousarray(u).reshape(-1, 2),
+            z,
+            cfg.actuation_noise_std,
+            cfg.max_accel,
             cfg.dt,
             cfg.max_speed,
             np.array([x_min, y_min]),
@@ -112,6 +113,8 @@ class DoubleIntegrator:
             cfg.boundary == "reflect",
             m,
         )
+        if not ok:
+            raise ValueError("accel must be finite (found NaN or inf)")
         return out
 
     def limit_speed(self, x: np.ndarray) -> None:
