@@ -1,7 +1,8 @@
 """The compiled GM-PHD scan behind :mod:`rfs_swarm_env.gm.phd`: ``reduce``, the fused update
 and reduction of a predicted intensity, and a full scan (predict + update + reduce).
 
-All three call :mod:`rfs_swarm_env._kernels.phd` (one merge, one scan kernel), batched over
+All three call the compiled kernels (one merge, :mod:`rfs_swarm_env._kernels.phd_merge`; one
+scan, :mod:`rfs_swarm_env._kernels.phd`), batched over
 filters (leading dimension ``B``), with the thread policy of
 :mod:`rfs_swarm_env._kernels.threads`. Equations: :mod:`rfs_swarm_env.gm.phd`.
 """
@@ -11,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from rfs_swarm_env._kernels import phd as _k
+from rfs_swarm_env._kernels.phd_merge import prune_merge
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.gm.phd_model import (
     DetectionProb,
@@ -58,7 +60,7 @@ def reduce(
 
     and keep the ``J_max`` heaviest merged components. Total weight (a merged weight may exceed
     1), weighted mean and weighted covariance including the spread of the means are preserved.
-    Compiled kernel (:func:`rfs_swarm_env._kernels.phd.merge`, the merge of the scan).
+    Compiled kernel (:func:`rfs_swarm_env._kernels.phd_merge.merge`, the merge of the scan).
 
     Parameters
     ----------
@@ -90,7 +92,7 @@ def reduce(
     out_m = np.empty((B, jmax, d))
     out_P = np.empty((B, jmax, d, d))
     ok = np.ones(B, dtype=bool)
-    _k.prune_merge(
+    prune_merge(
         contiguous(w),
         contiguous(mu),
         contiguous(P),

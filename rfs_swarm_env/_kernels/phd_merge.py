@@ -1,0 +1,425 @@
+"""The compiled GM-PHD merge (numba, cached on disk): greedy Vo & Ma (2006, Table II) merge
+and cap of a pruned mixture, shared by the scan (:data:`rfs_swarm_env._kernels.phd.scan`) and
+:data:`prune_merge` (prune + merge + cap of arbitrary mixtures, :func:`~rfs_swarm_env.gm.phd.
+reduce`).
+
+:func:`merge`: the heaviest unassigned component leads (lowest index on ties), every unassigned
+component within squared Mahalanobis distance ``U`` (its own covariance) joins the cluster,
+the cluster is its moment match, and the ``jmax`` heaviest clusters are kept. A grid of cell
+lists (:func:`_merge_grid`) narrows the candidates of a leader to one cell.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from rfs_swarm_env._kernels.linalg import spd_inverse
+from rfs_swarm_env._kernels.threads import parallel_kernel
+
+_NJIT = {"cache": True, "error_model": "numpy"}
+
+
+_SIGN = np.int64(-(2**63))
+_MAGNITUDE = np.int64(2**63 - 1)
+
+
+@njit(**_NJIT)
+def _stable_order(keys, n):
+    """The stable ascending order of the int64 ``keys[:n]`` (equal keys by index): LSD radix
+    sort on the top 32 bits (8-bit digits; a digit that all keys share is skipped), then an
+    insertion sort on the full keys (only runs of equal top halves move)."""
+    hist = np.zeros((4, 256), dtype=np.int64)
+    for i in range(n):
+        s = (keys[i] ^ _SIGN) >> 32  # unsigned order of the keys, top half
+        hist[0, s & 255] += 1
+        hist[1, (s >> 8) & 255] += 1
+        hist[2, (s >> 16) & 255] += 1
+        hist[3, (s >> 24) & 255] += 1
+    a = np.arange(n)
+    b = np.empty(n, dtype=np.int64)
+    off = np.empty(256, dtype=np.int64)
+    for p in range(4):
+        shared = False
+        run = 0
+        for v in range(256):
+            if hist[p, v] == n:  # one digit for all keys (n = 0 included): nothing to do
+                shared = True
+                break
+            off[v] = run
+            run += hist[p, v]
+        if shared:
+            continue
+        shift = 32 + 8 * p
+        for i in range(n):
+            e = a[i]
+            v = ((keys[e] ^ _SIGN) >> shift) & 255
+            b[off[v]] = e
+            off[v] += 1
+        a, b = b, a
+    for i in range(1, n):
+        e = a[i]
+        k = keys[e]
+        j = i
+        while j > 0 and keys[a[j - 1]] > k:
+            a[j] = a[j - 1]
+            j -= 1
+        a[j] = e
+    return a
+
+
+@njit(**_NJIT)
+def _heaviest_first(ew, ne):
+    """``np.argsort(-ew[:ne], kind="mergesort")``: decreasing weight, lowest index on ties
+    (the order of the bits of positive doubles, :func:`_stable_order`)."""
+    w = np.empty(ne)
+    for e in range(ne):
+        w[e] = ew[e]
+        if not w[e] > 0.0:  # zero, negative or NaN: no bit order
+            return np.argsort(-ew[:ne], kind="mergesort")
+    keys = -w.view(np.int64)
+    return _stable_order(keys, ne)
+
+
+@njit(**_NJIT)
+def _by_first(em, ne):
+    """An ascending order of the first coordinates ``em[:ne, 0]``: :func:`_stable_order` of
+    their bits (``-0`` before ``+0``, equal bits by index); ``np.argsort`` if one is NaN."""
+    keys = np.empty(ne, dtype=np.int64)
+    x = np.empty(ne)
+    for e in range(ne):
+        x[e] = em[e, 0]
+        if x[e] != x[e]:
+            return np.argsort(em[:ne, 0])
+    bits = x.view(np.int64)
+    for e in range(ne):
+        keys[e] = bits[e] if bits[e] >= 0 else bits[e] ^ _MAGNITUDE  # negatives reversed
+    return _stable_order(keys, ne)
+
+
+@njit(**_NJIT)
+def _merge_grid(pos, ne, ec, r2, by_x):
+    """Cell lists for the greedy merge: entry ``e`` (position ``pos[e]``) is listed in every
+    cell of side ``h`` that its disc of radius ``sqrt(r2[ec[e]])`` (slightly widened against
+    rounding) touches; entries touching more than 64 cells go to one shared list. Every list
+    holds its entries in the order of ``by_x`` (increasing first coordinate).
+
+    Returns ``x0, y0, 1 / h, nx, ny, start (nx ny + 1), items, big, n_big``: the entries of
+    cell ``ix ny + iy`` (:func:`_cell`) are ``items[start[c]:start[c + 1]]``, the shared list
+    is ``big[:n_big]``.
+    """
+    C = r2.shape[0]
+    rho_c = np.empty(C)
+    for c in range(C):
+        rho_c[c] = math.sqrt(max(r2[c], 0.0)) * (1.0 + 1e-9) + 1e-12
+    rho = np.empty(ne)
+    x0, y0, x1, y1 = np.inf, np.inf, -np.inf, -np.inf
+    for e in range(ne):
+        rho[e] = rho_c[ec[e]]
+        x0 = min(x0, pos[e, 0])
+        x1 = max(x1, pos[e, 0])
+        y0 = min(y0, pos[e, 1])
+        y1 = max(y1, pos[e, 1])
+    if ne == 0:
+        x0, y0, x1, y1 = 0.0, 0.0, 0.0, 0.0
+    # cell side: 1.5 mean radii, at least extent / sqrt(4 ne) (at most ~4 ne cells); any side
+    # gives the same lists of candidates, only the work differs
+    h = 1.5 * np.mean(rho) if ne else 1.0
+    h = max(h, max(x1 - x0, y1 - y0) / math.sqrt(4.0 * ne + 1.0), 1e-9)
+    ih = 1.0 / h
+    nx = int((x1 - x0) * ih) + 1
+    ny = int((y1 - y0) * ih) + 1
+    counts = np.zeros(nx * ny + 1, dtype=np.int64)
+    big = np.empty(ne, dtype=np.int64)
+    n_big = 0
+    box = np.empty((ne, 4), dtype=np.int64)  # lox, hix, loy, hiy
+    for e in range(ne):
+        lox = _cell(pos[e, 0] - rho[e], x0, ih, nx)
+        hix = _cell(pos[e, 0] + rho[e], x0, ih, nx)
+        loy = _cell(pos[e, 1] - rho[e], y0, ih, ny)
+        hiy = _cell(pos[e, 1] + rho[e], y0, ih, ny)
+        if (hix - lox + 1) * (hiy - loy + 1) > 64:
+            lox, hix = 1, 0  # empty range: not listed in cells (big, in by_x order below)
+        box[e, 0], box[e, 1], box[e, 2], box[e, 3] = lox, hix, loy, hiy
+        for ix in range(lox, hix + 1):
+            for iy in range(loy, hiy + 1):
+                counts[ix * ny + iy + 1] += 1
+    start = np.cumsum(counts)
+    fill = start[:-1].copy()
+    items = np.empty(start[-1], dtype=np.int64)
+    for t in range(ne):
+        e = by_x[t]
+        if box[e, 1] < box[e, 0]:
+            big[n_big] = e
+            n_big += 1
+            continue
+        for ix in range(box[e, 0], box[e, 1] + 1):
+            for iy in range(box[e, 2], box[e, 3] + 1):
+                items[fill[ix * ny + iy]] = e
+                fill[ix * ny + iy] += 1
+    return x0, y0, ih, nx, ny, start, items, big, n_big
+
+
+@njit(inline="always", **_NJIT)
+def _cell(x, x0, ih, n):
+    """The grid index ``floor((x - x0) / h)`` clamped to ``[0, n)``, a nondecreasing function of
+    ``x`` (so a disc's index range covers the index of every point inside it)."""
+    return min(max(math.floor((x - x0) * ih), 0), n - 1)
+
+
+@njit(**_NJIT)
+def _gate(items, lo, hi, alive, pos, ec, r2, best, cand, n_cand):
+    """Drop the assigned entries of the list ``items[lo:hi]`` (order kept) and append to
+    ``cand`` (from ``n_cand``) those within the position gate of ``best``: ``e = best`` or
+    ``|pos_e - pos_best|^2 <= r2[ec[e]]``. Branch-free; returns the new end of the list and
+    the new candidate count."""
+    bx = pos[best, 0]
+    by = pos[best, 1]
+    out = lo
+    for i in range(lo, hi):
+        e = items[i]
+        live = alive[e]
+        items[out] = e
+        out += live
+        d0 = pos[e, 0] - bx
+        d1 = pos[e, 1] - by
+        near = (e == best) | (not d0 * d0 + d1 * d1 > r2[ec[e]])
+        cand[n_cand] = e
+        n_cand += live & near
+    return out, n_cand
+
+
+@njit(inline="always", **_NJIT)
+def _mahalanobis(G, diff, d):
+    """``diff^T G diff`` for a symmetric ``G (d, d)``: the diagonal terms, then twice the
+    strict upper triangle (row-major)."""
+    q = 0.0
+    for a in range(d):
+        q += G[a, a] * diff[a] * diff[a]
+    off = 0.0
+    for a in range(d):
+        for c in range(a + 1, d):
+            off += G[a, c] * diff[a] * diff[c]
+    return q + 2.0 * off
+
+
+@njit(**_NJIT)
+def merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P):
+    """:func:`_merge` of ``d = em.shape[1]``-dimensional components (``d = 4`` passed as a
+    constant: numba compiles that build with unrolled loops)."""
+    if em.shape[1] == 4:
+        return _merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P, 4)
+    return _merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P, em.shape[1])
+
+
+@njit(**_NJIT)
+def _merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P, d):
+    """Greedy Vo & Ma merge of ``ne`` pruned components, then the ``jmax`` heaviest clusters.
+
+    Components ``ew (ne,)``, ``em (ne, d)`` refer to their covariance by ``ec (ne,)`` into the
+    table ``ctab (C, d, d)``. The heaviest unassigned component (lowest index on ties) leads;
+    every unassigned ``e`` with ``(m_e - m_lead)^T P_e^{-1} (m_e - m_lead) <= U`` joins, the
+    cluster becomes its moment match ``(sum w, sum w m / sum w, sum w (P + (m~ - m)(m~ - m)^T)
+    / sum w)``, its members summed in the order of ``np.argsort(em[:ne, 0])``.
+
+    A candidate lies within ``sqrt(U tr P_pp)`` of the leader in the first two coordinates
+    (``d^T P^{-1} d >= d_p^T P_pp^{-1} d_p >= |d_p|^2 / tr P_pp``, a Schur complement), so
+    each entry is listed in the grid cells its disc touches (:func:`_merge_grid`, lists in
+    increasing first coordinate) and a leader gates one cell list and the shared list of large
+    discs (:func:`_gate`, which drops the assigned entries), merged in increasing first
+    coordinate; equal first coordinates are then ordered as ``np.argsort`` orders them
+    (computed the first time a cluster has two such members). The inverse covariances of the
+    entries are computed before the loop (an error only once one that is not positive definite
+    is needed). Exact early stop: once ``jmax`` clusters exist and the weight not yet merged is
+    below the ``jmax``-th heaviest cluster, no later cluster can enter the output.
+
+    Writes ``out_* (jmax, ...)`` sorted by decreasing weight (stable), zero padded (zero mean,
+    identity covariance). Returns False if a needed covariance is not positive definite.
+    """
+    C = ctab.shape[0]
+    inv = np.empty((C, d, d))
+    trace = np.empty(C)
+    bad = np.zeros(C, dtype=np.bool_)  # not positive definite (an error once it is needed)
+    L = np.zeros((d, d))
+    Li = np.zeros((d, d))
+    used = np.zeros(C, dtype=np.bool_)
+    for e in range(ne):
+        used[ec[e]] = True
+    for c in range(C):  # the inverses of the covariances that entries refer to
+        if used[c]:
+            bad[c] = not spd_inverse(ctab[c], inv[c], L, Li)
+    r2 = np.empty(C)  # the squared position gate U tr P_pp of each covariance
+    for c in range(C):
+        trace[c] = ctab[c, 0, 0] + (ctab[c, 1, 1] if d > 1 else 0.0)  # position block
+        r2[c] = U * trace[c]
+    pos = em  # the first two coordinates (a zero second one for d = 1)
+    if d == 1:
+        pos = np.zeros((ne, 2))
+        for e in range(ne):
+            pos[e, 0] = em[e, 0]
+    alive = np.ones(ne, dtype=np.bool_)
+    by_weight = _heaviest_first(ew, ne)
+    by_x = _by_first(em, ne)
+    rank = np.empty(ne, dtype=np.int64)
+    for t in range(ne):
+        rank[by_x[t]] = t
+    exact = np.empty(0, dtype=np.int64)  # ranks of np.argsort(em[:ne, 0]), made on a tie
+    g_x0, g_y0, g_ih, g_nx, g_ny, g_start, g_items, g_big, n_big = _merge_grid(
+        pos, ne, ec, r2, by_x
+    )
+    g_end = g_start[1:].copy()  # end of the unassigned prefix of each cell list
+    cand = np.empty(ne + 1, dtype=np.int64)
+    cw = np.empty(ne)
+    cm = np.empty((ne, d))
+    cP = np.empty((ne, d, d))
+    members = np.empty(ne, dtype=np.int64)
+    mu = np.zeros(d)
+    diff = np.zeros(d)
+    rem = 0.0
+    for e in range(ne):
+        rem += ew[e]
+    slack = 1e-9 * rem  # covers the rounding of the running difference
+    top = np.full(jmax, -np.inf)  # the jmax heaviest cluster weights, ascending
+    n_c = 0
+    for r in range(ne):
+        best = by_weight[r]
+        if not alive[best]:
+            continue
+        tw = 0.0
+        n_mem = 0
+        for a in range(d):
+            mu[a] = 0.0
+        ix = _cell(pos[best, 0], g_x0, g_ih, g_nx)
+        iy = _cell(pos[best, 1], g_y0, g_ih, g_ny)
+        cell = ix * g_ny + iy
+        # candidates: the cell's entries, then the shared list's, each in increasing first
+        # coordinate (the assigned entries dropped from both lists on the way)
+        g_end[cell], n_cell = _gate(g_items, g_start[cell], g_end[cell], alive, pos, ec, r2, best,
+                                    cand, 0)  # fmt: skip
+        n_big, n_cand = _gate(g_big, 0, n_big, alive, pos, ec, r2, best, cand, n_cell)
+        if n_cell and n_cand > n_cell:  # interleave the two runs by rank
+            for t in range(n_cell, n_cand):
+                e = cand[t]
+                k = t
+                while k > 0 and rank[cand[k - 1]] > rank[e]:
+                    cand[k] = cand[k - 1]
+                    k -= 1
+                cand[k] = e
+        for t in range(n_cand):
+            e = cand[t]
+            c = ec[e]
+            if bad[c]:
+                return False
+            for a in range(d):
+                diff[a] = em[e, a] - em[best, a]
+            joined = _mahalanobis(inv[c], diff, d) <= U
+            members[n_mem] = e
+            n_mem += joined
+            alive[e] = not joined
+        # members in the order of np.argsort(em[:ne, 0]): equal first coordinates are ordered
+        # as that sort orders them (computed once, the first time a cluster has such a tie)
+        tie = False
+        for t in range(1, n_mem):
+            if em[members[t], 0] == em[members[t - 1], 0]:
+                tie = True
+        if tie:
+            if exact.shape[0] == 0:
+                exact = np.empty(ne, dtype=np.int64)
+                order = np.argsort(em[:ne, 0])
+                for t in range(ne):
+                    exact[order[t]] = t
+            for t in range(1, n_mem):
+                e = members[t]
+                k = t
+                while k > 0 and exact[members[k - 1]] > exact[e]:
+                    members[k] = members[k - 1]
+                    k -= 1
+                members[k] = e
+        for t in range(n_mem):
+            e = members[t]
+            tw += ew[e]
+            for a in range(d):
+                mu[a] += ew[e] * em[e, a]
+        for a in range(d):
+            mu[a] /= tw
+        for a in range(d):
+            for b in range(a + 1):
+                cP[n_c, a, b] = 0.0
+        for t in range(n_mem):
+            e = members[t]
+            c = ec[e]
+            for a in range(d):
+                da = mu[a] - em[e, a]
+                for b in range(a + 1):
+                    cP[n_c, a, b] += ew[e] * (ctab[c, a, b] + da * (mu[b] - em[e, b]))
+        for a in range(d):
+            for b in range(a + 1):
+                v = cP[n_c, a, b] / tw
+                cP[n_c, a, b] = v
+                cP[n_c, b, a] = v
+            cm[n_c, a] = mu[a]
+        cw[n_c] = tw
+        n_c += 1
+        rem -= tw
+        if tw > top[0]:
+            k = 0
+            while k + 1 < jmax and top[k + 1] < tw:
+                top[k] = top[k + 1]
+                k += 1
+            top[k] = tw
+        if n_c >= jmax and rem + slack < top[0]:
+            break
+    order = _heaviest_first(cw, n_c)
+    keep = min(n_c, jmax)
+    for r in range(jmax):
+        if r < keep:
+            k = order[r]
+            out_w[r] = cw[k]
+            for a in range(d):
+                out_m[r, a] = cm[k, a]
+                for b in range(d):
+                    out_P[r, a, b] = cP[k, a, b]
+        else:
+            out_w[r] = 0.0
+            for a in range(d):
+                out_m[r, a] = 0.0
+                for b in range(d):
+                    out_P[r, a, b] = 1.0 if a == b else 0.0
+    return True
+
+
+@parallel_kernel(**_NJIT)
+def prune_merge(weights, means, covs, T, U, jmax, out_w, out_m, out_P, ok):
+    """Prune (``w <= T``) + :func:`merge` + cap for a batch of mixtures ``weights (B, N)``,
+    ``means (B, N, d)``, ``covs (B, N, d, d)``; writes ``out_* (B, jmax, ...)`` and ``ok (B,)``
+    (False: a needed covariance is not positive definite)."""
+    for bb in prange(weights.shape[0]):
+        ok[bb] = _prune_merge_one(bb, weights, means, covs, T, U, jmax, out_w, out_m, out_P)
+
+
+@njit(**_NJIT)
+def _prune_merge_one(bb, weights, means, covs, T, U, jmax, out_w, out_m, out_P):
+    """Mixture ``bb`` of :func:`prune_merge`."""
+    N = weights.shape[1]
+    d = means.shape[2]
+    n = 0
+    for i in range(N):
+        if weights[bb, i] > T:
+            n += 1
+    w = np.empty(n)
+    mu = np.empty((n, d))
+    cidx = np.empty(n, dtype=np.int64)
+    ctab = np.empty((n, d, d))
+    k = 0
+    for i in range(N):
+        if weights[bb, i] > T:
+            w[k] = weights[bb, i]
+            for a in range(d):
+                mu[k, a] = means[bb, i, a]
+                for b in range(d):
+                    ctab[k, a, b] = covs[bb, i, a, b]
+            cidx[k] = k
+            k += 1
+    return merge(w, mu, cidx, ctab, n, U, jmax, out_w[bb], out_m[bb], out_P[bb])

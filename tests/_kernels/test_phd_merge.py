@@ -1,0 +1,185 @@
+"""The compiled GM-PHD merge (rfs_swarm_env._kernels.phd_merge): its orders against numpy, and
+the greedy merge bit for bit against a plain Python loop of Vo & Ma (2006, Table II)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numba import njit
+
+from rfs_swarm_env._kernels import linalg
+from rfs_swarm_env._kernels import phd_merge as pm
+
+
+@njit(cache=False)
+def _numba_argsort(x):
+    """The order the merge sums tied members in: numba's ``np.argsort`` (its quicksort)."""
+    return np.argsort(x)
+
+
+@njit(cache=False)
+def _inverse(A):
+    d = A.shape[0]
+    out = np.empty((d, d))
+    ok = linalg.spd_inverse(A, out, np.zeros((d, d)), np.zeros((d, d)))
+    return ok, out
+
+
+def _loop_merge(ew, em, ec, ctab, U, jmax):
+    """Greedy merge in Python floats, the kernel's operations in the kernel's order: leader the
+    heaviest unassigned entry (lowest index on ties); members ``e == leader`` or within the
+    position gate ``|dp|^2 <= U tr P_pp`` and ``diff^T P^-1 diff <= U``; sums over the members
+    in the order of numba's ``np.argsort`` of the first coordinates. None if a needed
+    covariance is not positive definite."""
+    ne, d = em.shape
+    exact = np.empty(ne, dtype=np.int64)
+    exact[_numba_argsort(em[:, 0].copy())] = np.arange(ne)
+    alive = [True] * ne
+    clusters = []
+    for best in sorted(range(ne), key=lambda i: (-ew[i], i)):
+        if not alive[best]:
+            continue
+        members = []
+        for e in range(ne):
+            if not alive[e]:
+                continue
+            P = ctab[ec[e]]
+            d0 = float(em[e, 0] - em[best, 0])
+            d1 = float(em[e, 1] - em[best, 1]) if d > 1 else 0.0
+            tr = float(P[0, 0] + (P[1, 1] if d > 1 else 0.0))
+            if e != best and d0 * d0 + d1 * d1 > U * tr:
+                continue
+            ok, G = _inverse(P)
+            if not ok:
+                return None
+            diff = [float(em[e, a] - em[best, a]) for a in range(d)]
+            q = 0.0
+            for a in range(d):
+                q += float(G[a, a]) * diff[a] * diff[a]
+            off = 0.0
+            for a in range(d):
+                for c in range(a + 1, d):
+                    off += float(G[a, c]) * diff[a] * diff[c]
+            if q + 2.0 * off <= U:
+                members.append(e)
+        members.sort(key=lambda e: exact[e])
+        for e in members:
+            alive[e] = False
+        tw = 0.0
+        for e in members:
+            tw += float(ew[e])
+        mu = [0.0] * d
+        for e in members:
+            for a in range(d):
+                mu[a] += float(ew[e]) * float(em[e, a])
+        mu = [v / tw for v in mu]
+        P = np.zeros((d, d))
+        for a in range(d):
+            for b in range(a + 1):
+                s = 0.0
+                for e in members:
+                    da = mu[a] - float(em[e, a])
+                    s += float(ew[e]) * (float(ctab[ec[e], a, b]) + da * (mu[b] - float(em[e, b])))
+                P[a, b] = P[b, a] = s / tw
+        clusters.append((tw, np.array(mu), P))
+    clusters.sort(key=lambda t: -t[0])  # stable
+    return clusters[:jmax]
+
+
+def _run_merge(ew, em, ec, ctab, U, jmax):
+    ne, d = em.shape
+    out = (np.full(jmax, 7.0), np.full((jmax, d), 7.0), np.full((jmax, d, d), 7.0))
+    ok = pm.merge(ew, em, ec, ctab, ne, U, jmax, *out)
+    return ok, out
+
+
+def _tied_mixture(rng, ne, d, C, quantum):
+    """Entries on a coarse lattice (many equal first coordinates inside one cluster), a few
+    wide covariances (discs over more than 64 grid cells: the shared list)."""
+    em = np.round(rng.normal(0.0, 1.5, (ne, d)) / quantum) * quantum
+    em[rng.random(ne) < 0.2, 0] = -0.0
+    ew = rng.choice([0.05, 0.2, 0.5, 1.0], ne)
+    A = rng.normal(size=(C, d, d)) * 0.4
+    ctab = A @ np.swapaxes(A, 1, 2) + 0.05 * np.eye(d)
+    ctab[0] *= 400.0  # wide
+    return ew, em, rng.integers(0, C, ne), ctab
+
+
+@pytest.mark.parametrize("d", [1, 2, 4])
+@pytest.mark.parametrize("seed", range(6))
+def test_merge_equals_the_python_loop_bit_for_bit(d, seed):
+    rng = np.random.default_rng(100 * d + seed)
+    ew, em, ec, ctab = _tied_mixture(rng, int(rng.integers(1, 90)), d, 12, 0.5)
+    U, jmax = float(rng.choice([1.0, 4.0, 25.0])), int(rng.integers(1, 30))
+    ok, (w, m, P) = _run_merge(ew, em, ec, ctab, U, jmax)
+    ref = _loop_merge(ew, em, ec, ctab, U, jmax)
+    assert ok and ref is not None
+    n = len(ref)
+    np.testing.assert_array_equal(w[:n], [t[0] for t in ref])
+    np.testing.assert_array_equal(m[:n], np.array([t[1] for t in ref]).reshape(n, d))
+    np.testing.assert_array_equal(P[:n], np.array([t[2] for t in ref]).reshape(n, d, d))
+    assert np.all(w[n:] == 0.0) and np.all(m[n:] == 0.0)
+    assert np.all(P[n:] == np.eye(d))
+
+
+def test_tied_members_are_summed_in_the_order_of_numbas_argsort():
+    # four members with one first coordinate, weights whose sum depends on the order
+    em = np.array([[1.0, 0.0], [1.0, 1e-3], [1.0, -1e-3], [1.0, 2e-3], [0.5, 0.0]])
+    ew = np.array([0.1, 1e-16, 0.3, 0.7, 0.2])
+    ctab = np.eye(2)[None] * np.ones((1, 1, 1))
+    ec = np.zeros(5, dtype=np.int64)
+    ok, (w, m, P) = _run_merge(ew, em, ec, ctab, 4.0, 3)
+    ref = _loop_merge(ew, em, ec, ctab, 4.0, 3)
+    assert ok and len(ref) == 1
+    assert w[0] == ref[0][0]
+    np.testing.assert_array_equal(m[0], ref[0][1])
+    np.testing.assert_array_equal(P[0], ref[0][2])
+
+
+def test_a_covariance_that_is_never_needed_may_be_indefinite():
+    # the light entry with an indefinite covariance is never a candidate: one cluster is
+    # enough (jmax = 1, exact early stop); with jmax = 2 it leads a cluster and fails
+    em = np.array([[0.0, 0.0], [50.0, 0.0]])
+    ew = np.array([1.0, 0.01])
+    ctab = np.stack([np.eye(2), -np.eye(2)])
+    ec = np.array([0, 1])
+    ok, (w, _, _) = _run_merge(ew, em, ec, ctab, 4.0, 1)
+    assert ok and w[0] == 1.0
+    assert _loop_merge(ew, em, ec, ctab, 4.0, 2) is None
+    assert not _run_merge(ew, em, ec, ctab, 4.0, 2)[0]
+
+
+@pytest.mark.parametrize("n", [0, 1, 2, 31, 300])
+def test_stable_order_equals_numpys_stable_argsort(n):
+    rng = np.random.default_rng(n)
+    keys = rng.integers(-(2**63), 2**63 - 1, n, dtype=np.int64, endpoint=True)
+    keys[rng.random(n) < 0.3] = rng.choice([np.iinfo(np.int64).min, -1, 0, 5], 1)
+    if n > 3:
+        keys[: n // 3] = keys[0] & ~np.int64(0xFFFF)  # equal top halves, distinct bottoms
+        keys[1 : n // 3 : 2] += np.int64(7)
+    np.testing.assert_array_equal(pm._stable_order(keys, n), np.argsort(keys, kind="stable"))
+
+
+def test_heaviest_first_is_the_stable_order_of_decreasing_weight():
+    rng = np.random.default_rng(3)
+    w = np.concatenate([rng.choice([0.5, 1e-3, 2.0, np.inf], 50), rng.exponential(size=200)])
+    np.testing.assert_array_equal(pm._heaviest_first(w, w.size), np.argsort(-w, kind="stable"))
+    for bad in (0.0, -1.0):  # no bit order: numba's stable argsort of -w
+        v = w.copy()
+        v[7] = bad
+        np.testing.assert_array_equal(pm._heaviest_first(v, v.size), np.argsort(-v, kind="stable"))
+
+
+def test_by_first_sorts_the_first_coordinate_equal_bits_by_index():
+    rng = np.random.default_rng(4)
+    em = np.round(rng.normal(0.0, 3.0, (400, 2)))
+    em[::7, 0] = -0.0
+    order = pm._by_first(em, em.shape[0])
+    x = em[order, 0]
+    assert np.all(np.diff(x) >= 0.0)
+    bits = x.view(np.int64)
+    same = bits[1:] == bits[:-1]
+    assert np.all(order[1:][same] > order[:-1][same])  # equal bits: by index
+    assert np.all(np.diff(np.signbit(x[x == 0.0]).astype(int)) <= 0)  # -0 before +0
+    em[5, 0] = np.nan  # NaN: numba's np.argsort
+    np.testing.assert_array_equal(pm._by_first(em, 400), _numba_argsort(em[:, 0].copy()))
