@@ -185,6 +185,57 @@ def _cut(acc):
 
 
 @njit(inline="always", **_NJIT)
+def _lse_step(acc, cut, t):
+    """One term of a log denominator: ``lse_add(acc, t)`` unless ``t < cut`` (no change, see
+    :func:`_cut`); returns the new ``acc, cut``."""
+    if t >= cut:
+        acc = lse_add(acc, t)
+        cut = _cut(acc)
+    return acc, cut
+
+
+@njit(inline="always", **_NJIT)
+def _slot(zs, n_on, i, zoff, cnt):
+    """Measurement ``zs[i]`` with the offset and count of its terms (``-1, 0, 0`` past the
+    end)."""
+    if i >= n_on:
+        return -1, 0, 0
+    z = zs[i]
+    return z, zoff[z], cnt[z]
+
+
+@njit(**_NJIT)
+def _denominators(pt, zoff, cnt, zs, n_on, lk, lden):
+    """``lden[z] = lse(lk, pt[zoff[z]], ..., pt[zoff[z] + cnt[z] - 1])``, the terms added in
+    order (:func:`_lse_step`), for the measurements ``zs[:n_on]``: four measurements at a time,
+    whose independent running sums interleave."""
+    c = _cut(lk)
+    for g in range(0, n_on, 4):
+        z0, o0, l0 = _slot(zs, n_on, g, zoff, cnt)
+        z1, o1, l1 = _slot(zs, n_on, g + 1, zoff, cnt)
+        z2, o2, l2 = _slot(zs, n_on, g + 2, zoff, cnt)
+        z3, o3, l3 = _slot(zs, n_on, g + 3, zoff, cnt)
+        a0 = a1 = a2 = a3 = lk
+        c0 = c1 = c2 = c3 = c
+        for i in range(max(max(l0, l1), max(l2, l3))):
+            if i < l0:
+                a0, c0 = _lse_step(a0, c0, pt[o0 + i])
+            if i < l1:
+                a1, c1 = _lse_step(a1, c1, pt[o1 + i])
+            if i < l2:
+                a2, c2 = _lse_step(a2, c2, pt[o2 + i])
+            if i < l3:
+                a3, c3 = _lse_step(a3, c3, pt[o3 + i])
+        lden[z0] = a0
+        if z1 >= 0:
+            lden[z1] = a1
+        if z2 >= 0:
+            lden[z2] = a2
+        if z3 >= 0:
+            lden[z3] = a3
+
+
+@njit(inline="always", **_NJIT)
 def _innovation_quad(Z, z, eta, j, Sinv, nu, md):
     """``nu = z - H m_j`` into ``nu`` and ``nu^T S_j^{-1} nu`` (:func:`_mahalanobis`)."""
     for r in range(md):
@@ -252,22 +303,30 @@ def _scan_filter(b, src, n_src, model, sensing, meas, params, jmax, out, d, md):
         out_u[:] = 0.0
         return BAD_INNOVATION
     nu = np.zeros(md)
-    # ---- per-pair log numerators t = ln(p_D w) - q / 2 + ln N-normaliser (-inf: gated out)
-    # and log denominators per measurement, ln L(z) = lse(ln kappa, t_1, t_2, ...) in order
-    lk = math.log(kappa) if kappa > 0.0 else -np.inf
-    lden = np.full(n_z, -np.inf)
-    lt = np.full((n_z, n), -np.inf)
+    # ---- per-pair log numerators t = ln(p_D w) - q / 2 + ln N-normaliser of the pairs within
+    # the gate, per measurement in component order (flat: measurement z at zoff[z], cnt[z])
+    live = np.empty(n, dtype=np.int64)  # components that can detect (p_D w > 0)
+    n_live = 0
+    for j in range(n):
+        live[n_live] = j
+        n_live += not lpw[j] == -np.inf
+    pj = np.empty(n_z * n_live + 1, dtype=np.int64)
+    pt = np.empty(n_z * n_live + 1)
+    zoff = np.zeros(n_z, dtype=np.int64)
+    cnt = np.zeros(n_z, dtype=np.int64)
+    zs = np.empty(n_z, dtype=np.int64)  # the measurements (mask on)
+    n_on = 0
     n_pairs = 0
     for z in range(n_z):
         if not zmask[z]:
             out_u[z] = 0.0
             continue
-        acc = lk
-        cut = _cut(acc)
+        zs[n_on] = z
+        n_on += 1
+        zoff[z] = n_pairs
         z0, z1 = Z[z, 0], Z[z, min(1, md - 1)]
-        for j in range(n):
-            if lpw[j] == -np.inf:
-                continue
+        for i in range(n_live):
+            j = live[i]
             if md == 2:
                 n0 = z0 - eta[j, 0]
                 n1 = z1 - eta[j, 1]
@@ -278,16 +337,17 @@ def _scan_filter(b, src, n_src, model, sensing, meas, params, jmax, out, d, md):
                 )
             else:
                 q = _innovation_quad(Z, z, eta, j, Sinv, nu, md)
-            if q > gate:
-                continue
-            n_pairs += 1
-            t = lpw[j] - 0.5 * q + lnorm[j]
-            lt[z, j] = t
-            if t >= cut:
-                acc = lse_add(acc, t)
-                cut = _cut(acc)
-        lden[z] = acc
-        out_u[z] = math.exp(lk - acc) if acc > -np.inf else 1.0
+            pj[n_pairs] = j
+            pt[n_pairs] = lpw[j] - 0.5 * q + lnorm[j]
+            n_pairs += not q > gate
+        cnt[z] = n_pairs - zoff[z]
+    # log denominators ln L(z) = lse(ln kappa, t_1, t_2, ...), the terms in order
+    lk = math.log(kappa) if kappa > 0.0 else -np.inf
+    lden = np.full(n_z, -np.inf)
+    _denominators(pt, zoff, cnt, zs, n_on, lk, lden)
+    for i in range(n_on):
+        z = zs[i]
+        out_u[z] = math.exp(lk - lden[z]) if lden[z] > -np.inf else 1.0
     # ---- survivors of pruning (w > T); covariance by table index
     cap = n + n_pairs
     ew = np.zeros(cap)
@@ -308,9 +368,10 @@ def _scan_filter(b, src, n_src, model, sensing, meas, params, jmax, out, d, md):
     for z in range(n_z):
         if not zmask[z] or lden[z] == -np.inf:
             continue
-        for j in range(n):
-            e = lt[z, j] - lden[z]
-            if e <= log_T or lt[z, j] == -np.inf:
+        for p in range(zoff[z], zoff[z] + cnt[z]):
+            j = pj[p]
+            e = pt[p] - lden[z]
+            if e <= log_T or pt[p] == -np.inf:
                 continue
             v = math.exp(e)
             if v > T:
