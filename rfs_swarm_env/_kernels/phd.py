@@ -236,6 +236,20 @@ def _denominators(pt, zoff, cnt, zs, n_on, lk, lden):
 
 
 @njit(inline="always", **_NJIT)
+def _pair_terms2(z0, z1, pe, pq, pl, qz, tz, n):
+    """``m = 2``: the squared Mahalanobis innovations ``qz[i] = nu^T S_i^{-1} nu`` of
+    measurement ``(z0, z1)`` and the log numerators ``tz[i] = ln(p_D w_i) - qz[i] / 2 +
+    ln N-normaliser_i`` of ``n`` components (``pe``: ``eta``, ``pq``: ``S^{-1}`` entries
+    00, 01, 11, ``pl``: ``ln(p_D w)``, normaliser)."""
+    for i in range(n):
+        n0 = z0 - pe[0, i]
+        n1 = z1 - pe[1, i]
+        q = pq[0, i] * n0 * n0 + 2.0 * pq[1, i] * n0 * n1 + pq[2, i] * n1 * n1
+        qz[i] = q
+        tz[i] = pl[0, i] - 0.5 * q + pl[1, i]
+
+
+@njit(inline="always", **_NJIT)
 def _innovation_quad(Z, z, eta, j, Sinv, nu, md):
     """``nu = z - H m_j`` into ``nu`` and ``nu^T S_j^{-1} nu`` (:func:`_mahalanobis`)."""
     for r in range(md):
@@ -310,6 +324,18 @@ def _scan_filter(b, src, n_src, model, sensing, meas, params, jmax, out, d, md):
     for j in range(n):
         live[n_live] = j
         n_live += not lpw[j] == -np.inf
+    # the live components' eta, S^-1 (00, 01, 11) and ln(p_D w), ln-normaliser, contiguous
+    pe = np.empty((2, n_live))
+    pq = np.empty((3, n_live))
+    pl = np.empty((2, n_live))
+    if md == 2:
+        for i in range(n_live):
+            j = live[i]
+            pe[0, i], pe[1, i] = eta[j, 0], eta[j, 1]
+            pq[0, i], pq[1, i], pq[2, i] = Sinv[j, 0, 0], Sinv[j, 0, 1], Sinv[j, 1, 1]
+            pl[0, i], pl[1, i] = lpw[j], lnorm[j]
+    qz = np.empty(n_live)
+    tz = np.empty(n_live)
     pj = np.empty(n_z * n_live + 1, dtype=np.int64)
     pt = np.empty(n_z * n_live + 1)
     zoff = np.zeros(n_z, dtype=np.int64)
@@ -324,22 +350,17 @@ def _scan_filter(b, src, n_src, model, sensing, meas, params, jmax, out, d, md):
         zs[n_on] = z
         n_on += 1
         zoff[z] = n_pairs
-        z0, z1 = Z[z, 0], Z[z, min(1, md - 1)]
+        if md == 2:  # the quadratic forms of all components first (a loop without branches)
+            _pair_terms2(Z[z, 0], Z[z, 1], pe, pq, pl, qz, tz, n_live)
+        else:
+            for i in range(n_live):
+                j = live[i]
+                qz[i] = _innovation_quad(Z, z, eta, j, Sinv, nu, md)
+                tz[i] = lpw[j] - 0.5 * qz[i] + lnorm[j]
         for i in range(n_live):
-            j = live[i]
-            if md == 2:
-                n0 = z0 - eta[j, 0]
-                n1 = z1 - eta[j, 1]
-                q = (
-                    Sinv[j, 0, 0] * n0 * n0
-                    + 2.0 * Sinv[j, 0, 1] * n0 * n1
-                    + Sinv[j, 1, 1] * n1 * n1
-                )
-            else:
-                q = _innovation_quad(Z, z, eta, j, Sinv, nu, md)
-            pj[n_pairs] = j
-            pt[n_pairs] = lpw[j] - 0.5 * q + lnorm[j]
-            n_pairs += not q > gate
+            pj[n_pairs] = live[i]
+            pt[n_pairs] = tz[i]
+            n_pairs += not qz[i] > gate
         cnt[z] = n_pairs - zoff[z]
     # log denominators ln L(z) = lse(ln kappa, t_1, t_2, ...), the terms in order
     lk = math.log(kappa) if kappa > 0.0 else -np.inf
