@@ -183,3 +183,25 @@ def test_by_first_sorts_the_first_coordinate_equal_bits_by_index():
     assert np.all(np.diff(np.signbit(x[x == 0.0]).astype(int)) <= 0)  # -0 before +0
     em[5, 0] = np.nan  # NaN: numba's np.argsort
     np.testing.assert_array_equal(pm._by_first(em, 400), _numba_argsort(em[:, 0].copy()))
+
+
+def test_batched_4x4_inverses_equal_spd_inverse_bit_for_bit():
+    rng = np.random.default_rng(11)
+    A = rng.normal(size=(60, 4, 4)) * rng.uniform(1e-3, 1e3, (60, 1, 1))
+    ctab = A @ np.swapaxes(A, 1, 2) + 1e-9 * np.eye(4)
+    for c, pivot in ((3, 0), (10, 1), (17, 2), (24, 3)):  # not positive definite at a pivot
+        ctab[c, pivot, pivot] = -abs(ctab[c, pivot, pivot])
+    ctab[30] = 0.0
+    others = rng.permutation(np.setdiff1d(np.arange(60), [3, 10, 17, 24, 30]))[:40]
+    idx = np.concatenate([[30, 3, 10, 17, 24], others]).astype(np.int64)
+    inv = np.full((60, 4, 4), 7.0)
+    bad = np.zeros(60, dtype=bool)
+    pm._spd_inverses4(ctab, idx, idx.size, inv, bad)
+    for c in range(60):
+        if c not in idx:
+            assert np.all(inv[c] == 7.0) and not bad[c]
+            continue
+        ok, ref = _inverse(ctab[c])
+        assert bad[c] == (not ok) == (c in (3, 10, 17, 24, 30))
+        if ok:
+            np.testing.assert_array_equal(inv[c], ref)
