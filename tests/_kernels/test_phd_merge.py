@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from numba import njit
+from test_linalg import _inverse  # linalg.spd_inverse, compiled
 
-from rfs_swarm_env._kernels import linalg
 from rfs_swarm_env._kernels import phd_merge as pm
 
 
@@ -15,14 +15,6 @@ from rfs_swarm_env._kernels import phd_merge as pm
 def _numba_argsort(x):
     """The order the merge sums tied members in: numba's ``np.argsort`` (its quicksort)."""
     return np.argsort(x)
-
-
-@njit(cache=False)
-def _inverse(A):
-    d = A.shape[0]
-    out = np.empty((d, d))
-    ok = linalg.spd_inverse(A, out, np.zeros((d, d)), np.zeros((d, d)))
-    return ok, out
 
 
 def _loop_merge(ew, em, ec, ctab, U, jmax):
