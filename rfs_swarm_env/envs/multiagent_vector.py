@@ -20,6 +20,7 @@ from rfs_swarm_env.envs.vector_env import reset_arguments
 from rfs_swarm_env.swarm.batch import BatchSimulator
 from rfs_swarm_env.swarm.config import SwarmConfig
 from rfs_swarm_env.swarm.reward import difference_divergence, local_divergence
+from rfs_swarm_env.utils.memory import check_limit
 from rfs_swarm_env.utils.validation import real_array
 
 __all__ = ["RFSSwarmMultiAgentVectorEnv"]
@@ -110,6 +111,16 @@ class RFSSwarmMultiAgentVectorEnv:
         self.state_layout = commander_layout(cfg, C)
         self.observation_layout = agent_layout(cfg, n_observed_components, C)
         lay = self.observation_layout
+        # the env's own (B, C, ...) arrays per step (observations, the encoder's float64 copy,
+        # rewards, masks), beyond the simulator's estimate checked by BatchSimulator
+        check_limit(
+            B * C * (lay.size * (4 + 8 + 4) + 64),
+            cfg.memory_limit_gb,
+            f"the batched multi-agent env's observations ({B:,} swarms x {C:,} agent ids x "
+            f"{lay.size} entries)",
+            "lower num_envs, the capacity or n_observed_components, or raise memory_limit_gb "
+            "(None: no limit)",
+        )
         self.single_observation_space = spaces.Box(lay.low, lay.high, dtype=np.float32)
         self.single_action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self.observation_space = spaces.Box(

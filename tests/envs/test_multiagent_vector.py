@@ -505,3 +505,13 @@ def test_the_restarted_episode_does_not_depend_on_the_ignored_actions():
     out = [envs[0].step(a), envs[1].step(nan)]
     assert out[0][4]["reset"].all() and out[1][4]["reset"].all()
     np.testing.assert_array_equal(out[0][0], out[1][0])
+
+
+def test_a_batch_beyond_the_memory_limit_is_refused_before_allocating():
+    from rfs_swarm_env import MemoryLimitError
+
+    with pytest.raises(MemoryLimitError, match="num_envs"):
+        RFSSwarmMultiAgentVectorEnv(10**6, n_agents=20)
+    # the env's own observation arrays count too: within the simulator's limit, beyond the env's
+    with pytest.raises(MemoryLimitError, match="observations"):
+        RFSSwarmMultiAgentVectorEnv(4, n_agents=20, n_observed_components=4000, memory_limit_gb=0.3)
