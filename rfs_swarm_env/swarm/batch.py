@@ -151,7 +151,7 @@ class BatchSimulator:
         self.last_accel = np.zeros((B, self.n_groups, 2))
         self.last_command = np.zeros((B, self.n_groups, 4))
         self.group_radii = np.full((B, self.n_groups), config.steering.join_radius)
-        self._base = _stack_formations([self.formation] * B, self.n_targets)
+        self._base = _FormationStack([self.formation] * B, self.n_targets)
         self.targets = self._base[0]
         k = self.n_groups
         self.group_truth = GaussianMixture(
@@ -430,7 +430,7 @@ class BatchSimulator:
             forms = [self.formation]  # one formation for every reset swarm
         if max(f.n_targets for f in forms) > self.n_targets:
             raise ValueError(f"options['targets'] has more than the {self.n_targets} target slots")
-        new = _stack_formations(forms, self.n_targets)
+        new = _FormationStack(forms, self.n_targets)
         for name in ("weights", "means", "covs", "center", "rate"):
             getattr(self._base, name)[idx] = getattr(new, name)  # broadcasts a single one
 
@@ -638,10 +638,6 @@ class _FormationStack:
         return GaussianMixture(
             self.weights[index], self.means[index], self.covs[index], validate=False
         )
-
-
-def _stack_formations(forms: list[Formation], n_slots: int) -> _FormationStack:
-    return _FormationStack(forms, n_slots)
 
 
 def _row_mask(mask: np.ndarray | None, n: int) -> np.ndarray:

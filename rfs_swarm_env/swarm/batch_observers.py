@@ -20,9 +20,13 @@ from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.gm.phd import scan as phd_scan
 from rfs_swarm_env.swarm.config import SwarmConfig
 from rfs_swarm_env.swarm.groups import present
-from rfs_swarm_env.swarm.observers import SCAN_GATE, central_model, intensity_groups
+from rfs_swarm_env.swarm.observers import (
+    SCAN_GATE,
+    central_model,
+    intensity_groups,
+    known_input_means,
+)
 from rfs_swarm_env.swarm.sensing import pack
-from rfs_swarm_env.swarm.steering import feedback_accelerations
 
 if TYPE_CHECKING:
     from rfs_swarm_env.swarm.batch import BatchSimulator
@@ -127,9 +131,11 @@ class BatchCentralPHD:
             bounds=cfg.dynamics.arena,
         )
         prev = self.intensity
-        batch = GaussianMixture(
-            prev.weights, self.known_input_means(sim, prev.means), prev.covs, validate=False
-        )
+        means = known_input_means(
+            prev.means, self.labels, sim.group_estimate.means, sim.last_command,
+            sim.group_radii, cfg,
+        )  # fmt: skip
+        batch = GaussianMixture(prev.weights, means, prev.covs, validate=False)
         post, _ = phd_scan(self.model, batch, meas, mask, gate=SCAN_GATE)
         self.intensity = GaussianMixture(
             np.ascontiguousarray(post.weights),
@@ -137,27 +143,6 @@ class BatchCentralPHD:
             np.ascontiguousarray(post.covs),
             validate=False,
         )
-
-    def known_input_means(self, sim: BatchSimulator, means: np.ndarray) -> np.ndarray:
-        """:meth:`CentralPHDObserver.known_input_means` per swarm: means (B, J, 4) shifted by
-        ``F^{-1} B a_i`` with ``a_i`` the group command at the component (label -1: none)."""
-        live = self.labels >= 0
-        if not np.any(live):
-            return means
-        a = feedback_accelerations(
-            means,
-            np.where(live, self.labels, 0),
-            sim.group_estimate.means,
-            sim.last_command,
-            join_radius=sim.group_radii,
-            max_accel=self.config.max_accel,
-            mask=live,
-        )
-        dt = self.config.dt
-        out = means.copy()
-        out[..., :2] -= 0.5 * dt * dt * a
-        out[..., 2:] += dt * a
-        return out
 
     def commander_groups(
         self,

@@ -44,6 +44,7 @@ __all__ = [
     "Observer",
     "disc_ospa",
     "intensity_groups",
+    "known_input_means",
     "observers_for",
 ]
 
@@ -171,22 +172,9 @@ class CentralPHDObserver(Observer):
         cmd, labels = sim.last_command, self.labels
         if cmd is None or labels is None or labels.shape[0] != means.shape[0]:
             return means
-        live = labels >= 0
-        if not np.any(live):
-            return means
-        a = feedback_accelerations(
-            means[live],
-            labels[live],
-            sim.group_estimate.means,
-            cmd,
-            join_radius=sim.group_radii,
-            max_accel=self.config.max_accel,
+        return known_input_means(
+            means, labels, sim.group_estimate.means, cmd, sim.group_radii, self.config
         )
-        dt = self.config.dt
-        out = means.copy()
-        out[live, :2] -= 0.5 * dt * dt * a
-        out[live, 2:] += dt * a
-        return out
 
     def commander_groups(
         self, sim: SwarmSimulator, previous: GaussianMixture, *, predict: bool = True
@@ -333,6 +321,49 @@ def core_weights(
         np.ascontiguousarray(np.broadcast_to(radii, batch + (k,)), dtype=np.float64).reshape(nb, k),
     )
     return out.reshape(batch + (n,))
+
+
+def known_input_means(
+    means: np.ndarray,
+    labels: np.ndarray,
+    group_means: np.ndarray,
+    commands: np.ndarray,
+    radii: np.ndarray,
+    config: SwarmConfig,
+) -> np.ndarray:
+    """Component means shifted by ``F^{-1} B a_i = [-dt^2/2 a_i; dt a_i]``, so that the
+    filter's prediction ``F m`` becomes ``F m + B a_i`` (the commander knows its command).
+
+    ``a_i`` is the group command applied at the component's mean by the agents' own law
+    (:func:`rfs_swarm_env.swarm.steering.feedback_accelerations`); a component of label -1
+    (zero weight, or no estimate yet) is not shifted.
+
+    Parameters
+    ----------
+    means : array, shape (..., J, 4)
+        Unbatched, or a batch of swarms (the batched central filters).
+    labels : int array, shape (..., J)
+    group_means : array, shape (..., K, 4)
+    commands : array, shape (..., K, 4)
+    radii : array, shape (..., K)
+        The join radii of the steering law.
+    config : SwarmConfig
+    """
+    live = labels >= 0
+    if not np.any(live):
+        return means
+    a = feedback_accelerations(
+        means,
+        np.where(live, labels, 0),
+        group_means,
+        commands,
+        join_radius=radii,
+        max_accel=config.max_accel,
+        mask=live,
+    )
+    dt = config.dt
+    shifted = np.concatenate([means[..., :2] - 0.5 * dt * dt * a, means[..., 2:] + dt * a], -1)
+    return np.where(live[..., None], shifted, means)
 
 
 def intensity_groups(
