@@ -22,33 +22,68 @@ __all__ = ["core_membership", "group_moments", "nearest_groups"]
 
 
 @njit(cache=True, inline="always")
+def _scatter4(labels, x, w, mu, cov):
+    """The weighted scatter ``cov[k] += w_i d_i d_i^T`` (lower triangle, ``d_i = x_i - mu_k``)
+    of 4-D members without member covariances, unrolled: the same products in the same order
+    as the general loop of :func:`_moments`, so the same bits."""
+    for i in range(x.shape[0]):
+        wi = w[i]
+        if wi == 0.0:
+            continue
+        k = labels[i]
+        d0 = x[i, 0] - mu[k, 0]
+        d1 = x[i, 1] - mu[k, 1]
+        d2 = x[i, 2] - mu[k, 2]
+        d3 = x[i, 3] - mu[k, 3]
+        w0, w1, w2, w3 = wi * d0, wi * d1, wi * d2, wi * d3
+        cov[k, 0, 0] += w0 * d0
+        cov[k, 1, 0] += w1 * d0
+        cov[k, 1, 1] += w1 * d1
+        cov[k, 2, 0] += w2 * d0
+        cov[k, 2, 1] += w2 * d1
+        cov[k, 2, 2] += w2 * d2
+        cov[k, 3, 0] += w3 * d0
+        cov[k, 3, 1] += w3 * d1
+        cov[k, 3, 2] += w3 * d2
+        cov[k, 3, 3] += w3 * d3
+
+
+@njit(cache=True, inline="always")
 def _moments(labels, x, w, covs, use_covs, floor, fb_means, fb_covs, W, mu, cov):
     """One set: ``W (K,)``, ``mu (K, d)``, ``cov (K, d, d)`` (zeroed) of members ``x (n, d)``
     with ``labels (n,)`` and weights ``w (n,)``."""
     n, d = x.shape
     n_groups = W.shape[0]
     for i in range(n):  # members of weight 0 (dead agents, empty slots) add nothing
-        if w[i] == 0.0:
+        wi = w[i]
+        if wi == 0.0:
             continue
         k = labels[i]
-        W[k] += w[i]
+        W[k] += wi
         for a in range(d):
-            mu[k, a] += w[i] * x[i, a]
+            mu[k, a] += wi * x[i, a]
     for k in range(n_groups):
         if W[k] > 0.0:
             for a in range(d):
                 mu[k, a] /= W[k]
-    for i in range(n):
-        if w[i] == 0.0:
-            continue
-        k = labels[i]
-        for a in range(d):
-            da = x[i, a] - mu[k, a]
-            for b in range(a + 1):
-                c = w[i] * da * (x[i, b] - mu[k, b])
-                if use_covs:
-                    c += w[i] * covs[i, a, b]
-                cov[k, a, b] += c
+    if d == 4 and not use_covs:
+        _scatter4(labels, x, w, mu, cov)
+    else:
+        da = np.empty(d)
+        for i in range(n):
+            wi = w[i]
+            if wi == 0.0:
+                continue
+            k = labels[i]
+            for a in range(d):
+                da[a] = x[i, a] - mu[k, a]
+            for a in range(d):
+                wa = wi * da[a]
+                for b in range(a + 1):
+                    c = wa * da[b]
+                    if use_covs:
+                        c += wi * covs[i, a, b]
+                    cov[k, a, b] += c
     for k in range(n_groups):
         if W[k] > 0.0:
             for a in range(d):

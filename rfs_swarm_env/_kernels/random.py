@@ -17,8 +17,8 @@ Independent streams for a whole batch from one root seed:
 Draws
 -----
 - Scalar, ``@njit`` functions of ``(streams, b)`` that advance row ``b`` in place, for
-  compiled callers: :func:`next_u64`, :func:`uniform`, :func:`uniform_open`, :func:`normal`,
-  :func:`poisson_one` (``(streams, b, lam)``).
+  compiled callers: :func:`next_u64`, :func:`uniform`, :func:`uniform_open`,
+  :func:`normal_pair`, :func:`normal`, :func:`poisson_one` (``(streams, b, lam)``).
 - Fillers, Python functions over a compiled loop that is parallel over the streams:
   :func:`standard_normal`, :func:`random` (``(streams, out)``, ``out (B, ...) float64``) and
   :func:`poisson` (``(streams, lam, out)``, ``lam (B,) float64``, ``out (B,) int64``).
@@ -35,10 +35,12 @@ Algorithms
   the seed's entropy, so that nearby seeds give unrelated streams.
 - **Uniform**: ``uniform = (x >> 11) * 2**-53`` in ``[0, 1)`` from the top 53 bits of one
   output ``x``; ``uniform_open = ((x >> 11) + 1) * 2**-53`` in ``(0, 1]`` (safe for logs).
-- **Normal**: Box--Muller [3]_, ``z = sqrt(-2 log u1) cos(2 pi u2)`` with ``u1`` from
-  :func:`uniform_open` and ``u2`` from :func:`uniform`: an exact transformation of two
-  uniforms into one standard normal (the sine partner is discarded so that every draw consumes
-  exactly two outputs and needs no cached state).
+- **Normal**: Marsaglia's polar method [3]_: ``v1 = 2 u1 - 1``, ``v2 = 2 u2 - 1`` from two
+  :func:`uniform` outputs, redrawn until ``0 < s = v1^2 + v2^2 < 1``; then
+  ``(v1, v2) sqrt(-2 log(s) / s)`` is a pair of independent standard normals (exact; on average
+  ``4 / pi`` tries, 2.55 outputs per pair, and no trigonometric function). :func:`normal_pair`
+  returns the pair; the fillers use both of its values, filling each record (or row) two
+  entries at a time, the last entry of an odd-length record from the first value of a pair.
 - **Poisson**: for ``lam < 10`` Knuth's multiplication method (the count of uniforms whose
   running product stays above ``exp(-lam)``); for ``lam >= 10`` Hörmann's transformed
   rejection with squeeze, PTRS [2]_ (constants as in the paper and in numpy's
@@ -57,8 +59,8 @@ References
    Transactions on Mathematical Software 47(4), 36:1--36:32, 2021.
 .. [2] W. Hörmann, "The transformed rejection method for generating Poisson random
    variables", Insurance: Mathematics and Economics 12(1), 39--45, 1993.
-.. [3] G. E. P. Box and M. E. Muller, "A note on the generation of random normal deviates",
-   Annals of Mathematical Statistics 29(2), 610--611, 1958.
+.. [3] G. Marsaglia and T. A. Bray, "A convenient method for generating normal variables",
+   SIAM Review 6(3), 260--264, 1964.
 """
 
 from __future__ import annotations
@@ -76,6 +78,7 @@ __all__ = [
     "POISSON_LAM_MAX",
     "next_u64",
     "normal",
+    "normal_pair",
     "poisson",
     "poisson_one",
     "poisson_ragged",
@@ -228,12 +231,36 @@ def uniform_open(streams, b):
 
 
 @njit(cache=True)
+def normal_pair(streams, b):
+    """Two independent standard normals from stream ``b`` (Marsaglia's polar method):
+    ``(v1, v2) sqrt(-2 log(s) / s)`` for the first ``v = 2 u - 1`` pair of :func:`uniform`
+    draws with ``0 < s = v1^2 + v2^2 < 1``."""
+    while True:
+        v1 = 2.0 * uniform(streams, b) - 1.0
+        v2 = 2.0 * uniform(streams, b) - 1.0
+        s = v1 * v1 + v2 * v2
+        if 0.0 < s < 1.0:
+            f = math.sqrt(-2.0 * math.log(s) / s)
+            return v1 * f, v2 * f
+
+
+@njit(cache=True)
 def normal(streams, b):
-    """A standard normal from stream ``b`` (Box--Muller, two outputs):
-    ``sqrt(-2 log u1) cos(2 pi u2)``, ``u1`` in ``(0, 1]``, ``u2`` in ``[0, 1)``."""
-    u1 = uniform_open(streams, b)
-    u2 = uniform(streams, b)
-    return math.sqrt(-2.0 * math.log(u1)) * math.cos(_TWO_PI * u2)
+    """A standard normal from stream ``b``: the first value of one :func:`normal_pair`."""
+    return normal_pair(streams, b)[0]
+
+
+@njit(cache=True, inline="always")
+def _fill_normals(streams, b, row):
+    """Fill the 1-D ``row`` with normals of stream ``b``, two entries per :func:`normal_pair`
+    (the last entry of an odd-length row: the first value of a pair)."""
+    n = row.shape[0]
+    for j in range(0, n - 1, 2):
+        z0, z1 = normal_pair(streams, b)
+        row[j] = z0
+        row[j + 1] = z1
+    if n % 2 == 1:
+        row[n - 1] = normal_pair(streams, b)[0]
 
 
 @njit(cache=True)
@@ -282,20 +309,21 @@ def poisson_one(streams, b, lam):
 # ------------------------------------------------------------------------------ the fillers
 @parallel_kernel(cache=True)
 def _normal_rows(streams, out):
-    """Row ``b`` of ``out (B, n)`` = ``n`` successive :func:`normal` draws of stream ``b``."""
+    """Row ``b`` of ``out (B, n)``: normals of stream ``b`` by :func:`_fill_normals`."""
     for b in prange(out.shape[0]):
-        for j in range(out.shape[1]):
-            out[b, j] = normal(streams, b)
+        _fill_normals(streams, b, out[b])
 
 
 @parallel_kernel(cache=True)
 def _normal_records(streams, mask, out):
-    """Records ``out[b, i, :]`` with ``mask[b, i]``: successive :func:`normal` draws of stream
-    ``b``; the other records are zero."""
+    """Records ``out[b, i, :]`` with ``mask[b, i]``, in order: normals of stream ``b`` by
+    :func:`_fill_normals`, record by record; the other records are zero."""
     for b in prange(out.shape[0]):
         for i in range(out.shape[1]):
-            for j in range(out.shape[2]):
-                out[b, i, j] = normal(streams, b) if mask[b, i] else 0.0
+            if mask[b, i]:
+                _fill_normals(streams, b, out[b, i])
+            else:
+                out[b, i, :] = 0.0
 
 
 @parallel_kernel(cache=True)
@@ -332,10 +360,11 @@ def standard_normal(
 ) -> np.ndarray:
     """Fill ``out (B, ...) float64`` with standard normals, row ``b`` from stream ``b`` (C order).
 
-    Equal to ``out[b].flat[j] = normal(streams, b)`` for ``j = 0, 1, ...`` row by row,
-    threaded or not. Advances every stream by ``2 out[b].size`` outputs; returns ``out``.
-    With ``mask (B, n)`` (``out`` of shape ``(B, n, ...)``) only the records ``out[b, i]``
-    with ``mask[b, i]`` are drawn (the others are zero), in order: stream ``b`` advances by
+    Row ``b`` (``out[b]`` flattened in C order) is filled two entries per
+    :func:`normal_pair` of stream ``b`` (an odd-length row's last entry: the first value of a
+    pair), threaded or not; returns ``out``. With ``mask (B, n)`` (``out`` of shape
+    ``(B, n, ...)``) only the records ``out[b, i]`` with ``mask[b, i]`` are drawn (the others
+    are zero), each record filled in pairs the same way, in order: stream ``b`` advances by
     what its own records use (the alive agents' noise).
     """
     rows = _rows(streams, out, np.float64)
@@ -389,8 +418,7 @@ def _ragged_rows(streams, counts, u_out, z_out):
         for j in range(counts[b]):
             for a in range(u_out.shape[2]):
                 u_out[b, j, a] = uniform(streams, b)
-            for a in range(z_out.shape[2]):
-                z_out[b, j, a] = normal(streams, b)
+            _fill_normals(streams, b, z_out[b, j])
 
 
 def ragged(

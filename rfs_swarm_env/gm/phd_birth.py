@@ -59,7 +59,10 @@ def birth_from_measurements(
     if not np.all((u >= 0.0) & (u <= 1.0)):
         raise ValueError("unexplained must lie in [0, 1]")
     u = np.where(mk, u, 0.0)
-    total = u.sum(axis=1, keepdims=True)
+    # a left-to-right sum (cumsum), not numpy's pairwise one: adding the zero padding of the
+    # masked slots then changes nothing, so a filter's births never depend on how wide other
+    # rows of the batch made the padding
+    total = np.cumsum(u, axis=1)[:, -1:] if u.shape[1] else np.zeros((u.shape[0], 1))
     scale = np.minimum(1.0, model.adaptive_birth_rate / np.where(total > 0, total, 1.0))
     weights = u * scale
     if empty is not None:

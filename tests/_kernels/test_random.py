@@ -90,13 +90,38 @@ def test_uniforms_are_the_top_53_bits() -> None:
     assert streams[0].tolist() == rnd.seed_streams([3])[0].tolist()  # row 0 untouched
 
 
-def test_normal_is_box_muller_of_two_outputs() -> None:
+def reference_polar(uniforms) -> tuple[float, float]:
+    """One pair of normals from an iterator of ``[0, 1)`` uniforms, transcribed from Marsaglia
+    and Bray (1964), the polar method."""
+    while True:
+        v1, v2 = 2.0 * next(uniforms) - 1.0, 2.0 * next(uniforms) - 1.0
+        s = v1 * v1 + v2 * v2
+        if 0.0 < s < 1.0:
+            f = math.sqrt(-2.0 * math.log(s) / s)
+            return v1 * f, v2 * f
+
+
+def _normals(streams: np.ndarray, b: int, n: int) -> np.ndarray:
+    """The fillers' ``n`` normals of stream ``b``: ``n // 2`` pairs, then the first value of
+    one more pair if ``n`` is odd (advances ``streams``)."""
+    out = [v for _ in range(n // 2) for v in rnd.normal_pair(streams, b)]
+    if n % 2:
+        out.append(rnd.normal_pair(streams, b)[0])
+    return np.array(out)
+
+
+def test_normal_pair_is_the_polar_method_on_the_reference_stream() -> None:
     streams = rnd.seed_streams([11])
-    raw, _ = reference_u64(streams[0], 400)
-    z = _draws(rnd.normal, streams, 0, 200)
-    u1 = np.array([((x >> 11) + 1) / 2.0**53 for x in raw[0::2]])
-    u2 = np.array([(x >> 11) / 2.0**53 for x in raw[1::2]])
-    np.testing.assert_allclose(z, np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2), rtol=1e-12)
+    raw, _ = reference_u64(streams[0], 4000)
+    uniforms = iter([(x >> 11) / 2.0**53 for x in raw])
+    want = [reference_polar(uniforms) for _ in range(300)]
+    got = [rnd.normal_pair(streams, 0) for _ in range(300)]
+    np.testing.assert_allclose(got, want, rtol=1e-14, atol=0.0)
+    used = 4000 - len(list(uniforms))  # every rejected try consumed its two uniforms too
+    assert streams[0].tolist() == reference_u64(rnd.seed_streams([11])[0], used)[1]
+    s1, s2 = streams.copy(), streams.copy()
+    assert rnd.normal(s1, 0) == rnd.normal_pair(s2, 0)[0]
+    np.testing.assert_array_equal(s1, s2)
 
 
 def reference_poisson(uniforms, lam: float) -> int:
@@ -263,7 +288,6 @@ def test_fillers_threaded_equal_serial_equal_scalar(filler: str) -> None:
         shape: tuple[int, ...] = (B,)
     else:
         run = lambda s: getattr(rnd, filler)(s, np.empty((B, 3, 5)))  # noqa: E731
-        scalar = rnd.normal if filler == "standard_normal" else rnd.uniform
         shape = (B, 3, 5)
     previous = threads.set_policy(0)
     try:
@@ -283,7 +307,12 @@ def test_fillers_threaded_equal_serial_equal_scalar(filler: str) -> None:
     np.testing.assert_array_equal(threaded_streams, serial_streams)
     by_row = streams.copy()
     n = math.prod(shape[1:])
-    want = np.array([[scalar(by_row, b) for _ in range(n)] for b in range(B)]).reshape(shape)
+    if filler == "standard_normal":  # a row of 15 entries: 7 pairs and the first of an 8th
+        want = np.array([_normals(by_row, b, n) for b in range(B)]).reshape(shape)
+    else:
+        if filler == "random":
+            scalar = rnd.uniform
+        want = np.array([[scalar(by_row, b) for _ in range(n)] for b in range(B)]).reshape(shape)
     np.testing.assert_array_equal(threaded, want)
     np.testing.assert_array_equal(threaded_streams, by_row)
 
@@ -361,7 +390,7 @@ def test_masked_normals_draw_only_the_masked_records_in_order() -> None:
     out = rnd.standard_normal(streams.copy(), np.full((2, 3, 2), 7.0), mask=mask)
     ref = streams.copy()
     for b in range(2):
-        drawn = _draws(rnd.normal, ref, b, 2 * int(mask[b].sum())).reshape(-1, 2)
+        drawn = _normals(ref, b, 2 * int(mask[b].sum())).reshape(-1, 2)  # a pair per record
         np.testing.assert_array_equal(out[b][mask[b]], drawn)
         assert np.all(out[b][~mask[b]] == 0.0)
     with pytest.raises(ValueError, match="mask"):
@@ -377,7 +406,7 @@ def test_ragged_draws_use_only_each_streams_own_count() -> None:
     for b in range(3):
         for j in range(counts[b]):
             assert u[b, j, 0] == rnd.uniform(ref, b)
-            np.testing.assert_array_equal(z[b, j], _draws(rnd.normal, ref, b, 2))
+            np.testing.assert_array_equal(z[b, j], _normals(ref, b, 2))
         assert np.all(u[b, counts[b] :] == 0.0) and np.all(z[b, counts[b] :] == 0.0)
     np.testing.assert_array_equal(s, ref)  # every stream advanced by its own records only
     with pytest.raises(ValueError, match="counts"):

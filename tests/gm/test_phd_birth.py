@@ -58,3 +58,26 @@ def test_births_for_rows_reindexes_and_zeroes_the_missing():
     np.testing.assert_array_equal(out.means[2], means[1])
     with pytest.raises(ValueError, match="rows"):
         phd.births_for_rows(births, np.array([2]), np.array([2]))
+
+
+def test_births_do_not_depend_on_the_padding_of_the_batch():
+    # the unexplained total is a left-to-right sum: padding a row with masked slots (here past
+    # numpy's 8-wide pairwise blocks) gives the same bits, so a filter inside a wide batch
+    # births exactly what it births alone
+    model = vo_ma_model(adaptive_birth=True, adaptive_birth_rate=0.05)
+    rng = np.random.default_rng(3)
+    M = 11
+    Z = rng.uniform(-50, 50, size=(1, M, 2))
+    u = rng.uniform(0.1, 1.0, size=(1, M))
+    alone = phd.birth_from_measurements(model, Z, np.ones((1, M), bool), u)
+    pad = 13
+    Zp = np.concatenate([Z, np.zeros((1, pad, 2))], axis=1)
+    up = np.concatenate([u, np.zeros((1, pad))], axis=1)
+    mask = np.arange(M + pad)[None, :] < M
+    padded = phd.birth_from_measurements(model, Zp, mask, up)
+    np.testing.assert_array_equal(padded.weights[:, :M], alone.weights)
+    np.testing.assert_array_equal(padded.means[:, :M], alone.means)
+    assert np.all(padded.weights[:, M:] == 0.0)
+    # the scale is nu_b / sum u (the rate is below the total), in the sequential order
+    want = u[0] * min(1.0, 0.05 / sum(u[0].tolist()))
+    np.testing.assert_array_equal(alone.weights[0], want)
