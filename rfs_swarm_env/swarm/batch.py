@@ -43,7 +43,7 @@ from rfs_swarm_env.swarm.dynamics import DoubleIntegrator
 from rfs_swarm_env.swarm.footprint import estimate_memory
 from rfs_swarm_env.swarm.formation import Formation, as_formation, make_formation, rigid_motion
 from rfs_swarm_env.swarm.groups import assign_groups, moment_match, present
-from rfs_swarm_env.swarm.observers import core_weights, warn_neighbours
+from rfs_swarm_env.swarm.observers import agent_ospa, core_weights, warn_neighbours
 from rfs_swarm_env.swarm.population import birth_intensity, initial_states, inside_arena
 from rfs_swarm_env.swarm.reward import formation_divergence, formation_targets, target_mass
 from rfs_swarm_env.swarm.steering import clipped_command, feedback_accelerations, join_radii
@@ -63,11 +63,16 @@ BATCH_INFO_KEYS = (
     "deaths",
     "births_dropped",
     "expected_count",
+    "ospa_agents",
     "time",
     "step",
 )
 """The keys of :meth:`BatchSimulator.step`'s ``info`` (arrays of shape (B,)): the single
-simulator's, without the id lists and the OSPA diagnostics."""
+simulator's, without the id lists, the central filter's ``ospa`` and ``ospa_step``.
+``ospa_agents`` is the single simulator's per-agent diagnostic
+(:func:`rfs_swarm_env.swarm.observers.agent_ospa`, 0 without per-agent filters), computed for
+a swarm at its reset and at its steps ``1, 1 + k, ...`` (``k = observer.diagnostics_every``;
+the steps in between repeat its last value; ``0``: off, always 0)."""
 
 BATCH_RESET_OPTIONS = ("targets", "initial_states", "initial_swarm", "n_agents")
 """Reset options (as the single simulator's; each applies to every swarm of the reset)."""
@@ -170,8 +175,14 @@ class BatchSimulator:
 
             self.central = BatchCentralPHD(config, B)
         self._is_reset = np.zeros(B, dtype=bool)
+        self._ospa_agents = np.zeros(B)
 
     # ------------------------------------------------------------------ queries
+    @property
+    def is_reset(self) -> np.ndarray:
+        """Whether each swarm has been reset, bool (B,) (a copy)."""
+        return self._is_reset.copy()
+
     @property
     def time(self) -> np.ndarray:
         """Each swarm's time since its reset (s), shape (B,)."""
@@ -347,7 +358,9 @@ class BatchSimulator:
                     streams_rng.seed_stream_row(self.streams, int(b), seeds[b])
         idx = np.flatnonzero(rows)
         if idx.size == 0:
-            return self._info(np.zeros(B, np.int64), np.zeros(B, np.int64), 0, np.zeros(B))
+            return self._info(
+                np.zeros(B, np.int64), np.zeros(B, np.int64), 0, np.zeros(B), rows=rows
+            )
         cfg = self.config
         prior, x0 = self._initial_states(options, idx)
         n0 = x0.shape[1]
@@ -396,7 +409,7 @@ class BatchSimulator:
             self.agents.reset(self, idx)
         self._is_reset[idx] = True
         zeros = np.zeros(B, dtype=np.int64)
-        return self._info(zeros, zeros, zeros, np.zeros(B))
+        return self._info(zeros, zeros, zeros, np.zeros(B), rows=rows)
 
     def _initial_states(
         self, options: dict[str, Any], idx: np.ndarray
@@ -593,8 +606,14 @@ class BatchSimulator:
 
     # ------------------------------------------------------------------ info
     def _info(
-        self, births: np.ndarray, deaths: np.ndarray, dropped: Any, cost: np.ndarray
+        self,
+        births: np.ndarray,
+        deaths: np.ndarray,
+        dropped: Any,
+        cost: np.ndarray,
+        rows: np.ndarray | None = None,
     ) -> dict[str, np.ndarray]:
+        """The step's (or, with ``rows``, the reset's) info (:data:`BATCH_INFO_KEYS`)."""
         d_truth = self.reward_divergence(self.group_truth)
         d_est = d_truth
         if self.central is not None or self.gates_stragglers:
@@ -616,9 +635,29 @@ class BatchSimulator:
                 if central is not None
                 else n_alive.astype(np.float64)
             ),
+            "ospa_agents": self._agent_diagnostics(rows),
             "time": self.time,
             "step": self.step_count.copy(),
         }
+
+    def _agent_diagnostics(self, rows: np.ndarray | None) -> np.ndarray:
+        """``info["ospa_agents"]`` (B,): recomputed for the swarms due (at their reset, at
+        steps ``1, 1 + k, ...``; with ``rows`` only those swarms, the reset ones), otherwise
+        their last values; zeros without per-agent filters or with ``diagnostics_every = 0``
+        (:func:`~rfs_swarm_env.swarm.observers.agent_ospa`, as the single simulator's)."""
+        every = self.config.observer.diagnostics_every
+        if self.agents is None or every == 0:
+            return np.zeros(self.n_swarms)
+        t = self.step_count
+        due = (t == 0) | ((t - 1) % every == 0)
+        if rows is not None:
+            due &= rows
+        if due.any():
+            new = agent_ospa(
+                self.states, self.alive, self.agents.intensity, self.config, swarms=due
+            )
+            self._ospa_agents = np.where(due, new, self._ospa_agents)
+        return self._ospa_agents.copy()
 
 
 # --------------------------------------------------------------------------- helpers

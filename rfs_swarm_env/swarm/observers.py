@@ -42,6 +42,7 @@ __all__ = [
     "CentralPHDObserver",
     "GroundTruthObserver",
     "Observer",
+    "agent_ospa",
     "disc_ospa",
     "intensity_groups",
     "known_input_means",
@@ -285,22 +286,9 @@ class AgentPHDObservers(Observer):
 
     def diagnostics(self, sim: SwarmSimulator) -> dict[str, float]:
         """``{"ospa_agents": ...}``: mean OSPA of the ``observer.ospa_observers`` lowest alive
-        ids' estimates vs the other agents within sensing range."""
-        obs = self.config.observer
-        if obs.ospa_observers == 0 or sim.n_alive == 0:
-            return {"ospa_agents": 0.0}
-        ids = sim.alive_ids()[: obs.ospa_observers]
-        r = self.config.sensing.sensing_range
-        est, mask = extract(self.intensity[ids], obs.extract_threshold)
-        pos = sim.positions()
-        values = []
-        for row, i in enumerate(ids):  # a handful of evaluated observers, not a hot loop
-            me = sim.states[i, :2]
-            truth = pos[np.sum((pos - me) ** 2, axis=1) <= r * r]
-            truth = truth[np.any(truth != me, axis=1)]
-            e = est[row][mask[row]][:, :2]
-            values.append(disc_ospa(truth, e, me, r, obs))
-        return {"ospa_agents": float(np.mean(values))}
+        ids' estimates vs the other agents within sensing range (:func:`agent_ospa`)."""
+        value = agent_ospa(sim.states[None], sim.alive[None], self.intensity, self.config)
+        return {"ospa_agents": float(value[0])}
 
 
 # --------------------------------------------------------------------------- helpers
@@ -485,6 +473,58 @@ def warn_neighbours(config: SwarmConfig) -> None:
             UserWarning,
             stacklevel=3,
         )
+
+
+def agent_ospa(
+    states: np.ndarray,
+    alive: np.ndarray,
+    intensity: GaussianMixture,
+    config: SwarmConfig,
+    swarms: np.ndarray | None = None,
+) -> np.ndarray:
+    """``info["ospa_agents"]`` of each swarm: the mean OSPA of its ``observer.ospa_observers``
+    lowest alive ids' estimates vs the other agents within sensing range.
+
+    Agent ``a``'s estimate (:func:`rfs_swarm_env.gm.phd.extract` of its intensity, positions)
+    is compared with the positions of the other alive agents of its swarm within
+    ``sensing.sensing_range`` of it by :func:`disc_ospa` on that disc (``observer.ospa_cutoff``,
+    ``ospa_order``, at most ``ospa_max_points`` points). One extraction for every evaluated
+    agent of every swarm; the OSPAs (an optimal assignment each) are computed one by one, for
+    ``ospa_observers`` agents per swarm.
+
+    Parameters
+    ----------
+    states : array, shape (B, C, >= 2)
+        Agent states by swarm and id (the first two entries the position, m).
+    alive : bool array, shape (B, C)
+    intensity : GaussianMixture, batch (B C,)
+        The per-agent posteriors, row ``b C + i`` for agent ``i`` of swarm ``b``.
+    config : SwarmConfig
+    swarms : bool array, shape (B,), optional
+        The swarms evaluated (default all); the others get 0.
+
+    Returns
+    -------
+    array, shape (B,)
+        0 for a swarm without alive agents, or with ``ospa_observers = 0``.
+    """
+    obs = config.observer
+    B, C = alive.shape
+    live = alive if swarms is None else alive & swarms[:, None]
+    if obs.ospa_observers == 0 or not live.any():
+        return np.zeros(B)
+    b, i = np.nonzero(live & (np.cumsum(live, axis=1) <= obs.ospa_observers))
+    est, mask = extract(intensity[b * C + i], obs.extract_threshold)
+    r = config.sensing.sensing_range
+    me = states[b, i, :2]
+    pos = states[b, :, :2]  # (n, C, 2): each evaluated agent's swarm
+    near = alive[b] & (np.sum((pos - me[:, None]) ** 2, axis=-1) <= r * r)
+    near &= np.any(pos != me[:, None], axis=-1)  # not itself
+    values = [  # a handful of evaluated agents per swarm, every diagnostics_every steps
+        disc_ospa(pos[k][near[k]], est[k][mask[k]][:, :2], me[k], r, obs) for k in range(b.size)
+    ]
+    total = np.bincount(b, weights=values, minlength=B)
+    return total / np.maximum(np.bincount(b, minlength=B), 1)
 
 
 def disc_ospa(truth: np.ndarray, est: np.ndarray, centre: np.ndarray, radius: float, obs) -> float:
