@@ -7,8 +7,9 @@ Rows:
   keep the density of ``RFSSwarm-v0`` and a sensing range giving about 30 neighbours per agent
   (all ``N - 1`` when ``N <= 31``): the same configurations as ``benchmarks/bench_env.py``
   (imported from it). Reported: env steps/s, agent-steps/s, and the share of the step spent in
-  the simulator (``SwarmSimulator.step``, i.e. motion, births/deaths, sensing and the batched
-  per-agent filters) versus the adapter (action checks, observation encoding, dicts). Also
+  the simulator (``BatchSimulator.step`` of the env's batch of one, ``env.core.sim``: motion,
+  births/deaths, sensing and the batched per-agent filters) versus the adapter (action checks,
+  rewards, observation encoding, dicts). Also
   steps per CPU-second of this process (``time.process_time``; the kernels run serially by
   default, so on a shared machine this is what the code costs, independent of the other load).
 * ``decentralized MPC`` at N = 100 (and optionally more): milliseconds per
@@ -37,7 +38,7 @@ from rfs_swarm_env.envs.pettingzoo_env import RFSSwarmParallelEnv
 
 
 class _Timed:
-    """Wraps ``SwarmSimulator.step`` to accumulate its wall-clock time."""
+    """Wraps the simulator's ``step`` to accumulate its wall-clock time."""
 
     def __init__(self, sim) -> None:
         self.sim, self.inner, self.total = sim, sim.step, 0.0
@@ -68,7 +69,7 @@ def bench_env(n: int, seconds: float) -> dict:
     env.reset(seed=0)
     for _ in range(3):  # warm-up (numba compilation on first use)
         env.step(random_actions(env, rng))
-    timer = _Timed(env.simulator)
+    timer = _Timed(env.core.sim)  # the BatchSimulator that env.step drives
     steps, t0, c0 = 0, time.perf_counter(), time.process_time()
     while time.perf_counter() - t0 < seconds or steps < 5:
         env.step(random_actions(env, rng))

@@ -22,8 +22,10 @@ _ONE_DIV_KERNEL = (
     "gym_RFSSwarmRing-v0", "gym_RFSSwarmRotating-v0", "gym_RFSSwarmPaperCase1-v0",
     "gym_RFSSwarmPaperCase1Close-v0", "gym_RFSSwarmPaperCase2-v0", "gym_RFSSwarmPaperCase3-v0",
     "gym_RFSSwarmPaperCase4-v0", "mpc_RFSSwarm-v0", "mpc_RFSSwarmMeanOnly-v0",
-    "mpc_RFSSwarmPaperCase2-v0", "pettingzoo_random", "pettingzoo_dmpc", "pettingzoo_dgrad",
+    "mpc_RFSSwarmPaperCase2-v0",
 )  # fmt: skip
+# (pettingzoo_*: re-recorded, bit for bit, when the PettingZoo env became the batch of one of
+# the batched multi-agent env: its random streams are the batched simulator's)
 
 # {fixture name: (rtol, reason)}; empty: every fixture bit for bit
 RTOL: dict[str, tuple[float, str]] = {

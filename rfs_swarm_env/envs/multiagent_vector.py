@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
 import numpy as np
@@ -15,15 +15,66 @@ from rfs_swarm_env.envs._common import (
     resolve_config,
     targets_option,
 )
-from rfs_swarm_env.envs.pettingzoo_env import _check_agent_options, _episode_config
 from rfs_swarm_env.envs.vector_env import reset_arguments
 from rfs_swarm_env.swarm.batch import BatchSimulator
 from rfs_swarm_env.swarm.config import SwarmConfig
 from rfs_swarm_env.swarm.reward import difference_divergence, local_divergence
-from rfs_swarm_env.utils.memory import check_limit
+from rfs_swarm_env.utils.memory import MemoryLimitError, check_limit
 from rfs_swarm_env.utils.validation import real_array
 
 __all__ = ["RFSSwarmMultiAgentVectorEnv"]
+
+
+def slot_bytes(size: int) -> int:
+    """Bytes of the env's own per-step arrays per agent slot for observations of ``size``
+    entries: the float32 observation, the encoder's float64 copy, rewards and masks."""
+    return size * (4 + 8 + 4) + 64
+
+
+def _episode_config(
+    cfg: SwarmConfig, max_cycles: int | None, overrides: Mapping[str, Any]
+) -> SwarmConfig:
+    """``cfg`` with ``max_steps = max_cycles`` (if given) and per-agent observers on
+    (``"none"`` -> ``"per_agent"``, ``"central"`` -> ``"both"``)."""
+    if max_cycles is not None:
+        if isinstance(max_cycles, bool) or not isinstance(max_cycles, (int, np.integer)):
+            raise TypeError(f"max_cycles must be an int, got {type(max_cycles).__name__}")
+        if max_cycles < 1:
+            raise ValueError(f"max_cycles must be >= 1, got {max_cycles}")
+        if "max_steps" in overrides and overrides["max_steps"] != max_cycles:
+            raise ValueError(
+                f"max_cycles = {max_cycles} and max_steps = {overrides['max_steps']} are the "
+                "same setting (the episode length); give one of them"
+            )
+        try:
+            cfg = cfg.replace(max_steps=int(max_cycles))
+        except MemoryLimitError as err:  # name the setting as it was given here
+            msg = str(err).replace("max_steps", "max_cycles (max_steps)")
+            raise MemoryLimitError(msg) from None
+    mode = {"none": "per_agent", "central": "both"}.get(cfg.observer.mode, cfg.observer.mode)
+    if mode != cfg.observer.mode:
+        cfg = cfg.replace(**{"observer.mode": mode})
+    return cfg
+
+
+def _check_agent_options(
+    cfg: SwarmConfig, n_observed_components: object, local_reward_weight: object, team_reward: str
+) -> float:
+    """Validate the per-agent observation and reward options; returns ``local_reward_weight``."""
+    if isinstance(n_observed_components, bool) or not isinstance(
+        n_observed_components, (int, np.integer)
+    ):
+        raise TypeError("n_observed_components must be an int")
+    if n_observed_components < 1:
+        raise ValueError(f"n_observed_components must be >= 1, got {n_observed_components}")
+    lam = float(local_reward_weight)  # type: ignore[arg-type]
+    if not (np.isfinite(lam) and lam >= 0):
+        raise ValueError(f"local_reward_weight must be finite and >= 0, got {local_reward_weight}")
+    if team_reward not in ("shared", "difference"):
+        raise ValueError(f"team_reward must be 'shared' or 'difference', got {team_reward!r}")
+    if team_reward == "difference" and cfg.reward.source != "truth":
+        raise ValueError("team_reward='difference' needs reward.source='truth'")
+    return lam
 
 
 class RFSSwarmMultiAgentVectorEnv:
@@ -39,6 +90,10 @@ class RFSSwarmMultiAgentVectorEnv:
     ``C = config.max_agents`` ids per episode: an id is a slot, a newborn takes the next unused
     id of its swarm, and an id is never reused within an episode (``info["episode"]`` counts the
     episodes of each swarm, so ``(episode, id)`` names an agent for good).
+
+    The parallel env is this env's ``B = 1`` view (it steps one of these with ``num_envs = 1``
+    and turns its arrays into dicts): swarm ``b`` here and a parallel env reset with swarm
+    ``b``'s seed give the same rollout under the same actions, bit for bit.
 
     ## Spaces
 
@@ -63,9 +118,10 @@ class RFSSwarmMultiAgentVectorEnv:
       newborn.
 
     Per-swarm values are in ``info`` as ``(B,)`` arrays (``divergence_truth``,
-    ``divergence_estimate``, ``n_alive``, ``births``, ``deaths``, ``births_dropped``, ...),
-    with ``info["control_cost"]``, ``info["difference_divergence"]`` and
-    ``info["local_divergence"]`` per agent ``(B, C)`` where enabled.
+    ``divergence_estimate``, ``n_alive``, ``births``, ``deaths``, ``births_dropped``,
+    ``ospa_agents``, ...: :data:`~rfs_swarm_env.swarm.batch.BATCH_INFO_KEYS`), with
+    ``info["control_cost"]``, ``info["difference_divergence"]`` and ``info["local_divergence"]``
+    per agent ``(B, C)`` where enabled.
 
     ## Autoreset
 
@@ -114,7 +170,7 @@ class RFSSwarmMultiAgentVectorEnv:
         # the env's own (B, C, ...) arrays per step (observations, the encoder's float64 copy,
         # rewards, masks), beyond the simulator's estimate checked by BatchSimulator
         check_limit(
-            B * C * (lay.size * (4 + 8 + 4) + 64),
+            B * C * slot_bytes(lay.size),
             cfg.memory_limit_gb,
             f"the batched multi-agent env's observations ({B:,} swarms x {C:,} agent ids x "
             f"{lay.size} entries)",
@@ -152,7 +208,7 @@ class RFSSwarmMultiAgentVectorEnv:
         self._autoreset[rows] = False
         born = self.sim.alive & rows[:, None]
         zeros = np.zeros(born.shape)
-        return self._observations(born), self._info(info, born, born, zeros, rows)
+        return self.observations(born), self._info(info, born, born, zeros, rows)
 
     def step(
         self, actions: np.ndarray
@@ -193,7 +249,7 @@ class RFSSwarmMultiAgentVectorEnv:
             local = self._local_divergence(report)
             extra["local_divergence"] = local
             rew = rew - self.local_reward_weight * scale * local * acted
-        obs = self._observations(report)
+        obs = self.observations(report)
         auto = self._autoreset.copy()
         if auto.any():  # NEXT_STEP: the swarms whose episode ended start again instead
             reset_info = sim.reset(None, auto)
@@ -201,7 +257,7 @@ class RFSSwarmMultiAgentVectorEnv:
             info = {k: np.where(auto, reset_info[k], v) for k, v in info.items()}
             fresh = sim.alive & auto[:, None]
             keep = ~auto[:, None]
-            obs = np.where(auto[:, None, None], self._observations(fresh), obs)
+            obs = np.where(auto[:, None, None], self.observations(fresh), obs)
             rew, term, trunc = rew * keep, term & keep, trunc & keep
             acted, born = acted & keep, np.where(keep, born, fresh)
             cost = cost * keep
@@ -212,8 +268,9 @@ class RFSSwarmMultiAgentVectorEnv:
         return obs, rew, term, trunc, out
 
     # ------------------------------------------------------------------ pieces
-    def _observations(self, mask: np.ndarray) -> np.ndarray:
-        """Observations ``(B, C, D)`` of the slots of ``mask`` (zeros elsewhere)."""
+    def observations(self, mask: np.ndarray) -> np.ndarray:
+        """Observations ``(B, C, D)`` float32 of the slots of ``mask`` (bool (B, C)) in the
+        current state, zeros elsewhere (:attr:`observation_layout`)."""
         sim = self.sim
         lay = self.observation_layout
         out = np.zeros((self.num_envs, self.capacity, lay.size), dtype=np.float32)

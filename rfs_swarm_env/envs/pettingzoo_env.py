@@ -13,20 +13,23 @@ from pettingzoo import ParallelEnv
 
 from rfs_swarm_env.envs._common import (
     MultiAgentStep,
-    agent_layout,
     check_near_misses,
     check_render_mode,
-    commander_layout,
     n_targets,
     resolve_config,
     scene,
-    targets_option,
+)
+from rfs_swarm_env.envs.multiagent_vector import (
+    RFSSwarmMultiAgentVectorEnv,
+    _check_agent_options,
+    _episode_config,
+    slot_bytes,
 )
 from rfs_swarm_env.render.renderer import SceneRendering
+from rfs_swarm_env.swarm.batch import BATCH_RESET_OPTIONS
+from rfs_swarm_env.swarm.batch_view import SwarmView
 from rfs_swarm_env.swarm.config import SwarmConfig
-from rfs_swarm_env.swarm.reward import control_cost, difference_divergence, local_divergence
-from rfs_swarm_env.swarm.simulator import RESET_OPTIONS, SwarmSimulator
-from rfs_swarm_env.utils.memory import MemoryLimitError, check_limit
+from rfs_swarm_env.utils.memory import check_limit
 from rfs_swarm_env.utils.validation import real_array
 
 __all__ = ["RFSSwarmParallelEnv", "agent_name"]
@@ -38,12 +41,13 @@ entry, info dict, reward / termination / truncation entries and spaces (about 2 
 
 
 def _check_env_memory(cfg: SwarmConfig, n_observed_components: int) -> None:
-    """The configuration's memory estimate plus the env's per-agent dicts and observations
-    (``C (2048 + 8 size)`` bytes for ``C`` names and observations of ``size`` entries) within
+    """The configuration's memory estimate plus the env's per-agent dicts and the batch of
+    one's per-slot arrays (``C (2048 + slot_bytes(size))`` bytes for ``C`` names and
+    observations of ``size`` entries, :func:`.multiagent_vector.slot_bytes`) within
     ``cfg.memory_limit_gb``; checked before the name pool is built."""
     cap = cfg.max_agents
     size = 5 + cfg.n_groups + 15 * n_observed_components + 15 * n_targets(cfg)
-    total = cfg.memory_estimate()["total"] + cap * (_AGENT_BYTES + 8 * size)
+    total = cfg.memory_estimate()["total"] + cap * (_AGENT_BYTES + slot_bytes(size))
     check_limit(
         total,
         cfg.memory_limit_gb,
@@ -53,52 +57,6 @@ def _check_env_memory(cfg: SwarmConfig, n_observed_components: int) -> None:
         "lower max_cycles, birth.rate or n_observed_components, or set capacity, or raise "
         "memory_limit_gb (None: no limit)",
     )
-
-
-def _episode_config(
-    cfg: SwarmConfig, max_cycles: int | None, overrides: Mapping[str, Any]
-) -> SwarmConfig:
-    """``cfg`` with ``max_steps = max_cycles`` (if given) and per-agent observers on
-    (``"none"`` -> ``"per_agent"``, ``"central"`` -> ``"both"``)."""
-    if max_cycles is not None:
-        if isinstance(max_cycles, bool) or not isinstance(max_cycles, (int, np.integer)):
-            raise TypeError(f"max_cycles must be an int, got {type(max_cycles).__name__}")
-        if max_cycles < 1:
-            raise ValueError(f"max_cycles must be >= 1, got {max_cycles}")
-        if "max_steps" in overrides and overrides["max_steps"] != max_cycles:
-            raise ValueError(
-                f"max_cycles = {max_cycles} and max_steps = {overrides['max_steps']} are the "
-                "same setting (the episode length); give one of them"
-            )
-        try:
-            cfg = cfg.replace(max_steps=int(max_cycles))
-        except MemoryLimitError as err:  # name the setting as it was given here
-            msg = str(err).replace("max_steps", "max_cycles (max_steps)")
-            raise MemoryLimitError(msg) from None
-    mode = {"none": "per_agent", "central": "both"}.get(cfg.observer.mode, cfg.observer.mode)
-    if mode != cfg.observer.mode:
-        cfg = cfg.replace(**{"observer.mode": mode})
-    return cfg
-
-
-def _check_agent_options(
-    cfg: SwarmConfig, n_observed_components: object, local_reward_weight: object, team_reward: str
-) -> float:
-    """Validate the per-agent observation and reward options; returns ``local_reward_weight``."""
-    if isinstance(n_observed_components, bool) or not isinstance(
-        n_observed_components, (int, np.integer)
-    ):
-        raise TypeError("n_observed_components must be an int")
-    if n_observed_components < 1:
-        raise ValueError(f"n_observed_components must be >= 1, got {n_observed_components}")
-    lam = float(local_reward_weight)  # type: ignore[arg-type]
-    if not (np.isfinite(lam) and lam >= 0):
-        raise ValueError(f"local_reward_weight must be finite and >= 0, got {local_reward_weight}")
-    if team_reward not in ("shared", "difference"):
-        raise ValueError(f"team_reward must be 'shared' or 'difference', got {team_reward!r}")
-    if team_reward == "difference" and cfg.reward.source != "truth":
-        raise ValueError("team_reward='difference' needs reward.source='truth'")
-    return lam
 
 
 def agent_name(agent_id: int) -> str:
@@ -116,11 +74,18 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
     filter** on its own noisy detections (range-limited, missed detections, position noise,
     Poisson clutter, measurement-driven birth). The team's goal is to make the swarm's
     intensity match a desired Gaussian-mixture formation. Agents are born and die during an
-    episode, so the set of agents really changes. The core is
-    :class:`rfs_swarm_env.SwarmSimulator` (the same one as ``RFSSwarm-v0``), run with
-    per-agent observers (``observer.mode`` ``"per_agent"``; ``"both"`` also runs the
-    commander's central filter; ``"none"`` and ``"central"`` are promoted to ``"per_agent"`` and
-    ``"both"``). All agents' filters run in one batched update per step.
+    episode, so the set of agents really changes. The env is the ``B = 1`` view of the batched
+    task: it steps a :class:`~rfs_swarm_env.envs.multiagent_vector.RFSSwarmMultiAgentVectorEnv`
+    of one swarm (``env.core``, on a :class:`~rfs_swarm_env.swarm.batch.BatchSimulator`), which
+    computes the observations, rewards, terminations and truncations as ``(1, C)`` arrays, and
+    turns them into PettingZoo dicts; so the env equals swarm ``b`` of a batched env reset with
+    the same seed, bit for bit. Observers: per-agent (``observer.mode`` ``"per_agent"``;
+    ``"both"`` also runs the commander's central filter; ``"none"`` and ``"central"`` are
+    promoted to ``"per_agent"`` and ``"both"``). All agents' filters run in one batched update
+    per step. ``env.simulator`` (:class:`~rfs_swarm_env.swarm.batch_view.SwarmView`) shows the
+    swarm with the read-only attributes of a :class:`~rfs_swarm_env.SwarmSimulator`
+    (``states (C, 4)``, ``alive``, ``groups``, ``alive_ids()``, ``group_truth``,
+    ``agent_intensity``, ...), for controllers and baselines.
 
     ## Agents
 
@@ -221,7 +186,16 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
     ## Episode End
 
     An agent terminates when it dies. Every alive agent is truncated after ``max_cycles``
-    steps. When the swarm is extinct every agent has terminated and ``agents`` is empty.
+    steps. When the swarm is extinct every agent has terminated and ``agents`` is empty. There is
+    no autoreset: ``step`` after the end raises ``RuntimeError`` until ``reset``.
+
+    ## Seeding
+
+    ``reset(seed=s)`` seeds the swarm's own random stream (the batched simulator's, as swarm
+    ``b`` of ``RFSSwarmMultiAgentVectorEnv.reset(seed=[..., s, ...])``) and the spaces: equal
+    seeds give bit-identical rollouts. ``reset()`` without a seed draws the stream's seed from
+    ``np_random`` (seeded by the last ``reset(seed)``), so the unseeded resets that follow a
+    seeded one are reproducible too.
 
     ## Arguments
 
@@ -268,20 +242,27 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
         cfg = _episode_config(resolve_config(config, preset, overrides), max_cycles, overrides)
         check_render_mode(render_mode, self.metadata["render_modes"])
         lam = _check_agent_options(cfg, n_observed_components, local_reward_weight, team_reward)
-        self.config = cfg
+        _check_env_memory(cfg, int(n_observed_components))
+        self.core = RFSSwarmMultiAgentVectorEnv(
+            1,
+            cfg,
+            n_observed_components=n_observed_components,
+            local_reward_weight=lam,
+            team_reward=team_reward,
+        )
+        self.config = self.core.config
         self.max_cycles = cfg.max_steps
         self.render_mode = render_mode
         self.local_reward_weight = lam
         self.team_reward = team_reward
-        _check_env_memory(cfg, int(n_observed_components))
-        self.simulator = SwarmSimulator(cfg)
-        self.possible_agents = [agent_name(i) for i in range(self.simulator.capacity)]
+        self.simulator = SwarmView(self.core.sim)
+        self.possible_agents = [agent_name(i) for i in range(self.core.capacity)]
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         if render_agent is not None and render_agent not in self._index:
             raise ValueError(f"render_agent {render_agent!r} is not one of possible_agents")
         self.render_agent = render_agent
-        self.state_layout = commander_layout(cfg, self.simulator.capacity)
-        self.observation_layout = agent_layout(cfg, n_observed_components, self.simulator.capacity)
+        self.state_layout = self.core.state_layout
+        self.observation_layout = self.core.observation_layout
         self.state_space = spaces.Box(
             self.state_layout.low, self.state_layout.high, dtype=np.float32
         )
@@ -295,7 +276,7 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
         self._act_spaces: dict[str, spaces.Box] = {}
         self._space_seeds: np.ndarray | None = None  # (2, C) uint32
         self._space_pending = np.zeros((2, len(self.possible_agents)), dtype=bool)
-        self._last_info: dict[str, Any] = {}
+        self._divergence: float | None = None
         self.agents: list[str] = []
 
     # ------------------------------------------------------------------ spaces
@@ -349,7 +330,8 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
 
     @property
     def np_random(self) -> np.random.Generator:
-        """The episode's generator (seeded by ``reset(seed=...)``)."""
+        """The env's generator (seeded by ``reset(seed=...)``): an unseeded ``reset`` draws the
+        seed of the swarm's stream from it."""
         if self._np_random is None:
             self._np_random, self._np_random_seed = seeding.np_random()
         return self._np_random
@@ -358,25 +340,27 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
     def reset(
         self, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
-        """Start an episode; the same ``seed`` gives the same rollout bit for bit."""
+        """Start an episode; the same ``seed`` gives the same rollout bit for bit.
+
+        ``seed`` seeds the swarm's random stream (as swarm ``b`` of
+        ``RFSSwarmMultiAgentVectorEnv.reset(seed=[..., seed, ...])``) and the spaces; without
+        one the stream's seed is drawn from :attr:`np_random`, so that the unseeded resets after
+        a seeded one continue one reproducible sequence.
+        """
         if seed is not None:
             self._np_random, self._np_random_seed = seeding.np_random(seed)
             self._seed_spaces(seed)
-        sim_options = None
+        else:
+            seed = int(self.np_random.integers(2**63))
+        core_options = None
         if options:
-            check_near_misses(options, RESET_OPTIONS)
-            sim_options = {k: v for k, v in options.items() if k in RESET_OPTIONS}
-            sim_options = targets_option(
-                sim_options, self.config, self.observation_layout.n_targets
-            )
-        info = self.simulator.reset(self.np_random, sim_options)
-        ids = self.simulator.alive_ids()
+            check_near_misses(options, BATCH_RESET_OPTIONS)
+            core_options = {k: v for k, v in options.items() if k in BATCH_RESET_OPTIONS}
+        obs, info = self.core.reset(seed=[int(seed)], options=core_options)
+        ids = np.flatnonzero(info["born"][0])
         self.agents = [self.possible_agents[i] for i in ids]
-        self._last_info = info
-        obs = self._observations(ids)
-        zero = np.zeros(ids.size)
-        infos = self._infos(ids, info, zero, None, None)
-        return obs, infos
+        self._divergence = float(info["divergence"][0])
+        return self._dicts(ids, obs, None, None, None, info)
 
     def step(self, actions: Mapping[str, np.ndarray]) -> MultiAgentStep:
         """Apply every alive agent's acceleration ``actions[a] (2,)`` in ``[-1, 1]``."""
@@ -385,45 +369,18 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
         if not self.agents:
             raise RuntimeError("the episode is over (no agent alive or truncated): call reset()")
         ids = sim.alive_ids()
-        u = self._actions(actions, ids)
-        accel = u * self.config.max_accel
-        result = sim.step(agent_accel=accel)
-        info = result.info
-        self._last_info = info
-        cost = control_cost(accel, self.config.reward.control_cost, axis=-1)
-        truncate = sim.step_count >= self.max_cycles
-        # a birth in the final (truncating) step is not reported: it would never act, and
-        # PettingZoo's parallel_to_aec cannot handle an agent that appears already truncated
-        born = np.zeros(0, np.int64) if truncate else np.asarray(info["born_ids"], np.int64)
-        report = np.concatenate([ids, born])  # acted this step (dead ones included) + newborns
-        team = -self.config.reward.scale * float(info["divergence"])
-        diff = None
-        if self.team_reward == "difference":
-            diff = self._difference_divergence(ids)
-            rew = np.concatenate([-self.config.reward.scale * diff - cost, np.zeros(born.size)])
-        else:
-            rew = np.concatenate([team - cost, np.zeros(born.size)])
-        local = None
-        if self.local_reward_weight > 0:
-            local = self._local_divergence(report)
-            rew = rew - self.local_reward_weight * self.config.reward.scale * local
-            rew[ids.size :] = 0.0
-        obs = self._observations(report)
-        alive = sim.alive[report]
-        names = [self.possible_agents[i] for i in report]
-        terminations = dict(zip(names, (~alive).tolist(), strict=True))
-        truncations = dict(zip(names, (alive & truncate).tolist(), strict=True))
-        rewards = dict(zip(names, rew.tolist(), strict=True))
-        if diff is not None:
-            diff = np.concatenate([diff, np.zeros(born.size)])
-        infos = self._infos(report, info, np.concatenate([cost, np.zeros(born.size)]), local, diff)
-        if truncate:
-            self.agents = []
-        else:
-            self.agents = [self.possible_agents[i] for i in sim.alive_ids()]
+        u = np.zeros((1, self.core.capacity, 2))
+        u[0, ids] = self._actions(actions, ids)
+        step = self.core.step(u)
+        info = step[4]
+        report = np.flatnonzero(info["acted"][0] | info["born"][0])
+        self._divergence = float(info["divergence"][0])
+        out = self._dicts(report, *step)
+        truncated = bool(self.core.sim.step_count[0] >= self.max_cycles)
+        self.agents = [] if truncated else [self.possible_agents[i] for i in sim.alive_ids()]
         if self.render_mode == "human":
             self.render()
-        return obs, rewards, terminations, truncations, infos
+        return out
 
     def _actions(self, actions: Mapping[str, np.ndarray], ids: np.ndarray) -> np.ndarray:
         """Validated actions of the alive ``ids`` as an ``(n, 2)`` array in ``[-1, 1]``."""
@@ -470,73 +427,49 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
     # ------------------------------------------------------------------ observations, infos
     def observations_array(self, ids: np.ndarray | None = None) -> np.ndarray:
         """Observations of simulator ids (default: the alive agents) as an ``(n, size)`` array."""
-        sim = self.simulator
-        ids = sim.alive_ids() if ids is None else np.asarray(ids, dtype=np.int64)
-        return self.observation_layout.encode_batch(
-            sim.states[ids], sim.groups[ids], sim.agent_intensity, sim.targets, sim.time, rows=ids
-        )
+        ids = self.simulator.alive_ids() if ids is None else np.asarray(ids, dtype=np.int64)
+        mask = np.zeros((1, self.core.capacity), dtype=bool)
+        mask[0, ids] = True
+        return self.core.observations(mask)[0, ids]
 
-    def _observations(self, ids: np.ndarray) -> dict[str, np.ndarray]:
-        arr = self.observations_array(ids)
-        return {self.possible_agents[i]: arr[r] for r, i in enumerate(ids)}
-
-    def _infos(
+    def _dicts(
         self,
         ids: np.ndarray,
+        obs: np.ndarray,
+        rew: np.ndarray | None,
+        term: np.ndarray | None,
+        trunc: np.ndarray | None,
         info: dict[str, Any],
-        cost: np.ndarray,
-        local: np.ndarray | None,
-        diff: np.ndarray | None,
-    ) -> dict[str, dict[str, Any]]:
+    ) -> tuple[dict[str, Any], ...]:
+        """The batch of one's ``(1, C)`` arrays as PettingZoo dicts of the agents ``ids``
+        (increasing): observations, rewards, terminations, truncations and infos (the first and
+        the last only at a reset, ``rew is None``)."""
+        names = [self.possible_agents[i] for i in ids]
+        observations = {a: obs[0, i] for a, i in zip(names, ids.tolist(), strict=True)}
         shared = {
-            "divergence_truth": float(info["divergence_truth"]),
-            "divergence_estimate": float(info["divergence_estimate"]),
-            "n_alive": int(info["n_alive"]),
-            "births": int(info["births"]),
-            "deaths": int(info["deaths"]),
-            "births_dropped": int(info["births_dropped"]),
-            "ospa_agents": float(info["ospa_agents"]),
+            "divergence_truth": float(info["divergence_truth"][0]),
+            "divergence_estimate": float(info["divergence_estimate"][0]),
+            "n_alive": int(info["n_alive"][0]),
+            "births": int(info["births"][0]),
+            "deaths": int(info["deaths"][0]),
+            "births_dropped": int(info["births_dropped"][0]),
+            "ospa_agents": float(info["ospa_agents"][0]),
         }
-        groups = self.simulator.groups[ids].tolist()
-        out = {}
-        for r, i in enumerate(ids.tolist()):
-            d = {"id": i, "group": groups[r], "control_cost": float(cost[r]), **shared}
-            if local is not None:
-                d["local_divergence"] = float(local[r])
-            if diff is not None:
-                d["difference_divergence"] = float(diff[r])
-            out[self.possible_agents[i]] = d
-        return out
-
-    def _difference_divergence(self, acted: np.ndarray) -> np.ndarray:
-        """``D(f, g) - D(f_{-a}, g_{-a})`` for each agent ``a`` of ``acted`` (after the step;
-        :func:`rfs_swarm_env.swarm.reward.difference_divergence`). An agent that died in the
-        step is already out of ``f``: its difference is 0; with one agent alive it is
-        ``D(f, g)``."""
-        sim = self.simulator
-        d_full = float(self._last_info["divergence_truth"])
-        out = np.zeros(acted.size)
-        if sim.n_alive < 2:
-            out[sim.alive[acted]] = d_full
-            return out
-        rows = np.flatnonzero(sim.alive[acted])
-        if rows.size:
-            members = acted[rows]
-            out[rows] = difference_divergence(
-                sim.group_truth,
-                sim.groups[members],
-                sim.states[members],
-                sim.targets,
-                d_full,
-                self.config,
-            )
-        return out
-
-    def _local_divergence(self, ids: np.ndarray) -> np.ndarray:
-        """``D(hat f_a, g_a)`` of each agent: own PHD intensity plus itself vs the formation
-        (:func:`rfs_swarm_env.swarm.reward.local_divergence`)."""
-        sim = self.simulator
-        return local_divergence(sim.agent_intensity[ids], sim.states[ids], sim.targets, self.config)
+        extra = [k for k in ("local_divergence", "difference_divergence") if k in info]
+        columns = [self.simulator.groups[ids].tolist(), info["control_cost"][0, ids].tolist()]
+        columns += [info[k][0, ids].tolist() for k in extra]
+        infos = {}
+        for a, i, g, c, *rest in zip(names, ids.tolist(), *columns, strict=True):
+            d = {"id": i, "group": g, "control_cost": c, **shared}
+            if rest:
+                d.update(zip(extra, rest, strict=True))
+            infos[a] = d
+        if rew is None:
+            return observations, infos
+        rewards = dict(zip(names, rew[0, ids].tolist(), strict=True))
+        terminations = dict(zip(names, term[0, ids].tolist(), strict=True))
+        truncations = dict(zip(names, trunc[0, ids].tolist(), strict=True))
+        return observations, rewards, terminations, truncations, infos
 
     def state(self) -> np.ndarray:
         """Global (privileged) state for centralized critics, in ``state_space``.
@@ -546,9 +479,8 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
         ``RFSSwarm-v0`` (:class:`rfs_swarm_env.ObservationLayout`,
         ``env.state_layout``; decode with ``env.state_layout.decode``).
         """
-        sim = self.simulator
-        sim.require_reset("state()")
-        return self.state_layout.encode(sim.group_truth, sim.reward_targets(), sim.time)
+        self.simulator.require_reset("state()")
+        return self.core.state()[0]
 
     # ------------------------------------------------------------------ rendering
     def scene(self) -> Any:
@@ -564,13 +496,12 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
         elif sim.central_intensity is not None:
             est = sim.central_intensity
             caption += " central estimate"
-        div = self._last_info.get("divergence")
         return scene(
             sim,
             bounds=self.config.dynamics.arena,
             groups=sim.group_truth,
             estimate=est,
-            divergence=None if div is None else float(div),
+            divergence=self._divergence,
             caption=caption,
         )
 

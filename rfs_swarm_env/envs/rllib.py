@@ -177,7 +177,8 @@ class RFSSwarmMultiAgentEnv(MultiAgentEnv):
 
     @property
     def simulator(self) -> Any:
-        """The wrapped env's :class:`~rfs_swarm_env.SwarmSimulator`."""
+        """The wrapped env's ``simulator`` (:class:`~rfs_swarm_env.swarm.batch_view.SwarmView`:
+        its swarm with the read-only attributes of a ``SwarmSimulator``)."""
         return self.par_env.simulator
 
     def get_observation_space(self, agent_id: str) -> spaces.Box:

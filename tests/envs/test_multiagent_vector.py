@@ -9,6 +9,10 @@
   limit and the NEXT_STEP autoreset step by step, extinction.
 * Seeds: bit-identical batches, swarm ``i`` of ``reset(seed=s)`` equal to a batch of one with
   ``seed=s + i``, masked resets that leave the other swarms' trajectories bit-identical.
+* The parallel env is the batch of one: with randomness (births, deaths, noise, clutter) it is
+  swarm ``b`` of a batch reset with the same seed, bit for bit (shared, difference and local
+  rewards, dicts, infos, ``state()``). (The single ``SwarmSimulator`` is compared with the
+  batched simulator in ``tests/swarm/test_batch.py`` and ``test_batch_agents.py``.)
 * Bad inputs.
 """
 
@@ -515,3 +519,55 @@ def test_a_batch_beyond_the_memory_limit_is_refused_before_allocating():
     # the env's own observation arrays count too: within the simulator's limit, beyond the env's
     with pytest.raises(MemoryLimitError, match="observations"):
         RFSSwarmMultiAgentVectorEnv(4, n_agents=20, n_observed_components=4000, memory_limit_gb=0.3)
+
+
+# --------------------------------------------------------------------------- the B = 1 view
+@pytest.mark.parametrize(
+    ("team_reward", "local_weight"), [("shared", 0.0), ("shared", 0.5), ("difference", 0.5)]
+)
+def test_parallel_env_is_swarm_b_of_a_batch_bit_for_bit(team_reward, local_weight):
+    """The parallel env (a batch of one) reset with seed s1 is swarm 1 of a batch reset with
+    seeds [s0, s1, s2], through births, deaths and the time limit, under the same actions."""
+    T = 25
+    kw = dict(RANDOM, max_cycles=T, team_reward=team_reward, local_reward_weight=local_weight)
+    vec = RFSSwarmMultiAgentVectorEnv(3, **kw)
+    par = RFSSwarmParallelEnv(**kw)
+    seeds = [5, 17, 29]
+    obs_v, info_v = vec.reset(seed=seeds)
+    obs_p, info_p = par.reset(seed=seeds[1])
+    ids = np.flatnonzero(info_v["born"][1])
+    assert par.agents == [f"agent_{i}" for i in ids]
+    np.testing.assert_array_equal(obs_v[1, ids], np.stack([obs_p[a] for a in par.agents]))
+    np.testing.assert_array_equal(vec.state()[1], par.state())
+    rng = np.random.default_rng(8)
+    births = deaths = 0
+    keys = {"control_cost"}
+    keys |= {"local_divergence"} if local_weight > 0 else set()
+    keys |= {"difference_divergence"} if team_reward == "difference" else set()
+    for t in range(T):
+        a = rng.uniform(-1.2, 1.2, vec.action_space.shape)
+        obs_v, rew_v, term_v, trunc_v, info_v = vec.step(a)
+        obs_p, rew_p, term_p, trunc_p, info_p = par.step({n: a[1, _index(n)] for n in par.agents})
+        report = np.flatnonzero(info_v["acted"][1] | info_v["born"][1])
+        names = [f"agent_{i}" for i in report]
+        assert list(obs_p) == list(rew_p) == list(term_p) == list(trunc_p) == names
+        np.testing.assert_array_equal(obs_v[1, report], np.stack([obs_p[n] for n in names]))
+        for v, p in ((rew_v, rew_p), (term_v, term_p), (trunc_v, trunc_p)):
+            np.testing.assert_array_equal(v[1, report], [p[n] for n in names])
+        assert set(PER_AGENT_INFO) & set(info_v) == keys
+        for n, i in zip(names, report, strict=True):
+            assert info_p[n]["id"] == i and info_p[n]["group"] == vec.sim.groups[1, i]
+            for key in keys:
+                assert info_p[n][key] == info_v[key][1, i], key
+            for key in SWARM_INFO + ("births_dropped", "ospa_agents"):
+                assert info_p[n][key] == info_v[key][1], key
+        np.testing.assert_array_equal(vec.state()[1], par.state())
+        np.testing.assert_array_equal(par.simulator.states, vec.sim.states[1])
+        births += int(info_v["born"][1].sum())
+        deaths += int(term_v[1].sum())
+        if t < T - 1:
+            assert par.agents == [f"agent_{i}" for i in np.flatnonzero(info_v["alive"][1])]
+    assert births > 2 and deaths > 2  # the comparison went through births and deaths
+    assert par.agents == [] and trunc_v[1].any()
+    with pytest.raises(RuntimeError, match="episode is over"):
+        par.step({})

@@ -150,10 +150,12 @@ def test_births_and_deaths_seeded_run():
         assert not (dead & finished), "an agent was reported dead twice"
         assert all(not trunc[a] for a in dead)
         finished |= dead
-        # agents is exactly the alive set (empty after truncation)
+        # agents is exactly the alive set (empty after truncation, where the agents that acted
+        # and are alive are truncated; a newborn of the truncating step is not reported)
         alive = {f"agent_{i}" for i in sim.alive_ids()}
         if any(trunc.values()):
-            assert env.agents == [] and {a for a in keys if trunc[a]} == alive
+            assert env.agents == [] and {a for a in keys if trunc[a]} == alive & set(before)
+            assert not newborn
         else:
             assert set(env.agents) == alive
             assert not (set(env.agents) & finished)

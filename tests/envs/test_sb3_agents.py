@@ -359,7 +359,10 @@ def test_infos_carry_alive_and_overflow_and_set_options_reach_the_reset():
     env.reset()
     _, _, _, infos = env.step(np.zeros((env.num_envs, 2), np.float32))
     assert [d["alive"] for d in infos] == env.alive_mask.tolist()
-    assert all(d["n_overflow"] == 5 for d in infos)  # 10 agents, 5 slots per swarm
+    # about 10 agents (births and deaths in the step), 5 slots per swarm: the rest overflows
+    overflow = np.maximum(env.venv.sim.n_alive - 5, 0)
+    assert overflow.min() > 0
+    assert [d["n_overflow"] for d in infos] == np.repeat(overflow, 5).tolist()
     env.set_options({"n_agents": 4})
     env.reset()
     assert env.venv.sim.n_alive.tolist() == [4, 4]
