@@ -275,6 +275,24 @@ def test_same_seed_same_rollout():
         assert w1 == w2
 
 
+def test_unseeded_resets_continue_the_seeded_sequence():
+    def episodes():
+        env = small_env(max_cycles=3)
+        out = []
+        for seed in (7, None, None):
+            obs, _ = env.reset(seed=seed)
+            out.append(np.stack([obs[a] for a in env.agents]))
+            while env.agents:
+                obs, *_ = env.step(zero_actions(env))
+            out.append(np.stack([obs[a] for a in sorted(obs)]))
+        return out
+
+    a, b = episodes(), episodes()
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x, y)
+    assert not np.array_equal(a[0], a[2]) and not np.array_equal(a[2], a[4])
+
+
 # --------------------------------------------------------------------------- observers
 def test_every_agent_observer_tracks_its_neighbourhood():
     """OSPA (c = 1 m, p = 1) of every agent's estimate vs the truth within its range < 0.5 m."""
