@@ -223,9 +223,8 @@ class BatchSimulator:
     ) -> tuple[np.ndarray, np.ndarray]:
         """As :meth:`SwarmSimulator.predicted_groups`, per swarm: (B, K, 4), (B, K, 4, 4)
         (with ``rows``, an int array: those swarms only; ``previous`` is then theirs)."""
-        A, Bm = self.dynamics.matrices
         u = self.last_accel if rows is None else self.last_accel[rows]
-        return previous.means @ A.T + u @ Bm.T, A @ previous.covs @ A.T
+        return self.dynamics.predict_moments(previous.means, previous.covs, u)
 
     def truth_groups(
         self,

@@ -48,6 +48,26 @@ class DoubleIntegrator:
         """``(A (4, 4), B (4, 2))`` (:func:`rfs_swarm_env.gm.motion.transition_matrices`)."""
         return transition_matrices(self.config.dt)
 
+    def predict_moments(
+        self, means: np.ndarray, covs: np.ndarray, accel: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Gaussian moments one step ahead under a known mean acceleration, noise-free:
+        ``mu <- A mu + B u``, ``Sigma <- A Sigma A^T``.
+
+        Parameters
+        ----------
+        means : array, shape (..., 4)
+        covs : array, shape (..., 4, 4)
+        accel : array, shape (..., 2)
+            ``u`` (m/s^2), broadcast against ``means``.
+
+        Returns
+        -------
+        means (..., 4), covs (..., 4, 4)
+        """
+        A, B = self.matrices
+        return means @ A.T + accel @ B.T, A @ covs @ A.T
+
     def step(
         self,
         states: np.ndarray,

@@ -252,8 +252,7 @@ class SwarmSimulator:
     def predicted_groups(self, previous: GaussianMixture) -> tuple[np.ndarray, np.ndarray]:
         """The previous group statistics through the dynamics and the last mean command:
         ``mu <- A mu + B u``, ``Sigma <- A Sigma A^T``; means (K, 4), covariances (K, 4, 4)."""
-        A, B = self.dynamics.matrices
-        return previous.means @ A.T + self._last_accel @ B.T, A @ previous.covs @ A.T
+        return self.dynamics.predict_moments(previous.means, previous.covs, self._last_accel)
 
     def join_radii(self, groups: GaussianMixture) -> np.ndarray:
         """Join radii (:func:`.steering.join_radii`) from the spread of the *whole*

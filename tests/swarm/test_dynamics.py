@@ -27,6 +27,28 @@ def test_step_equals_state_space_form() -> None:
     np.testing.assert_allclose(dyn.step(x, u), x @ A.T + u @ B.T, atol=1e-14)
 
 
+def test_predicted_moments_are_those_of_stepped_samples() -> None:
+    """``(A mu + B u, A Sigma A^T)`` against Monte Carlo: samples of ``N(mu, Sigma)`` stepped
+    by the dynamics (no bound or wall reached) have that mean and covariance."""
+    dyn = free_dynamics(0.2, max_accel=100.0)
+    rng = np.random.default_rng(4)
+    mu = np.array([0.5, -1.0, 0.3, 0.2])
+    L = np.tril(rng.normal(size=(4, 4))) * 0.3 + 0.2 * np.eye(4)
+    cov = L @ L.T
+    u = np.array([1.5, -0.5])
+    m, c = dyn.predict_moments(mu[None], cov[None], u[None])
+    assert m.shape == (1, 4) and c.shape == (1, 4, 4)
+    x = rng.multivariate_normal(mu, cov, size=200_000)
+    y = dyn.step(x, np.broadcast_to(u, (x.shape[0], 2)))
+    np.testing.assert_allclose(m[0], y.mean(axis=0), atol=5e-3)
+    np.testing.assert_allclose(c[0], np.cov(y.T), atol=1e-2)
+    # the hand-worked mean: p + dt v + dt^2 u / 2, v + dt u
+    dt = 0.2
+    np.testing.assert_allclose(
+        m[0], np.concatenate([mu[:2] + dt * mu[2:] + 0.5 * dt**2 * u, mu[2:] + dt * u])
+    )
+
+
 def test_hand_integrated_trajectory() -> None:
     """Piecewise-constant acceleration: p(t) = p0 + v0 t + a t^2 / 2 on each piece (exact)."""
     dt = 0.05
