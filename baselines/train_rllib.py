@@ -18,7 +18,11 @@ others; README, "Training on a cluster")::
 
 Without ``--address`` a local Ray instance is started (``--num-cpus``, default: the runners + 1).
 Env runners sample in parallel (one process each, ``--envs-per-runner`` envs in each); one local
-learner (in this process) updates the shared module.
+learner (in this process) updates the shared module. ``--vectorize native`` (the multi-agent
+default) steps a runner's envs as the rows of one batched env
+(:class:`rfs_swarm_env.envs.rllib_vector.RFSSwarmEnvRunner`, the same episodes as ``sync``,
+RLlib's loop over one ``RFSSwarmMultiAgentEnv`` per env); the commander's task is always
+``sync``.
 
 Each iteration prints the mean episode return (summed over the agents of an episode, RLlib's
 ``episode_return_mean``), the env and agent steps sampled, agent steps per second of sampling,
@@ -58,6 +62,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from train_ppo import _jsonable, parse_json_object
 
 MULTI = "parallel"
+VECTORIZE = ("sync", "native")
 # RLlib batches the agents of a step in set order, which follows Python's per-process string
 # hashing: without a fixed hash seed in the env runners a seeded run does not repeat
 RUNTIME_ENV = {"env_vars": {"PYTHONHASHSEED": "0"}}
@@ -108,6 +113,14 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--num-cpus", type=int, default=None, help="local instance only")
     g.add_argument("--num-env-runners", type=int, default=2, help="sampling processes")
     g.add_argument("--envs-per-runner", type=int, default=1, help="envs in each runner")
+    g.add_argument(
+        "--vectorize",
+        choices=VECTORIZE,
+        default=None,
+        help="how a runner steps its envs (multi-agent task): 'native' (default) one batched "
+        "step of all its swarms (rllib_vector.RFSSwarmEnvRunner), 'sync' RLlib's Python loop "
+        "over one RFSSwarmMultiAgentEnv per env (needed to render); the commander: sync only",
+    )
     g = p.add_argument_group("training")
     g.add_argument("--iterations", type=int, default=10, help="training iterations")
     g.add_argument(
@@ -172,6 +185,16 @@ def check_task(args: argparse.Namespace) -> tuple[str, dict[str, Any], Any]:
     return setting, cfg, probe
 
 
+def vectorize_mode(args: argparse.Namespace, setting: str) -> str:
+    """``--vectorize`` resolved: ``"native"`` for the multi-agent task unless ``"sync"`` is
+    asked for; the commander's task is always ``"sync"`` (``"native"`` exits in one line)."""
+    if setting != "multi":
+        if args.vectorize == "native":
+            _fail("--vectorize native is for the multi-agent task only")
+        return "sync"
+    return args.vectorize or "native"
+
+
 def build_config(args: argparse.Namespace, setting: str, env_config: dict[str, Any]) -> Any:
     from ray.rllib.algorithms.ppo import PPOConfig
     from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
@@ -207,6 +230,10 @@ def build_config(args: argparse.Namespace, setting: str, env_config: dict[str, A
         .debugging(seed=args.seed, log_level="ERROR")
         .reporting(metrics_num_episodes_for_smoothing=20)
     )
+    if vectorize_mode(args, setting) == "native":
+        from rfs_swarm_env.envs.rllib_vector import RFSSwarmEnvRunner
+
+        config = config.env_runners(env_runner_cls=RFSSwarmEnvRunner)
     if setting == "multi":
         config = config.multi_agent(
             policies={rllib_env.SHARED_MODULE},
@@ -306,6 +333,7 @@ def main(argv: Sequence[str] | None = None) -> Path:
         "env_config": env_config,
         "env_config_resolved": _jsonable(resolved),
         "action_repeat": args.action_repeat,
+        "vectorize": vectorize_mode(args, setting),
         "module_id": rllib_env.SHARED_MODULE if setting == "multi" else "default_policy",
         "ray_address": args.address,
         "cluster_resources": _jsonable(ray.cluster_resources()),

@@ -1,6 +1,10 @@
 #!/usr/bin/env python
 """Sampling throughput: RLlib env runners (1 and 2) vs ParallelSlotVecEnv + SB3, same env.
 
+Also one runner with 8 envs, stepped by RLlib's ``SyncVectorMultiAgentEnv`` (``sync``: a Python
+loop over 8 ``RFSSwarmMultiAgentEnv``) and by ``rllib_vector.RFSSwarmEnvRunner`` (``native``:
+one batched step of the 8 swarms); ``--vector-only`` runs just these two.
+
 Agent-steps/s = steps of alive agents per second of sampling with the (untrained) policy in the
 loop (RLlib: ``EnvRunner.sample`` in every runner at once, after a warm-up sample that compiles
 the kernels; SB3: ``PPO.predict`` + ``ParallelSlotVecEnv.step``). Also the pickled size of one
@@ -20,7 +24,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "baselines"))
 
 
-def bench_rllib(runners: int, env_config: dict, steps: int) -> dict:
+def bench_rllib(
+    runners: int, env_config: dict, steps: int, envs: int = 1, vectorize: str = "sync"
+) -> dict:
     import ray
     import train_rllib
     from ray import cloudpickle
@@ -36,7 +42,7 @@ def bench_rllib(runners: int, env_config: dict, steps: int) -> dict:
     rllib_env.register()
     args = train_rllib.build_parser().parse_args(
         ["--num-env-runners", str(runners), "--train-batch-size", "200"]
-        + ["--minibatch-size", "200"]
+        + ["--minibatch-size", "200", "--envs-per-runner", str(envs), "--vectorize", vectorize]
     )
     algo = train_rllib.build_config(args, "multi", env_config).build_algo()
 
@@ -58,6 +64,8 @@ def bench_rllib(runners: int, env_config: dict, steps: int) -> dict:
     agent_steps = sum(r[1] for r in res)
     return {
         "runners": runners,
+        "envs_per_runner": envs,
+        "vectorize": vectorize,
         "wall_s": round(wall, 2),
         "agent_steps": agent_steps,
         "env_steps": sum(r[2] for r in res),
@@ -105,14 +113,18 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=400, help="env steps per runner")
     p.add_argument("--infos", default="full", choices=("full", "none"))
     p.add_argument("--out", type=Path, default=None, help="write the results as JSON")
+    p.add_argument("--vector-only", action="store_true", help="only the 1 runner x 8 envs rows")
     args = p.parse_args()
     env_config = {"n_agents": args.n_agents, "max_cycles": 200, "infos": args.infos}
     results = {"env_config": env_config, "steps_per_runner": args.steps}
-    results["sb3"] = bench_sb3(env_config, args.steps)
-    print(json.dumps(results["sb3"]), flush=True)
+    settings = [(1, 8, "sync"), (1, 8, "native")]
+    if not args.vector_only:
+        results["sb3"] = bench_sb3(env_config, args.steps)
+        print(json.dumps(results["sb3"]), flush=True)
+        settings = [(1, 1, "sync"), (2, 1, "sync"), *settings]
     results["rllib"] = []
-    for runners in (1, 2):
-        r = bench_rllib(runners, env_config, args.steps)
+    for runners, envs, vectorize in settings:
+        r = bench_rllib(runners, env_config, args.steps, envs, vectorize)
         results["rllib"].append(r)
         print(json.dumps(r), flush=True)
     if args.out is not None:

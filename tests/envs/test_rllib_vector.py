@@ -180,6 +180,23 @@ def test_bad_input_raises():
     vec.step(good)  # still usable after rejected input
 
 
+def test_train_rllib_vectorize_option():
+    _modules()
+    train = _train_rllib()
+    parse = train.build_parser().parse_args
+    assert train.vectorize_mode(parse([]), "multi") == "native"
+    assert train.vectorize_mode(parse(["--vectorize", "sync"]), "multi") == "sync"
+    assert train.vectorize_mode(parse([]), "single") == "sync"
+    with pytest.raises(SystemExit, match="multi-agent task only"):
+        train.vectorize_mode(parse(["--vectorize", "native"]), "single")
+    from rfs_swarm_env.envs.rllib_vector import RFSSwarmEnvRunner
+
+    config = train.build_config(parse(["--envs-per-runner", "3"]), "multi", dict(SHORT))
+    assert config.env_runner_cls is RFSSwarmEnvRunner and config.num_envs_per_env_runner == 3
+    sync = train.build_config(parse(["--vectorize", "sync"]), "multi", dict(SHORT))
+    assert sync.env_runner_cls is None
+
+
 # ------------------------------------------------------------------ in-process Ray instance
 @pytest.fixture(scope="module")
 def ray_local():
