@@ -454,9 +454,26 @@ class RFSSwarmEnvRunner(MultiAgentEnvRunner):
     ``config.disable_env_checking``, RLlib's ``check_multiagent_environments`` runs on one
     ``RFSSwarmMultiAgentEnv`` of the same ``env_config`` (the batch's rows cannot be stepped
     one by one; the dicts are the same).
+
+    Threads: a remote runner (``worker_index > 0``) given one CPU
+    (``num_cpus_per_env_runner``, default 1) runs the compiled kernels serially
+    (:func:`rfs_swarm_env._kernels.threads.set_policy` ``(None)`` in its process): a batch of
+    swarms is large enough for the threaded builds, whose threads would compete with the other
+    runners for the cores Ray gave them.
     """
 
     def make_env(self) -> None:
+        self._limit_threads()
+        self._make_env()
+
+    def _limit_threads(self) -> None:
+        """Serial kernels in a remote runner of one CPU (see the class docstring)."""
+        if (self.worker_index or 0) > 0 and float(self.config.num_cpus_per_env_runner or 1) <= 1:
+            from rfs_swarm_env._kernels.threads import set_policy
+
+            set_policy(None)
+
+    def _make_env(self) -> None:
         # as MultiAgentEnvRunner.make_env (ray 2.61), with the batched env built directly
         from ray.rllib.callbacks.utils import make_callback
         from ray.rllib.utils.pre_checks.env import check_multiagent_environments

@@ -239,6 +239,9 @@ def test_native_runner_ppo_iteration_births_and_deaths(ray_local):
         assert row["num_episodes"] >= 1
 
         def summarize(runner):  # a closure: pickled by value to the runner actor
+            from rfs_swarm_env._kernels import threads
+
+            assert threads.PARALLEL_MIN_WORK is None  # a 1-CPU runner: serial kernels
             eps = runner.sample(num_timesteps=120, random_actions=False)
             born = died = 0
             for ep in eps:
