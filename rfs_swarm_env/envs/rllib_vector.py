@@ -33,7 +33,10 @@ What the runner sees is what it sees from ``SyncVectorMultiAgentEnv`` over
   the sub-env's own generator, as the PettingZoo env's unseeded ``reset`` does). So the swarm
   of row ``i`` equals ``RFSSwarmMultiAgentEnv(EnvContext(env_config, worker_index=w,
   vector_index=i))`` under the same actions, bit for bit, across autoresets too. (RLlib's own
-  ``make_env`` gives every sub-env ``vector_index`` 0.)
+  ``make_env`` gives every sub-env ``vector_index`` 0.) The core's own next-step reset
+  continues a swarm's random stream; an ended row is therefore reset once more in the same
+  step with the seed the adapter would draw (``core.reset`` with a ``reset_mask``: one extra
+  reset per ended episode).
 
 ``envs`` holds one lightweight :class:`SwarmSlot` per swarm (a ``MultiAgentEnv`` with the
 possible agents, spaces and current ``agents`` of its row; it cannot be reset or stepped on
