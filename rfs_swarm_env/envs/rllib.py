@@ -100,6 +100,20 @@ def _mixed_seed(seed: int, worker_index: int) -> int:
     return int(state[0])
 
 
+def adapter_options(cfg: dict[str, Any]) -> tuple[int | None, bool]:
+    """Pop and check the adapter's own keys (:data:`ADAPTER_KEYS`) from an env config:
+    ``(seed or None, whether infos are "full")``; the rest is the env's."""
+    base_seed = cfg.pop("seed", None)
+    infos = cfg.pop("infos", "full")
+    if infos not in ("full", "none"):
+        raise ValueError(f"env_config['infos'] must be 'full' or 'none', got {infos!r}")
+    if base_seed is not None and (
+        isinstance(base_seed, bool) or not isinstance(base_seed, (int, np.integer))
+    ):
+        raise TypeError(f"env_config['seed'] must be an int, got {base_seed!r}")
+    return (None if base_seed is None else int(base_seed)), infos == "full"
+
+
 def _context(env_config: Mapping[str, Any] | None) -> tuple[dict[str, Any], int, int]:
     """``(plain dict, worker_index, vector_index)`` of an ``EnvContext`` or a plain dict."""
     cfg = dict(env_config or {})
@@ -143,18 +157,9 @@ class RFSSwarmMultiAgentEnv(MultiAgentEnv):
     def __init__(self, env_config: Mapping[str, Any] | None = None) -> None:
         super().__init__()
         cfg, self.worker_index, self.vector_index = _context(env_config)
-        base_seed = cfg.pop("seed", None)
-        infos = cfg.pop("infos", "full")
-        if infos not in ("full", "none"):
-            raise ValueError(f"env_config['infos'] must be 'full' or 'none', got {infos!r}")
-        if base_seed is not None and (
-            isinstance(base_seed, bool) or not isinstance(base_seed, (int, np.integer))
-        ):
-            raise TypeError(f"env_config['seed'] must be an int, got {base_seed!r}")
+        self._base_seed, self._full_infos = adapter_options(cfg)
         self.par_env = RFSSwarmParallelEnv(**cfg)
         self.render_mode = self.par_env.render_mode
-        self._full_infos = infos == "full"
-        self._base_seed = None if base_seed is None else int(base_seed)
         self._first_reset = True
         self.possible_agents = list(self.par_env.possible_agents)
         self.observation_spaces = {

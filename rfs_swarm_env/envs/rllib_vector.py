@@ -74,6 +74,7 @@ from rfs_swarm_env.envs.rllib import (  # noqa: E402
     RFSSwarmMultiAgentEnv,
     _context,
     _mixed_seed,
+    adapter_options,
     env_creator,
 )
 from rfs_swarm_env.swarm.batch import BATCH_RESET_OPTIONS  # noqa: E402
@@ -101,23 +102,16 @@ EXTRA_INFO = ("local_divergence", "difference_divergence")
 
 
 def _adapter_options(cfg: dict[str, Any]) -> tuple[int | None, bool]:
-    """Pop and check the adapter's own keys (:data:`~rfs_swarm_env.envs.rllib.ADAPTER_KEYS`)
-    as :class:`~rfs_swarm_env.envs.rllib.RFSSwarmMultiAgentEnv` does: ``(seed, full infos)``."""
-    base_seed = cfg.pop("seed", None)
-    infos = cfg.pop("infos", "full")
-    if infos not in ("full", "none"):
-        raise ValueError(f"env_config['infos'] must be 'full' or 'none', got {infos!r}")
-    if base_seed is not None and (
-        isinstance(base_seed, bool) or not isinstance(base_seed, (int, np.integer))
-    ):
-        raise TypeError(f"env_config['seed'] must be an int, got {base_seed!r}")
+    """:func:`~rfs_swarm_env.envs.rllib.adapter_options` (the adapter's own keys), and no
+    rendering keys: the batched env does not render."""
+    options = adapter_options(cfg)
     rendering = [k for k in RENDER_KEYS if k in cfg]
     if rendering:
         raise ValueError(
             f"env_config keys {rendering} render, which the batched env does not; use the "
             "sync vectorization (RFSSwarmMultiAgentEnv) to render"
         )
-    return (None if base_seed is None else int(base_seed)), infos == "full"
+    return options
 
 
 class SwarmSlot(MultiAgentEnv):

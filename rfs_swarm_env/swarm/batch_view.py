@@ -20,11 +20,12 @@ import numpy as np
 
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.swarm.batch import BatchSimulator
+from rfs_swarm_env.swarm.population import AliveQueries
 
 __all__ = ["SwarmView"]
 
 
-class SwarmView:
+class SwarmView(AliveQueries):
     """Swarm ``b`` of ``batch`` with the read-only interface of a ``SwarmSimulator``.
 
     Parameters
@@ -155,22 +156,6 @@ class SwarmView:
         """``RuntimeError("call reset() before {what}")`` before the swarm's first reset."""
         if not self.is_reset:
             raise RuntimeError(f"call reset() before {what}")
-
-    @property
-    def n_alive(self) -> int:
-        """Number of alive agents."""
-        self.require_reset("n_alive")
-        return int(np.count_nonzero(self.alive))
-
-    def alive_ids(self) -> np.ndarray:
-        """Ids of the alive agents, increasing, shape (n_alive,)."""
-        self.require_reset("alive_ids()")
-        return np.flatnonzero(self.alive)
-
-    def positions(self) -> np.ndarray:
-        """Positions of the alive agents (order of :meth:`alive_ids`), shape (n_alive, 2), m."""
-        self.require_reset("positions()")
-        return self.states[self.alive, :2]
 
     def agent_estimate(self, agent_id: int) -> GaussianMixture:
         """Agent ``agent_id``'s own GM-PHD intensity (unbatched, 4-D; zero-weight padded).

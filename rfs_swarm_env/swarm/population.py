@@ -6,6 +6,7 @@ Pure functions of the configuration (and the episode's generator), used by
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -128,3 +129,30 @@ def inside_arena(x: np.ndarray, config: SwarmConfig, dynamics) -> np.ndarray:
     np.clip(x[..., 1], a[2], a[3], out=x[..., 1])
     dynamics.limit_speed(x)
     return x
+
+
+class AliveQueries:
+    """Queries of one swarm's alive agents, shared by
+    :class:`~rfs_swarm_env.swarm.simulator.SwarmSimulator` and
+    :class:`~rfs_swarm_env.swarm.batch_view.SwarmView`: the class provides ``alive (C,)``,
+    ``states (C, 4)`` and ``require_reset(what)``."""
+
+    alive: np.ndarray
+    states: np.ndarray
+    require_reset: Callable[[str], None]
+
+    @property
+    def n_alive(self) -> int:
+        """Number of alive agents."""
+        self.require_reset("n_alive")
+        return int(np.count_nonzero(self.alive))
+
+    def alive_ids(self) -> np.ndarray:
+        """Ids of the alive agents, increasing, shape (n_alive,)."""
+        self.require_reset("alive_ids()")
+        return np.flatnonzero(self.alive)
+
+    def positions(self) -> np.ndarray:
+        """Positions of the alive agents (order of :meth:`alive_ids`), shape (n_alive, 2), m."""
+        self.require_reset("positions()")
+        return self.states[self.alive, :2]

@@ -53,7 +53,12 @@ from rfs_swarm_env.swarm.dynamics import DoubleIntegrator
 from rfs_swarm_env.swarm.formation import as_formation, make_formation
 from rfs_swarm_env.swarm.groups import assign_groups, moment_match, present
 from rfs_swarm_env.swarm.observers import Observer, core_weights, observers_for, warn_neighbours
-from rfs_swarm_env.swarm.population import birth_intensity, initial_states, inside_arena
+from rfs_swarm_env.swarm.population import (
+    AliveQueries,
+    birth_intensity,
+    initial_states,
+    inside_arena,
+)
 from rfs_swarm_env.swarm.reward import (
     control_cost,
     formation_divergence,
@@ -89,7 +94,7 @@ RESET_OPTIONS = ("targets", "initial_states", "initial_swarm", "n_agents")
 
 
 # --------------------------------------------------------------------------- simulator
-class SwarmSimulator:
+class SwarmSimulator(AliveQueries):
     """Swarm of double-integrator agents with births, deaths, sensing and GM-PHD observers.
 
     Parameters
@@ -193,22 +198,6 @@ class SwarmSimulator:
         """``RuntimeError("call reset() before {what}")`` before the first :meth:`reset`."""
         if self._rng is None:
             raise RuntimeError(f"call reset() before {what}")
-
-    @property
-    def n_alive(self) -> int:
-        """Number of alive agents."""
-        self.require_reset("n_alive")
-        return int(np.count_nonzero(self.alive))
-
-    def alive_ids(self) -> np.ndarray:
-        """Ids of the alive agents, increasing, shape (n_alive,)."""
-        self.require_reset("alive_ids()")
-        return np.flatnonzero(self.alive)
-
-    def positions(self) -> np.ndarray:
-        """Positions of the alive agents (order of :meth:`alive_ids`), shape (n_alive, 2), m."""
-        self.require_reset("positions()")
-        return self.states[self.alive, :2]
 
     def agent_estimate(self, agent_id: int) -> GaussianMixture:
         """Agent ``agent_id``'s own GM-PHD intensity (unbatched, 4-D; zero-weight padded).
