@@ -55,7 +55,9 @@ class _Timed:
 def make_env(n: int) -> tuple[RFSSwarmParallelEnv, float]:
     r, mean = neighbour_range(n)
     cfg = scaled_config(n, "per_agent", sensing_range=r)
-    return RFSSwarmParallelEnv(cfg, max_cycles=10_000), mean
+    # episodes longer than any timed run; at N = 1000 a shorter one keeps the id pool (births
+    # of the whole episode) within the default memory limit
+    return RFSSwarmParallelEnv(cfg, max_cycles=10_000 if n <= 100 else 1_000), mean
 
 
 def random_actions(env: RFSSwarmParallelEnv, rng: np.random.Generator) -> dict:
