@@ -31,7 +31,11 @@ runner, or an env built by hand) passes ``s`` unchanged, so ``RFSSwarmMultiAgent
 seed=s)`` replays ``parallel_env().reset(seed=s)`` exactly. Without any seed from RLlib, an
 ``env_config["seed"]`` ``b`` seeds the first reset with ``b + vector_index`` (mixed the same
 way); with neither, the first episode draws fresh entropy. Runners therefore differ, and a
-seeded rerun repeats.
+seeded rerun repeats. RLlib's multi-agent runner (``SyncVectorMultiAgentEnv``) builds all
+sub-envs of a runner with one env context, ``vector_index = 0``: with ``env_config["seed"]``
+but no ``config.debugging(seed=...)`` they would all replay the same swarm, so seed RLlib itself
+(``baselines/train_rllib.py`` always does) or use the native runner
+(:class:`rfs_swarm_env.envs.rllib_vector.RFSSwarmEnvRunner`), which numbers its swarms.
 
 Numba. The kernels compile (or load from numba's on-disk cache) in each process that steps an
 env, i.e. inside every EnvRunner actor, on its first ``reset``; building an env (what the driver
