@@ -251,16 +251,17 @@ def normal(streams, b):
 
 
 @njit(cache=True, inline="always")
-def _fill_normals(streams, b, row):
-    """Fill the 1-D ``row`` with normals of stream ``b``, two entries per :func:`normal_pair`
-    (the last entry of an odd-length row: the first value of a pair)."""
-    n = row.shape[0]
+def _fill_normals(streams, b, out, i):
+    """Fill the record ``out[b, i, :]`` of a 3-D ``out`` with normals of stream ``b``, two
+    entries per :func:`normal_pair` (the last entry of an odd-length record: the first value of
+    a pair). Indexes ``out`` directly (no per-record view)."""
+    n = out.shape[2]
     for j in range(0, n - 1, 2):
         z0, z1 = normal_pair(streams, b)
-        row[j] = z0
-        row[j + 1] = z1
+        out[b, i, j] = z0
+        out[b, i, j + 1] = z1
     if n % 2 == 1:
-        row[n - 1] = normal_pair(streams, b)[0]
+        out[b, i, n - 1] = normal_pair(streams, b)[0]
 
 
 @njit(cache=True)
@@ -309,9 +310,9 @@ def poisson_one(streams, b, lam):
 # ------------------------------------------------------------------------------ the fillers
 @parallel_kernel(cache=True)
 def _normal_rows(streams, out):
-    """Row ``b`` of ``out (B, n)``: normals of stream ``b`` by :func:`_fill_normals`."""
+    """Row ``b`` of ``out (B, 1, n)``: normals of stream ``b`` by :func:`_fill_normals`."""
     for b in prange(out.shape[0]):
-        _fill_normals(streams, b, out[b])
+        _fill_normals(streams, b, out, 0)
 
 
 @parallel_kernel(cache=True)
@@ -321,9 +322,10 @@ def _normal_records(streams, mask, out):
     for b in prange(out.shape[0]):
         for i in range(out.shape[1]):
             if mask[b, i]:
-                _fill_normals(streams, b, out[b, i])
+                _fill_normals(streams, b, out, i)
             else:
-                out[b, i, :] = 0.0
+                for j in range(out.shape[2]):
+                    out[b, i, j] = 0.0
 
 
 @parallel_kernel(cache=True)
@@ -369,7 +371,7 @@ def standard_normal(
     """
     rows = _rows(streams, out, np.float64)
     if mask is None:
-        _normal_rows(streams, rows, work=rows.size, tasks=rows.shape[0])
+        _normal_rows(streams, rows[:, None, :], work=rows.size, tasks=rows.shape[0])
         return out
     m = np.ascontiguousarray(mask, dtype=np.bool_)
     if out.ndim < 2 or m.shape != out.shape[:2]:
@@ -418,7 +420,8 @@ def _ragged_rows(streams, counts, u_out, z_out):
         for j in range(counts[b]):
             for a in range(u_out.shape[2]):
                 u_out[b, j, a] = uniform(streams, b)
-            _fill_normals(streams, b, z_out[b, j])
+            if z_out.shape[2]:
+                _fill_normals(streams, b, z_out, j)
 
 
 def ragged(
