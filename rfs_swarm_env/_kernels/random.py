@@ -251,17 +251,17 @@ def normal(streams, b):
 
 
 @njit(cache=True, inline="always")
-def _fill_normals(streams, b, out, i):
-    """Fill the record ``out[b, i, :]`` of a 3-D ``out`` with normals of stream ``b``, two
-    entries per :func:`normal_pair` (the last entry of an odd-length record: the first value of
-    a pair). Indexes ``out`` directly (no per-record view)."""
-    n = out.shape[2]
+def _fill_normals(streams, b, out, r):
+    """Fill the record ``out[r, :]`` of a 2-D ``out`` with normals of stream ``b``, two entries
+    per :func:`normal_pair` (the last entry of an odd-length record: the first value of a pair).
+    Indexes ``out`` directly (no per-record view)."""
+    n = out.shape[1]
     for j in range(0, n - 1, 2):
         z0, z1 = normal_pair(streams, b)
-        out[b, i, j] = z0
-        out[b, i, j + 1] = z1
+        out[r, j] = z0
+        out[r, j + 1] = z1
     if n % 2 == 1:
-        out[b, i, n - 1] = normal_pair(streams, b)[0]
+        out[r, n - 1] = normal_pair(streams, b)[0]
 
 
 @njit(cache=True)
@@ -310,22 +310,24 @@ def poisson_one(streams, b, lam):
 # ------------------------------------------------------------------------------ the fillers
 @parallel_kernel(cache=True)
 def _normal_rows(streams, out):
-    """Row ``b`` of ``out (B, 1, n)``: normals of stream ``b`` by :func:`_fill_normals`."""
+    """Row ``b`` of ``out (B, n)``: normals of stream ``b`` by :func:`_fill_normals`."""
     for b in prange(out.shape[0]):
-        _fill_normals(streams, b, out, 0)
+        _fill_normals(streams, b, out, b)
 
 
 @parallel_kernel(cache=True)
 def _normal_records(streams, mask, out):
-    """Records ``out[b, i, :]`` with ``mask[b, i]``, in order: normals of stream ``b`` by
-    :func:`_fill_normals`, record by record; the other records are zero."""
-    for b in prange(out.shape[0]):
-        for i in range(out.shape[1]):
+    """Records ``out[b n + i, :]`` (``out (B n, d)``, ``mask (B, n)``) with ``mask[b, i]``, in
+    order: normals of stream ``b`` by :func:`_fill_normals`, record by record; the other
+    records are zero."""
+    n = mask.shape[1]
+    for b in prange(mask.shape[0]):
+        for i in range(n):
             if mask[b, i]:
-                _fill_normals(streams, b, out, i)
+                _fill_normals(streams, b, out, b * n + i)
             else:
-                for j in range(out.shape[2]):
-                    out[b, i, j] = 0.0
+                for j in range(out.shape[1]):
+                    out[b * n + i, j] = 0.0
 
 
 @parallel_kernel(cache=True)
@@ -371,12 +373,12 @@ def standard_normal(
     """
     rows = _rows(streams, out, np.float64)
     if mask is None:
-        _normal_rows(streams, rows[:, None, :], work=rows.size, tasks=rows.shape[0])
+        _normal_rows(streams, rows, work=rows.size, tasks=rows.shape[0])
         return out
     m = np.ascontiguousarray(mask, dtype=np.bool_)
     if out.ndim < 2 or m.shape != out.shape[:2]:
         raise ValueError(f"mask must have shape {out.shape[:2]}, got {m.shape}")
-    rec = out.reshape(out.shape[0], out.shape[1], -1)
+    rec = out.reshape(out.shape[0] * out.shape[1], math.prod(out.shape[2:]))
     _normal_records(streams, m, rec, work=rows.size, tasks=rows.shape[0])
     return out
 
@@ -413,22 +415,45 @@ def poisson(streams: np.ndarray, lam: np.ndarray, out: np.ndarray) -> np.ndarray
 
 # ------------------------------------------------------------------------------ ragged draws
 @parallel_kernel(cache=True)
-def _ragged_rows(streams, counts, u_out, z_out):
-    """Rows ``j < counts[b]`` of swarm ``b``: ``u_out[b, j, :]`` uniforms then ``z_out[b, j, :]``
-    normals, row after row, from stream ``b`` only; the other rows are zero."""
+def _ragged_rows(streams, counts, offsets, u_out, z_out):
+    """Records ``offsets[b] + j``, ``j < counts[b]``: ``u_out[r, :]`` uniforms then
+    ``z_out[r, :]`` normals (2-D outputs), record after record, from stream ``b`` only."""
     for b in prange(counts.shape[0]):
         for j in range(counts[b]):
-            for a in range(u_out.shape[2]):
-                u_out[b, j, a] = uniform(streams, b)
-            if z_out.shape[2]:
-                _fill_normals(streams, b, z_out, j)
+            r = offsets[b] + j
+            for a in range(u_out.shape[1]):
+                u_out[r, a] = uniform(streams, b)
+            if z_out.shape[1]:
+                _fill_normals(streams, b, z_out, r)
+
+
+def _ragged_layout(
+    streams: np.ndarray, counts: np.ndarray, rows: int | None, packed: bool
+) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """Checked ``counts (B,)`` of a ragged draw and its layout: the record offset of each
+    stream, the number of records and the padded width (see :func:`ragged`)."""
+    _check_streams(streams)
+    B = streams.shape[0]
+    c = np.ascontiguousarray(counts, dtype=np.int64)
+    width = int(c.max(initial=0)) if rows is None else int(rows)
+    if c.shape != (B,) or (c.size and (c.min() < 0 or c.max() > width)):
+        raise ValueError(f"counts must have shape ({B},) with entries in [0, {width}]")
+    if packed:
+        return c, np.cumsum(c) - c, int(c.sum()), width
+    return c, np.arange(B, dtype=np.int64) * width, B * width, width
 
 
 def ragged(
-    streams: np.ndarray, counts: np.ndarray, n_uniform: int, n_normal: int, rows: int
+    streams: np.ndarray,
+    counts: np.ndarray,
+    n_uniform: int,
+    n_normal: int,
+    rows: int | None = None,
+    *,
+    packed: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Ragged draws: ``counts[b]`` records of ``n_uniform`` uniforms and ``n_normal`` normals
-    from stream ``b`` (a swarm's newborns or clutter), padded to ``rows`` records.
+    from stream ``b`` (a swarm's newborns or clutter), padded to ``rows`` records or packed.
 
     Stream ``b`` advances by exactly what its ``counts[b]`` records use, so a swarm's numbers
     never depend on another swarm's count.
@@ -440,36 +465,46 @@ def ragged(
         ``0 <= counts[b] <= rows``.
     n_uniform, n_normal : int
         Entries per record.
-    rows : int
+    rows : int, optional
+        The padded width (default ``max(counts)``).
+    packed : bool
+        Return the records back to back, stream after stream (no padding).
 
     Returns
     -------
     u : array, shape (B, rows, n_uniform), z : array, shape (B, rows, n_normal)
-        Zero beyond each swarm's count.
+        Zero beyond each swarm's count. With ``packed``: ``u (sum(counts), n_uniform)``,
+        ``z (sum(counts), n_normal)``, stream ``b``'s records at ``sum(counts[:b]) + j``: the
+        padded result's records in C order (``u_padded[np.arange(rows) < counts[:, None]]``).
     """
-    _check_streams(streams)
-    c = np.ascontiguousarray(counts, dtype=np.int64)
-    if c.shape != (streams.shape[0],) or (c.size and (c.min() < 0 or c.max() > rows)):
-        raise ValueError(
-            f"counts must have shape ({streams.shape[0]},) with entries in [0, {rows}]"
-        )
-    u = np.zeros((c.size, rows, n_uniform))
-    z = np.zeros((c.size, rows, n_normal))
-    _ragged_rows(streams, c, u, z, work=int(c.sum()) * (n_uniform + n_normal), tasks=c.size)
-    return u, z
+    c, offsets, n_rec, width = _ragged_layout(streams, counts, rows, packed)
+    alloc = np.empty if packed else np.zeros
+    u = alloc((n_rec, n_uniform))
+    z = alloc((n_rec, n_normal))
+    _ragged_rows(
+        streams, c, offsets, u, z, work=int(c.sum()) * (n_uniform + n_normal), tasks=c.size
+    )
+    if packed:
+        return u, z
+    return u.reshape(c.size, width, n_uniform), z.reshape(c.size, width, n_normal)
 
 
 @parallel_kernel(cache=True)
-def _poisson_ragged_rows(streams, counts, lam, out):
-    """``out[b, j]`` for ``j < counts[b]``: successive :func:`poisson_one` draws of stream ``b``
-    with mean ``lam[b]``; the other entries are left as they are (zero)."""
+def _poisson_ragged_rows(streams, counts, offsets, lam, out):
+    """``out[offsets[b] + j]`` for ``j < counts[b]``: successive :func:`poisson_one` draws of
+    stream ``b`` with mean ``lam[b]``; the other entries are left as they are (zero)."""
     for b in prange(counts.shape[0]):
         for j in range(counts[b]):
-            out[b, j] = poisson_one(streams, b, lam[b])
+            out[offsets[b] + j] = poisson_one(streams, b, lam[b])
 
 
 def poisson_ragged(
-    streams: np.ndarray, counts: np.ndarray, lam: float | np.ndarray, rows: int
+    streams: np.ndarray,
+    counts: np.ndarray,
+    lam: float | np.ndarray,
+    rows: int | None = None,
+    *,
+    packed: bool = False,
 ) -> np.ndarray:
     """Ragged Poisson counts: ``counts[b]`` draws of Poisson(``lam[b]``) from stream ``b`` (e.g.
     one clutter count per alive agent of swarm ``b``), padded with zeros to ``rows``.
@@ -485,18 +520,18 @@ def poisson_ragged(
         ``0 <= counts[b] <= rows``.
     lam : float or array, shape (B,)
         Poisson means, finite, in ``[0, POISSON_LAM_MAX]`` (a float: the same for every stream).
-    rows : int
+    rows : int, optional
+        The padded width (default ``max(counts)``).
+    packed : bool
+        Return the draws back to back, stream after stream, as :func:`ragged` does.
 
     Returns
     -------
     out : int64 array, shape (B, rows)
-        Zero beyond each stream's count.
+        Zero beyond each stream's count; with ``packed`` shape ``(sum(counts),)``.
     """
-    _check_streams(streams)
-    B = streams.shape[0]
-    c = np.ascontiguousarray(counts, dtype=np.int64)
-    if c.shape != (B,) or (c.size and (c.min() < 0 or c.max() > rows)):
-        raise ValueError(f"counts must have shape ({B},) with entries in [0, {rows}]")
+    c, offsets, n_rec, width = _ragged_layout(streams, counts, rows, packed)
+    B = c.size
     means = np.asarray(lam, dtype=np.float64)
     if means.shape not in ((), (B,)):
         raise ValueError(f"lam must be a float or have shape ({B},), got {means.shape}")
@@ -507,6 +542,6 @@ def poisson_ragged(
         raise ValueError(
             f"lam must be finite, >= 0 and <= POISSON_LAM_MAX, got lam[{i}] = {float(means[i])!r}"
         )
-    out = np.zeros((B, rows), dtype=np.int64)
-    _poisson_ragged_rows(streams, c, means, out, work=int(c.sum()), tasks=B)
-    return out
+    out = np.zeros(n_rec, dtype=np.int64)
+    _poisson_ragged_rows(streams, c, offsets, means, out, work=int(c.sum()), tasks=B)
+    return out if packed else out.reshape(B, width)

@@ -53,14 +53,6 @@ _QUERY_SLACK = 1e-9
 """Relative margin of the k-d tree query over the sensing range (the exact test follows)."""
 
 
-def _blocks(group: np.ndarray, n_groups: int) -> tuple[np.ndarray, np.ndarray]:
-    """Counts per group ``(n_groups,)`` and each entry's slot within its group, for ``group``
-    sorted (non-decreasing)."""
-    counts = np.bincount(group, minlength=n_groups)
-    start = np.cumsum(counts) - counts
-    return counts, np.arange(group.size) - start[group]
-
-
 def _pairs(
     positions: np.ndarray, swarm: np.ndarray, radius: float
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -150,25 +142,22 @@ def agent_scans(
     if not np.all(np.isfinite(p)):
         raise ValueError("the alive agents' positions must be finite")
     n, r = sb.size, float(sensing_range)
-    # detections: one uniform per pair, two normals per detection
+    # detections: one uniform per pair, two normals per detection (the packed ragged draws
+    # come swarm after swarm, which is the order of the pairs and of the sensors)
     obs, tgt = _pairs(p, sb, r)
-    n_pairs, slot = _blocks(sb[obs], B)
-    u, _ = streams_rng.ragged(streams, n_pairs, 1, 0, int(n_pairs.max(initial=0)))
-    hit = u[sb[obs], slot, 0] < detection_prob
+    u, _ = streams_rng.ragged(streams, np.bincount(sb[obs], minlength=B), 1, 0, packed=True)
+    hit = u[:, 0] < detection_prob
     obs, tgt = obs[hit], tgt[hit]
-    n_det, slot = _blocks(sb[obs], B)
-    _, e = streams_rng.ragged(streams, n_det, 0, 2, int(n_det.max(initial=0)))
-    z_det = p[tgt] + noise_std * e[sb[obs], slot]
+    _, e = streams_rng.ragged(streams, np.bincount(sb[obs], minlength=B), 0, 2, packed=True)
+    z_det = p[tgt] + noise_std * e
     # clutter: one count per alive agent, two uniforms per false alarm
     c_obs = np.zeros(0, dtype=np.int64)
     z_clut = np.zeros((0, 2))
     if clutter_rate > 0 and n:
-        n_live, slot = _blocks(sb, B)
-        k = streams_rng.poisson_ragged(streams, n_live, clutter_rate, int(n_live.max()))
-        c_obs = np.repeat(np.arange(n), k[sb, slot])
-        n_clut, slot = _blocks(sb[c_obs], B)
-        uc, _ = streams_rng.ragged(streams, n_clut, 2, 0, int(n_clut.max(initial=0)))
-        uc = uc[sb[c_obs], slot]
+        n_live = np.bincount(sb, minlength=B)
+        k = streams_rng.poisson_ragged(streams, n_live, clutter_rate, packed=True)
+        c_obs = np.repeat(np.arange(n), k)
+        uc, _ = streams_rng.ragged(streams, np.bincount(sb[c_obs], minlength=B), 2, 0, packed=True)
         rad = r * np.sqrt(uc[:, 0])
         ang = 2.0 * np.pi * uc[:, 1]
         z_clut = p[c_obs] + np.stack([rad * np.cos(ang), rad * np.sin(ang)], axis=-1)

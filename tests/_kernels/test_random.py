@@ -455,3 +455,21 @@ def test_ragged_poisson_counts_use_only_each_streams_own_count() -> None:
         rnd.poisson_ragged(streams, counts, np.array([1.0, -1.0, 1.0, 1.0]), 6)
     with pytest.raises(ValueError, match="lam"):
         rnd.poisson_ragged(streams, counts, np.ones(3), 6)
+
+
+def test_packed_ragged_draws_are_the_padded_records_in_order() -> None:
+    streams = rnd.seed_streams([12, 13, 14])
+    counts = np.array([3, 0, 2])
+    valid = np.arange(4)[None, :] < counts[:, None]
+    u, z = rnd.ragged(streams.copy(), counts, 2, 3, 4)
+    up, zp = rnd.ragged(streams.copy(), counts, 2, 3, packed=True)
+    assert up.shape == (5, 2) and zp.shape == (5, 3)
+    np.testing.assert_array_equal(up, u[valid])
+    np.testing.assert_array_equal(zp, z[valid])
+    k = rnd.poisson_ragged(streams.copy(), counts, 4.0, 4)
+    kp = rnd.poisson_ragged(streams.copy(), counts, 4.0, packed=True)
+    np.testing.assert_array_equal(kp, k[valid])
+    # the padded width defaults to the largest count
+    assert rnd.ragged(streams.copy(), counts, 1, 0)[0].shape == (3, 3, 1)
+    empty_u, empty_z = rnd.ragged(streams.copy(), np.zeros(3, np.int64), 1, 2, packed=True)
+    assert empty_u.shape == (0, 1) and empty_z.shape == (0, 2)
