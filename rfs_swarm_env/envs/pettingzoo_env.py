@@ -35,6 +35,19 @@ from rfs_swarm_env.utils.validation import real_array
 __all__ = ["RFSSwarmParallelEnv", "agent_name"]
 
 
+SHARED_INFO = (
+    ("divergence_truth", float),
+    ("divergence_estimate", float),
+    ("n_alive", int),
+    ("births", int),
+    ("deaths", int),
+    ("births_dropped", int),
+    ("ospa_agents", float),
+)
+"""Per-swarm values copied into every agent's info dict, with their Python types."""
+EXTRA_INFO = ("local_divergence", "difference_divergence")
+"""Per-agent info keys of the step (not of the reset) where enabled."""
+
 _AGENT_BYTES = 2048
 """Per agent name, beyond :func:`rfs_swarm_env.swarm.config.estimate_memory`: its observation-dict
 entry, info dict, reward / termination / truncation entries and spaces (about 2 kB)."""
@@ -446,16 +459,8 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
         the last only at a reset, ``rew is None``)."""
         names = [self.possible_agents[i] for i in ids]
         observations = {a: obs[0, i] for a, i in zip(names, ids.tolist(), strict=True)}
-        shared = {
-            "divergence_truth": float(info["divergence_truth"][0]),
-            "divergence_estimate": float(info["divergence_estimate"][0]),
-            "n_alive": int(info["n_alive"][0]),
-            "births": int(info["births"][0]),
-            "deaths": int(info["deaths"][0]),
-            "births_dropped": int(info["births_dropped"][0]),
-            "ospa_agents": float(info["ospa_agents"][0]),
-        }
-        extra = [k for k in ("local_divergence", "difference_divergence") if k in info]
+        shared = {k: kind(info[k][0]) for k, kind in SHARED_INFO}
+        extra = [k for k in EXTRA_INFO if k in info]
         columns = [self.simulator.groups[ids].tolist(), info["control_cost"][0, ids].tolist()]
         columns += [info[k][0, ids].tolist() for k in extra]
         infos = {}

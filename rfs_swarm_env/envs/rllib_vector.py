@@ -68,7 +68,11 @@ from ray.rllib.env.vector.vector_multi_agent_env import VectorMultiAgentEnv  # n
 
 from rfs_swarm_env.envs._common import check_near_misses  # noqa: E402
 from rfs_swarm_env.envs.multiagent_vector import RFSSwarmMultiAgentVectorEnv  # noqa: E402
-from rfs_swarm_env.envs.pettingzoo_env import agent_name  # noqa: E402
+from rfs_swarm_env.envs.pettingzoo_env import (  # noqa: E402
+    EXTRA_INFO,
+    SHARED_INFO,
+    agent_name,
+)
 from rfs_swarm_env.envs.rllib import (  # noqa: E402
     ENV_NAME,
     RFSSwarmMultiAgentEnv,
@@ -85,20 +89,6 @@ logger = logging.getLogger(__name__)
 
 RENDER_KEYS = ("render_mode", "render_agent", "render_width", "render_height", "show_heatmap")
 """Keywords of the PettingZoo env that the batched env does not take (it does not render)."""
-
-SHARED_INFO = (
-    ("divergence_truth", float),
-    ("divergence_estimate", float),
-    ("n_alive", int),
-    ("births", int),
-    ("deaths", int),
-    ("births_dropped", int),
-    ("ospa_agents", float),
-)
-"""Per-swarm values copied into every agent's info dict, with their Python types (as the
-PettingZoo env reports them)."""
-EXTRA_INFO = ("local_divergence", "difference_divergence")
-"""Per-agent info keys of the step (not of the reset) where enabled."""
 
 
 def _adapter_options(cfg: dict[str, Any]) -> tuple[int | None, bool]:
