@@ -28,6 +28,11 @@ agent of every swarm on its own sensor, all agents of all swarms in one batched 
 
 **Resetting.** :meth:`reset` (re)starts the swarms of a mask and leaves the others untouched:
 the vector env's autoreset resets the finished swarms in the step after they finished.
+
+**Parts.** The class holds the state, the group statistics and the info; the step's world
+rules (control, deaths, births) are :mod:`~rfs_swarm_env.swarm.batch_world`, the reset's passes
+:mod:`~rfs_swarm_env.swarm.batch_reset`, the per-swarm formations and mixture rows
+:mod:`~rfs_swarm_env.swarm.batch_arrays`.
 """
 
 from __future__ import annotations
@@ -38,17 +43,25 @@ import numpy as np
 
 from rfs_swarm_env._kernels import random as streams_rng
 from rfs_swarm_env.gm.mixture import GaussianMixture
+from rfs_swarm_env.swarm import batch_world
+from rfs_swarm_env.swarm.batch_arrays import FormationStack, row_mask, set_rows
+from rfs_swarm_env.swarm.batch_reset import (
+    place_agents,
+    reseed,
+    reset_formations,
+    reset_states,
+    start_groups,
+)
 from rfs_swarm_env.swarm.config import SwarmConfig
 from rfs_swarm_env.swarm.dynamics import DoubleIntegrator
 from rfs_swarm_env.swarm.footprint import estimate_memory
-from rfs_swarm_env.swarm.formation import Formation, as_formation, make_formation, rigid_motion
-from rfs_swarm_env.swarm.groups import assign_groups, moment_match, present
-from rfs_swarm_env.swarm.observers import agent_ospa, core_weights, warn_neighbours
-from rfs_swarm_env.swarm.population import birth_intensity, initial_states, inside_arena
+from rfs_swarm_env.swarm.formation import make_formation
+from rfs_swarm_env.swarm.groups import assign_agents, present
+from rfs_swarm_env.swarm.observers import agent_groups, agent_ospa, warn_neighbours
+from rfs_swarm_env.swarm.population import RESET_OPTIONS, birth_intensity, reset_options
 from rfs_swarm_env.swarm.reward import formation_divergence, formation_targets, target_mass
-from rfs_swarm_env.swarm.steering import clipped_command, feedback_accelerations, join_radii
+from rfs_swarm_env.swarm.steering import join_radii
 from rfs_swarm_env.utils.memory import check_limit
-from rfs_swarm_env.utils.validation import real_array
 
 __all__ = ["BATCH_INFO_KEYS", "BATCH_RESET_OPTIONS", "BatchSimulator"]
 
@@ -74,8 +87,9 @@ simulator's, without the id lists, the central filter's ``ospa`` and ``ospa_step
 a swarm at its reset and at its steps ``1, 1 + k, ...`` (``k = observer.diagnostics_every``;
 the steps in between repeat its last value; ``0``: off, always 0)."""
 
-BATCH_RESET_OPTIONS = ("targets", "initial_states", "initial_swarm", "n_agents")
-"""Reset options (as the single simulator's; each applies to every swarm of the reset)."""
+BATCH_RESET_OPTIONS = RESET_OPTIONS
+"""Reset options (the single simulator's, :data:`.population.RESET_OPTIONS`; each applies to
+every swarm of the reset)."""
 
 _STEP_BYTES_PER_ID = 320
 """Temporaries of one batched step per agent slot: accelerations, noise, uniforms, labels,
@@ -140,8 +154,7 @@ class BatchSimulator:
         )
         self.dynamics = DoubleIntegrator(config.dynamics)
         self.birth = birth_intensity(config)
-        self._birth_chol = np.linalg.cholesky(self.birth.covs)
-        self._birth_cdf = np.cumsum(self.birth.weights) / max(float(self.birth.mass), 1e-300)
+        self._birth_tables = batch_world.BirthTables(self.birth)
         self.formation = make_formation(config.formation, np.random.default_rng(0))
         self.n_targets = self.formation.n_targets
         self.streams = streams_rng.seed_streams([0] * B)
@@ -156,7 +169,7 @@ class BatchSimulator:
         self.last_accel = np.zeros((B, self.n_groups, 2))
         self.last_command = np.zeros((B, self.n_groups, 4))
         self.group_radii = np.full((B, self.n_groups), config.steering.join_radius)
-        self._base = _FormationStack([self.formation] * B, self.n_targets)
+        self._base = FormationStack([self.formation] * B, self.n_targets)
         self.targets = self._base[0]
         k = self.n_groups
         self.group_truth = GaussianMixture(
@@ -241,17 +254,15 @@ class BatchSimulator:
         if rows is not None:
             alive, groups, states = alive[rows], groups[rows], states[rows]
         labels = np.where(alive, groups, 0)
-        weights = alive.astype(np.float64)
-        if centres is not None:
-            weights *= core_weights(states, labels, centres, radii)
-        return moment_match(
-            labels,
+        return agent_groups(
             states,
-            self.n_groups,
-            weights=weights,
-            floor=self.config.groups.cov_floor,
-            fallback_means=fallback_means,
-            fallback_covs=fallback_covs,
+            labels,
+            alive.astype(np.float64),
+            self.config,
+            fallback_means,
+            fallback_covs,
+            centres=centres,
+            radii=radii,
         )
 
     def truth_commander_groups(
@@ -268,18 +279,13 @@ class BatchSimulator:
         mu, cov = (
             self.predicted_groups(previous, rows) if predict else (previous.means, previous.covs)
         )
-        radii = self._join_radii(truth)
+        radii = self.join_radii(truth)
         return self.truth_groups(mu, cov, centres=mu, radii=radii, rows=rows), radii
 
-    def _join_radii(self, groups: GaussianMixture) -> np.ndarray:
+    def join_radii(self, groups: GaussianMixture) -> np.ndarray:
+        """As :meth:`SwarmSimulator.join_radii`, per swarm: (B, K) for ``groups`` (B, K)."""
         st = self.config.steering
         return join_radii(groups.covs, st.join_radius, st.join_sigmas)
-
-    def _assign(self, positions: np.ndarray, groups: GaussianMixture, **kw: Any) -> np.ndarray:
-        g = self.config.groups
-        return assign_groups(
-            positions, groups.means, groups.covs, assignment_var=g.assignment_var, rule=g.rule, **kw
-        )
 
     def _commander(self, previous: GaussianMixture, predict: bool = True) -> None:
         """The commander's estimate and join radii from the central filter or the truth."""
@@ -299,7 +305,7 @@ class BatchSimulator:
         self._commander(previous)
         if self.config.groups.reassign:
             est = self.group_estimate
-            new = self._assign(self.states, est, eligible=present(est.weights))
+            new = assign_agents(self.states, est, self.config.groups, eligible=present(est.weights))
             new = np.where(self.alive, new, self.groups)
             changed = np.flatnonzero(np.any(new != self.groups, axis=1))
             self.groups = new
@@ -307,14 +313,14 @@ class BatchSimulator:
                 return
             prev = previous[changed]
             truth = self.truth_groups(prev.means, prev.covs, rows=changed)
-            self.group_truth = _set_rows(self.group_truth, changed, truth)
+            self.group_truth = set_rows(self.group_truth, changed, truth)
             if self.central is not None:
                 return
             if not self.gates_stragglers:
                 self.group_estimate = self.group_truth
                 return
             est_r, radii_r = self.truth_commander_groups(previous, rows=changed)
-            self.group_estimate = _set_rows(self.group_estimate, changed, est_r)
+            self.group_estimate = set_rows(self.group_estimate, changed, est_r)
             self.group_radii = self.group_radii.copy()
             self.group_radii[changed] = radii_r
 
@@ -344,123 +350,19 @@ class BatchSimulator:
             swarms' current values).
         """
         B = self.n_swarms
-        rows = _row_mask(mask, B)
-        options = dict(options or {})
-        unknown = set(options) - set(BATCH_RESET_OPTIONS)
-        if unknown:
-            raise ValueError(f"unknown reset option(s) {sorted(unknown)}")
-        if seeds is not None:
-            if len(seeds) != B:
-                raise ValueError(f"seeds must have length {B} (one per swarm), got {len(seeds)}")
-            for b in np.flatnonzero(rows):  # reset only: one SeedSequence per reseeded swarm
-                if seeds[b] is not None:
-                    streams_rng.seed_stream_row(self.streams, int(b), seeds[b])
+        rows = row_mask(mask, B)
+        options = reset_options(options)
+        reseed(self.streams, seeds, rows)
         idx = np.flatnonzero(rows)
-        if idx.size == 0:
-            return self._info(
-                np.zeros(B, np.int64), np.zeros(B, np.int64), 0, np.zeros(B), rows=rows
-            )
-        cfg = self.config
-        prior, x0 = self._initial_states(options, idx)
-        n0 = x0.shape[1]
-        if n0 > self.capacity:
-            raise ValueError(
-                f"{n0} initial agents exceed the capacity {self.capacity} (config.capacity)"
-            )
-        self._reset_formations(options, idx)
-        for arr, fill in (
-            (self.states, 0.0),
-            (self.alive, False),
-            (self.groups, -1),
-            (self.born_step, -1),
-            (self.death_step, -1),
-        ):
-            arr[idx] = fill
-        self.states[idx, :n0] = inside_arena(x0, cfg, self.dynamics)
-        self.alive[idx, :n0] = True
-        self.born_step[idx, :n0] = 0
-        self.n_ids[idx] = n0
-        self.step_count[idx] = 0
-        self.births_dropped_total[idx] = 0
-        self.last_accel[idx] = 0.0
-        self.last_command[idx] = 0.0
-        self.groups[idx, :n0] = self._assign(self.states[idx, :n0, :2], _broadcast(prior, idx.size))
-        self._targets_now()
-        # the reset swarms' groups from the prior; the others keep theirs
-        pri = _broadcast(prior, B)
-        truth = self.truth_groups(pri.means, pri.covs)
-        self.group_truth = _where_rows(rows, truth, self.group_truth)
-        estimate, radii = self.group_estimate, self.group_radii
-        self.group_estimate = _where_rows(rows, truth, estimate)
-        if self.gates_stragglers:
-            radii_reset = self._join_radii(self.group_truth)
-            core = self.truth_groups(pri.means, pri.covs, centres=pri.means, radii=radii_reset)
-            self.group_estimate = _where_rows(rows, core, self.group_estimate)
-            self.group_radii = np.where(rows[:, None], radii_reset, radii)
-        if self.central is not None:
-            self.central.reset(idx, prior, n0)
-            est, radii_c = self.central.commander_groups(
-                self, self.group_truth, predict=False, rows=rows
-            )
-            self.group_estimate = _where_rows(rows, est, self.group_estimate)
-            self.group_radii = np.where(rows[:, None], radii_c, self.group_radii)
-        if self.agents is not None:
-            self.agents.reset(self, idx)
-        self._is_reset[idx] = True
+        if idx.size:
+            prior, x0 = reset_states(self, options, idx)
+            self._base.set_rows(idx, reset_formations(self, options, idx))
+            place_agents(self, idx, prior, x0)
+            self.targets = self._base.at(self.time)
+            start_groups(self, rows, prior, x0.shape[1])
+            self._is_reset[idx] = True
         zeros = np.zeros(B, dtype=np.int64)
         return self._info(zeros, zeros, zeros, np.zeros(B), rows=rows)
-
-    def _initial_states(
-        self, options: dict[str, Any], idx: np.ndarray
-    ) -> tuple[GaussianMixture, np.ndarray]:
-        """The prior (K, 4) and initial states (len(idx), n, 4) of the reset swarms
-        (:func:`.population.initial_states`, the normals from the reset swarms' streams)."""
-
-        def normals(n: int) -> np.ndarray:
-            sub = self.streams[idx]  # the reset swarms' streams only
-            z = streams_rng.standard_normal(sub, np.empty((idx.size, n, 4)))
-            self.streams[idx] = sub
-            return z
-
-        prior, x0 = initial_states(options, self.config, normals=normals)
-        if x0.ndim == 2:  # given states: the same for every reset swarm
-            x0 = np.broadcast_to(x0, (idx.size,) + x0.shape).copy()
-        return prior, x0
-
-    def _reset_formations(self, options: dict[str, Any], idx: np.ndarray) -> None:
-        """The formation of each reset swarm: ``options["targets"]``, the configured one, or a
-        fresh draw of the ``"random"`` preset from the swarm's stream."""
-        cfg = self.config
-        if options.get("targets") is not None:
-            forms = [as_formation(options["targets"], config=cfg.formation)]
-        elif cfg.formation.preset == "random" and cfg.formation.means is None:
-            forms = [  # reset only: one generator per swarm seeded from its stream
-                make_formation(cfg.formation, np.random.default_rng(self.streams[b].copy()))
-                for b in idx
-            ]
-        else:
-            forms = [self.formation]  # one formation for every reset swarm
-        if max(f.n_targets for f in forms) > self.n_targets:
-            raise ValueError(f"options['targets'] has more than the {self.n_targets} target slots")
-        new = _FormationStack(forms, self.n_targets)
-        for name in ("weights", "means", "covs", "center", "rate"):
-            getattr(self._base, name)[idx] = getattr(new, name)  # broadcasts a single one
-
-    def _targets_now(self) -> None:
-        """:attr:`targets` of every swarm at its current time."""
-        base = self._base
-        mix = GaussianMixture(base.weights, base.means, base.covs, validate=False)
-        if not np.any(base.rate):
-            self.targets = mix
-            return
-        moved = rigid_motion(mix, base.center, base.rate, self.time)
-        static = (base.rate == 0.0)[:, None]
-        self.targets = GaussianMixture(
-            base.weights,
-            np.where(static[..., None], base.means, moved.means),
-            np.where(static[..., None, None], base.covs, moved.covs),
-            validate=False,
-        )
 
     # ------------------------------------------------------------------ step
     def step(
@@ -495,15 +397,15 @@ class BatchSimulator:
         """
         self.require_reset("step()")
         cfg = self.config
-        a, cost = self._accelerations(group_command, group_accel, agent_accel)
+        a, cost = batch_world.accelerations(self, group_command, group_accel, agent_accel)
         noise = None
         if cfg.dynamics.actuation_noise_std > 0:
             noise = streams_rng.standard_normal(self.streams, np.empty(a.shape), mask=self.alive)
         self.dynamics.step(self.states, a, noise=noise, mask=self.alive, out=self.states)
-        deaths = self._deaths()
-        births, dropped = self._births()
+        deaths = batch_world.deaths(self)
+        births, dropped = batch_world.births(self, self._birth_tables)
         self.step_count += 1
-        self._targets_now()
+        self.targets = self._base.at(self.time)
         if self.central is not None:
             self.central.observe(self)
         if self.agents is not None:
@@ -513,95 +415,6 @@ class BatchSimulator:
         info = self._info(births, deaths, dropped, cost)
         reward = -cfg.reward.scale * info["divergence"] - cost
         return reward, info["n_alive"] == 0, info
-
-    def _accelerations(
-        self,
-        group_command: np.ndarray | None,
-        group_accel: np.ndarray | None,
-        agent_accel: np.ndarray | None,
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Every slot's acceleration (B, C, 2) (zero where not alive) and the control cost per
-        swarm (B,): ``R sum_g ||u_g||^2`` of the group commands, or of every alive agent's
-        acceleration (as :meth:`SwarmSimulator._accelerations`)."""
-        cfg = self.config
-        B, r = self.n_swarms, cfg.reward.control_cost
-        if sum(x is not None for x in (group_command, group_accel, agent_accel)) != 1:
-            raise ValueError(
-                "give exactly one of group_accel (B, K, 2), group_command (B, K, 4) or "
-                "agent_accel (B, C, 2)"
-            )
-        if agent_accel is not None:
-            acc = real_array("agent_accel", agent_accel)
-            if acc.shape != self.states.shape[:2] + (2,):
-                raise ValueError(
-                    f"agent_accel must have shape {self.states.shape[:2] + (2,)}, got {acc.shape}"
-                )
-            a = np.where(self.alive[..., None], acc, 0.0)
-            if not np.all(np.isfinite(a)):
-                raise ValueError("agent_accel must be finite for alive agents (found NaN or inf)")
-            a = np.clip(a, -cfg.max_accel, cfg.max_accel)
-            self.last_accel = np.zeros((B, self.n_groups, 2))
-            self.last_command = np.zeros((B, self.n_groups, 4))  # no group command: no shift
-            return a, r * np.sum(a * a, axis=(1, 2))
-        u, c = clipped_command(
-            cfg, group_accel=group_accel, group_command=group_command, batch_shape=(B,)
-        )
-        labels = np.where(self.alive, self.groups, 0)
-        if group_accel is not None:
-            a = np.where(self.alive[..., None], np.take_along_axis(u, labels[..., None], 1), 0.0)
-        else:
-            a = feedback_accelerations(
-                self.states,
-                labels,
-                self.group_estimate.means,
-                c,
-                join_radius=self.group_radii,
-                max_accel=cfg.max_accel,
-                mask=self.alive,
-            )
-        self.last_accel, self.last_command = u, c
-        return a, r * np.sum(u * u, axis=(1, 2))
-
-    def _deaths(self) -> np.ndarray:
-        """Each alive agent survives with ``p_s``; the deaths per swarm (B,)."""
-        ps = self.config.survival.active_prob
-        if ps >= 1.0:
-            return np.zeros(self.n_swarms, dtype=np.int64)
-        u = streams_rng.random(self.streams, np.empty(self.alive.shape))
-        dead = self.alive & (u >= ps)
-        self.alive &= ~dead
-        self.death_step[dead] = np.broadcast_to(self.step_count[:, None] + 1, dead.shape)[dead]
-        return np.count_nonzero(dead, axis=1)
-
-    def _births(self) -> tuple[np.ndarray, np.ndarray]:
-        """``Poisson(rate)`` newborns per swarm at the next free ids; (births, dropped) (B,)."""
-        B = self.n_swarms
-        rate = self.config.birth.active_rate
-        zeros = np.zeros(B, dtype=np.int64)
-        if rate <= 0:
-            return zeros, zeros
-        n = streams_rng.poisson(self.streams, np.full(B, rate), np.empty(B, dtype=np.int64))
-        take = np.minimum(n, self.capacity - self.n_ids)
-        m = int(take.max())
-        if m == 0:
-            return take, n - take
-        u, z = streams_rng.ragged(self.streams, take, 1, 4, m)
-        comp = np.minimum(
-            np.searchsorted(self._birth_cdf, u[..., 0], side="right"), self._birth_cdf.size - 1
-        )
-        x = self.birth.means[comp] + np.einsum("bmij,bmj->bmi", self._birth_chol[comp], z)
-        x = inside_arena(x, self.config, self.dynamics)
-        est = self.group_estimate
-        lab = self._assign(x[..., :2], est, eligible=present(est.weights))
-        valid = np.arange(m)[None, :] < take[:, None]
-        b, j = np.nonzero(valid)
-        slot = self.n_ids[b] + j
-        self.states[b, slot] = x[b, j]
-        self.alive[b, slot] = True
-        self.groups[b, slot] = lab[b, j]
-        self.born_step[b, slot] = self.step_count[b] + 1
-        self.n_ids += take
-        return take, n - take
 
     # ------------------------------------------------------------------ info
     def _info(
@@ -657,61 +470,3 @@ class BatchSimulator:
             )
             self._ospa_agents = np.where(due, new, self._ospa_agents)
         return self._ospa_agents.copy()
-
-
-# --------------------------------------------------------------------------- helpers
-class _FormationStack:
-    """Per-swarm formations as arrays: weights (B, T), means (B, T, 4), covs (B, T, 4, 4),
-    center (B, 2), rate (B,) (rad/s)."""
-
-    def __init__(self, forms: list[Formation], n_slots: int) -> None:
-        pads = [f.base.pad(n_slots) for f in forms]
-        self.weights = np.stack([p.weights for p in pads])
-        self.means = np.stack([p.means for p in pads])
-        self.covs = np.stack([p.covs for p in pads])
-        self.center = np.stack([f.center for f in forms])
-        self.rate = np.array([f.rotation_rate for f in forms], dtype=np.float64)
-
-    def __getitem__(self, index: Any) -> GaussianMixture:
-        return GaussianMixture(
-            self.weights[index], self.means[index], self.covs[index], validate=False
-        )
-
-
-def _row_mask(mask: np.ndarray | None, n: int) -> np.ndarray:
-    """``mask`` as a bool array of shape (n,) (default all True); ``ValueError`` otherwise."""
-    if mask is None:
-        return np.ones(n, dtype=bool)
-    m = np.asarray(mask)
-    if m.dtype != np.bool_:
-        raise ValueError(f"reset_mask must be a bool array, got dtype {m.dtype}")
-    if m.shape != (n,):
-        raise ValueError(f"reset_mask must have shape ({n},), got {m.shape}")
-    return m
-
-
-def _broadcast(mix: GaussianMixture, n: int) -> GaussianMixture:
-    """An unbatched mixture repeated as a batch (n,)."""
-    return GaussianMixture(
-        np.broadcast_to(mix.weights, (n,) + mix.weights.shape),
-        np.broadcast_to(mix.means, (n,) + mix.means.shape),
-        np.broadcast_to(mix.covs, (n,) + mix.covs.shape),
-        validate=False,
-    )
-
-
-def _set_rows(mix: GaussianMixture, rows: np.ndarray, new: GaussianMixture) -> GaussianMixture:
-    """A copy of the batch ``mix`` with the rows ``rows`` (int array) replaced by ``new``."""
-    w, m, c = mix.weights.copy(), mix.means.copy(), mix.covs.copy()
-    w[rows], m[rows], c[rows] = new.weights, new.means, new.covs
-    return GaussianMixture(w, m, c, validate=False)
-
-
-def _where_rows(rows: np.ndarray, a: GaussianMixture, b: GaussianMixture) -> GaussianMixture:
-    """Batch (B,) mixture taking row ``i`` from ``a`` where ``rows[i]``, else from ``b``."""
-    return GaussianMixture(
-        np.where(rows[:, None], a.weights, b.weights),
-        np.where(rows[:, None, None], a.means, b.means),
-        np.where(rows[:, None, None, None], a.covs, b.covs),
-        validate=False,
-    )

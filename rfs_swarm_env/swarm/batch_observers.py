@@ -19,12 +19,12 @@ from rfs_swarm_env._kernels import random as streams_rng
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.gm.phd import scan as phd_scan
 from rfs_swarm_env.swarm.config import SwarmConfig
-from rfs_swarm_env.swarm.groups import present
 from rfs_swarm_env.swarm.observers import (
     SCAN_GATE,
     central_model,
-    intensity_groups,
+    filter_groups,
     known_input_means,
+    start_intensity,
 )
 from rfs_swarm_env.swarm.sensing import pack
 
@@ -109,10 +109,7 @@ class BatchCentralPHD:
 
     def reset(self, idx: np.ndarray, prior: GaussianMixture, n0: int) -> None:
         """Start the filters of swarms ``idx`` from ``prior`` (K, 4) scaled to ``n0`` agents."""
-        j = self.intensity.n_components
-        mass = float(prior.weights.sum())
-        w = prior.weights * (n0 / mass) if mass > 0 else prior.weights
-        start = GaussianMixture(w, prior.means, prior.covs, validate=False).pad(j)
+        start = start_intensity(prior, n0, self.config)  # as CentralPHDObserver.reset
         self.intensity.weights[idx] = start.weights
         self.intensity.means[idx] = start.means
         self.intensity.covs[idx] = start.covs
@@ -153,18 +150,8 @@ class BatchCentralPHD:
         rows: np.ndarray | None = None,
     ) -> tuple[GaussianMixture, np.ndarray]:
         """:meth:`CentralPHDObserver.commander_groups` per swarm: the groups (B, K) and the join
-        radii (B, K) (:func:`.observers.intensity_groups`); only the swarms in ``rows``
+        radii (B, K) (:func:`.observers.filter_groups`); only the swarms in ``rows``
         (default all) take the new component labels."""
-        pred_means, pred_covs = previous.means, previous.covs
-        if predict:
-            pred_means, pred_covs = sim.predicted_groups(previous)
-        groups, labels, radii = intensity_groups(
-            self.intensity,
-            pred_means,
-            pred_covs,
-            present(previous.weights),
-            self.config,
-            gates=sim.gates_stragglers,
-        )
+        groups, labels, radii = filter_groups(sim, self.intensity, previous, predict=predict)
         self.labels = labels if rows is None else np.where(rows[:, None], labels, self.labels)
         return groups, sim.group_radii if radii is None else radii

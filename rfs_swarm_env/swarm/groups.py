@@ -5,6 +5,7 @@ commander's estimate), the difference reward (leave-one-out) and the controllers
 of a per-agent PHD intensity):
 
 * :func:`assign_groups`: nearest group of points on position (likelihood or Mahalanobis);
+  :func:`assign_agents` with the configured rule (the simulators' agents and newborns);
 * :func:`assign_by_likelihood`: group of highest likelihood of Gaussian components;
 * :func:`moment_match`: one Gaussian per group of weighted points / components;
 * :func:`group_components`: both of the above for a batch of component sets;
@@ -16,13 +17,19 @@ loop over groups, agents or components.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from rfs_swarm_env._kernels.groups import group_moments, nearest_groups
 from rfs_swarm_env.gm.mixture import GaussianMixture, log_overlap
 
+if TYPE_CHECKING:
+    from rfs_swarm_env.swarm.config_task import GroupConfig
+
 __all__ = [
     "EXISTS_WEIGHT",
+    "assign_agents",
     "assign_by_likelihood",
     "assign_groups",
     "group_components",
@@ -115,6 +122,26 @@ def assign_groups(
         np.ascontiguousarray(np.broadcast_to(el, batch + (k,)).reshape(nb, k)),
     )
     return labels.reshape(batch + (n,))
+
+
+def assign_agents(
+    positions: np.ndarray,
+    groups: GaussianMixture,
+    config: GroupConfig,
+    *,
+    eligible: np.ndarray | None = None,
+) -> np.ndarray:
+    """:func:`assign_groups` of agents to ``groups`` (batch (...), K components) with the
+    configured ``config.rule`` and ``config.assignment_var`` (``SwarmConfig.groups``):
+    labels (..., n) for positions (..., n, >= 2)."""
+    return assign_groups(
+        positions,
+        groups.means,
+        groups.covs,
+        eligible=eligible,
+        assignment_var=config.assignment_var,
+        rule=config.rule,
+    )
 
 
 def assign_by_likelihood(

@@ -42,11 +42,14 @@ __all__ = [
     "CentralPHDObserver",
     "GroundTruthObserver",
     "Observer",
+    "agent_groups",
     "agent_ospa",
     "disc_ospa",
+    "filter_groups",
     "intensity_groups",
     "known_input_means",
     "observers_for",
+    "start_intensity",
 ]
 
 _REGISTRY: list[type[Observer]] = []
@@ -134,12 +137,7 @@ class CentralPHDObserver(Observer):
         self.last_scan = None
 
     def reset(self, sim: SwarmSimulator, prior: GaussianMixture, n0: int) -> None:
-        jmax = self.config.observer.max_components
-        mass = float(prior.weights.sum())
-        w = prior.weights * (n0 / mass) if mass > 0 else prior.weights
-        self.intensity = GaussianMixture(w, prior.means, prior.covs, validate=False).pad(
-            max(jmax, 1)
-        )
+        self.intensity = start_intensity(prior, n0, self.config)
         self.labels = None
         self.last_scan = None
 
@@ -190,17 +188,7 @@ class CentralPHDObserver(Observer):
         component and the estimate collapses into one group (an absorbing state). Under
         straggler gating the components beyond their group's join radius are left out.
         """
-        pred_means, pred_covs = previous.means, previous.covs
-        if predict:
-            pred_means, pred_covs = sim.predicted_groups(previous)
-        groups, self.labels, radii = intensity_groups(
-            self.intensity,
-            pred_means,
-            pred_covs,
-            present(previous.weights),
-            self.config,
-            gates=sim.gates_stragglers,
-        )
+        groups, self.labels, radii = filter_groups(sim, self.intensity, previous, predict=predict)
         if radii is not None:
             sim.group_radii = radii
         return groups
@@ -292,6 +280,77 @@ class AgentPHDObservers(Observer):
 
 
 # --------------------------------------------------------------------------- helpers
+def start_intensity(prior: GaussianMixture, n0: int, config: SwarmConfig) -> GaussianMixture:
+    """The central filter's first intensity: ``prior (K, 4)`` scaled to ``n0`` agents (as is
+    when its mass is 0), padded to ``max(observer.max_components, 1)`` slots."""
+    mass = float(prior.weights.sum())
+    w = prior.weights * (n0 / mass) if mass > 0 else prior.weights
+    start = GaussianMixture(w, prior.means, prior.covs, validate=False)
+    return start.pad(max(config.observer.max_components, 1))
+
+
+def agent_groups(
+    states: np.ndarray,
+    labels: np.ndarray,
+    weights: np.ndarray | None,
+    config: SwarmConfig,
+    fallback_means: np.ndarray,
+    fallback_covs: np.ndarray,
+    centres: np.ndarray | None = None,
+    radii: np.ndarray | None = None,
+) -> GaussianMixture:
+    """The true groups: the agents' moment-matched groups (:func:`.groups.moment_match`).
+
+    Parameters
+    ----------
+    states : array, shape (..., n, 4)
+    labels : int array, shape (..., n)
+    weights : array, shape (..., n), or None (every agent counts 1)
+    config : SwarmConfig
+    fallback_means, fallback_covs : arrays, shapes (..., K, 4), (..., K, 4, 4)
+        The statistics of a group without members.
+    centres, radii : arrays, shapes (..., K, >= 2), (..., K), optional
+        With both, only each group's core counts: the members within their group's radius of
+        its centre (:func:`core_weights`).
+
+    Returns
+    -------
+    GaussianMixture, batch (...), K components
+    """
+    if centres is not None:
+        core = core_weights(states, labels, centres, radii)
+        weights = core if weights is None else weights * core
+    return moment_match(
+        labels,
+        states,
+        config.n_groups,
+        weights=weights,
+        floor=config.groups.cov_floor,
+        fallback_means=fallback_means,
+        fallback_covs=fallback_covs,
+    )
+
+
+def filter_groups(
+    sim: Any, intensity: GaussianMixture, previous: GaussianMixture, *, predict: bool
+) -> tuple[GaussianMixture, np.ndarray, np.ndarray | None]:
+    """:func:`intensity_groups` of a central filter's ``intensity`` around the commander's
+    ``previous`` groups, predicted first (``predict``: ``sim.predicted_groups``); ``sim`` is a
+    :class:`~rfs_swarm_env.swarm.simulator.SwarmSimulator` (unbatched) or a
+    :class:`~rfs_swarm_env.swarm.batch.BatchSimulator` (a batch of swarms)."""
+    pred_means, pred_covs = previous.means, previous.covs
+    if predict:
+        pred_means, pred_covs = sim.predicted_groups(previous)
+    return intensity_groups(
+        intensity,
+        pred_means,
+        pred_covs,
+        present(previous.weights),
+        sim.config,
+        gates=sim.gates_stragglers,
+    )
+
+
 def core_weights(
     positions: np.ndarray, labels: np.ndarray, centres: np.ndarray, radii: np.ndarray
 ) -> np.ndarray:

@@ -15,13 +15,19 @@ from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.swarm.config import SwarmConfig
 
 __all__ = [
+    "RESET_OPTIONS",
     "as_prior",
     "birth_intensity",
     "draw_agents",
     "initial_mixture",
     "initial_states",
     "inside_arena",
+    "reset_options",
 ]
+
+RESET_OPTIONS = ("targets", "initial_states", "initial_swarm", "n_agents")
+"""The options of a reset, of both simulators: a formation (``"targets"``) and the initial
+swarm (:func:`initial_states`)."""
 
 _MIN_VAR = 1e-6
 """A tiny variance keeps a covariance positive definite when a configured std is zero."""
@@ -118,6 +124,16 @@ def initial_states(
     n0 = int(n0)
     z = None if normals is None else normals(n0)
     return prior, draw_agents(prior, n0, rng, z=z)
+
+
+def reset_options(options: dict[str, Any] | None) -> dict[str, Any]:
+    """A copy of a reset's ``options`` (None: empty); ``ValueError`` for a key not in
+    :data:`RESET_OPTIONS`."""
+    options = dict(options or {})
+    unknown = set(options) - set(RESET_OPTIONS)
+    if unknown:
+        raise ValueError(f"unknown reset option(s) {sorted(unknown)}")
+    return options
 
 
 def inside_arena(x: np.ndarray, config: SwarmConfig, dynamics) -> np.ndarray:

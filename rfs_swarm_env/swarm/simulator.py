@@ -51,13 +51,15 @@ from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.swarm.config import SwarmConfig
 from rfs_swarm_env.swarm.dynamics import DoubleIntegrator
 from rfs_swarm_env.swarm.formation import as_formation, make_formation
-from rfs_swarm_env.swarm.groups import assign_groups, moment_match, present
-from rfs_swarm_env.swarm.observers import Observer, core_weights, observers_for, warn_neighbours
+from rfs_swarm_env.swarm.groups import assign_agents, present
+from rfs_swarm_env.swarm.observers import Observer, agent_groups, observers_for, warn_neighbours
 from rfs_swarm_env.swarm.population import (
+    RESET_OPTIONS,
     AliveQueries,
     birth_intensity,
     initial_states,
     inside_arena,
+    reset_options,
 )
 from rfs_swarm_env.swarm.reward import (
     control_cost,
@@ -88,9 +90,6 @@ class StepResult:
     reward: float
     terminated: bool
     info: dict[str, Any] = field(default_factory=dict)
-
-
-RESET_OPTIONS = ("targets", "initial_states", "initial_swarm", "n_agents")
 
 
 # --------------------------------------------------------------------------- simulator
@@ -260,29 +259,15 @@ class SwarmSimulator(AliveQueries):
         """Moment-matched groups of the alive agents; with ``centres`` (K, 4) and ``radii``
         (K,) only the members within their group's radius of its centre (the core) count."""
         ids = self.alive_ids()
-        labels = self.groups[ids]
-        weights = None
-        if centres is not None:
-            weights = core_weights(self.states[ids, :2], labels, centres, radii)
-        return moment_match(
-            labels,
+        return agent_groups(
             self.states[ids],
-            self.n_groups,
-            weights=weights,
-            floor=self.config.groups.cov_floor,
-            fallback_means=fallback_means,
-            fallback_covs=fallback_covs,
-        )
-
-    def _assign(self, positions: np.ndarray, groups: GaussianMixture, **kw: Any) -> np.ndarray:
-        g = self.config.groups
-        return assign_groups(
-            positions,
-            groups.means,
-            groups.covs,
-            assignment_var=g.assignment_var,
-            rule=g.rule,
-            **kw,
+            self.groups[ids],
+            None,
+            self.config,
+            fallback_means,
+            fallback_covs,
+            centres=centres,
+            radii=radii,
         )
 
     def _update_groups(self) -> None:
@@ -293,8 +278,8 @@ class SwarmSimulator(AliveQueries):
         if self.config.groups.reassign and self.n_alive:
             alive = self.alive_ids()
             est = self.group_estimate
-            self.groups[alive] = self._assign(
-                self.states[alive, :2], est, eligible=present(est.weights)
+            self.groups[alive] = assign_agents(
+                self.states[alive, :2], est, self.config.groups, eligible=present(est.weights)
             )
             self.group_truth = self.truth_groups(previous.means, previous.covs)
             if "central" not in self.observers:
@@ -323,10 +308,7 @@ class SwarmSimulator(AliveQueries):
         """
         if not isinstance(rng, np.random.Generator):
             raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
-        options = dict(options or {})
-        unknown = set(options) - set(RESET_OPTIONS)
-        if unknown:
-            raise ValueError(f"unknown reset option(s) {sorted(unknown)}")
+        options = reset_options(options)
         self._rng = rng
         cfg = self.config
         cap = self.capacity
@@ -353,7 +335,7 @@ class SwarmSimulator(AliveQueries):
         self.alive[:n0] = True
         self.born_step[:n0] = 0
         self.n_ids = n0
-        self.groups[:n0] = self._assign(x0[:, :2], prior)
+        self.groups[:n0] = assign_agents(x0[:, :2], prior, cfg.groups)
         self._last_accel = np.zeros((self.n_groups, 2))
         self.last_command = None
         self.group_truth = self.truth_groups(prior.means, prior.covs)
@@ -507,7 +489,9 @@ class SwarmSimulator(AliveQueries):
         self.alive[new] = True
         self.born_step[new] = self.step_count + 1
         est = self.group_estimate
-        self.groups[new] = self._assign(x[:, :2], est, eligible=present(est.weights))
+        self.groups[new] = assign_agents(
+            x[:, :2], est, self.config.groups, eligible=present(est.weights)
+        )
         return new, dropped
 
     # ------------------------------------------------------------------ info

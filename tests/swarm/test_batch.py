@@ -268,14 +268,19 @@ def test_death_counts_are_binomial() -> None:
     assert abs(chi.sum() - used.sum()) < 5 * np.sqrt(var)
 
 
-def test_extinction_terminates_only_the_extinct_swarms() -> None:
-    cfg = make_config(
+def _doomed_config(observer: str) -> SwarmConfig:
+    """12 agents that all die in the first step, no births."""
+    return make_config(
         "default",
-        observer="central",
+        observer=observer,
         n_agents=12,
         survival={"survival_prob": 0.0},
         birth={"enabled": False},
     )
+
+
+def test_extinction_terminates_only_the_extinct_swarms() -> None:
+    cfg = _doomed_config("central")
     sim = _batch(cfg, 3)
     sim.reset(mask=np.array([False, True, False]), options={"n_agents": 0})
     assert sim.n_alive.tolist() == [12, 0, 12]
@@ -288,13 +293,7 @@ def test_extinction_terminates_only_the_extinct_swarms() -> None:
 def test_an_extinct_swarm_is_rewarded_as_in_the_single_simulator(options: dict) -> None:
     # extinct after one step (p_s = 0): the reward is that of the formation alone, whose
     # "counts" weights fall back to a mass the single simulator defines (SwarmSimulator.target_mass)
-    cfg = make_config(
-        "default",
-        observer="none",
-        n_agents=12,
-        survival={"survival_prob": 0.0},
-        birth={"enabled": False},
-    )
+    cfg = _doomed_config("none")
     single = SwarmSimulator(cfg)
     single.reset(np.random.default_rng(0), options=options)
     res = single.step(group_command=np.zeros((4, 4)))
