@@ -53,11 +53,12 @@ from rfs_swarm_env.swarm.batch_reset import (
     start_groups,
 )
 from rfs_swarm_env.swarm.config import SwarmConfig
+from rfs_swarm_env.swarm.diagnostics import agent_ospa
 from rfs_swarm_env.swarm.dynamics import DoubleIntegrator
 from rfs_swarm_env.swarm.footprint import estimate_memory
 from rfs_swarm_env.swarm.formation import make_formation
 from rfs_swarm_env.swarm.groups import assign_agents, present
-from rfs_swarm_env.swarm.observers import agent_groups, agent_ospa, warn_neighbours
+from rfs_swarm_env.swarm.observers import agent_groups, warn_neighbours
 from rfs_swarm_env.swarm.population import RESET_OPTIONS, birth_intensity, reset_options
 from rfs_swarm_env.swarm.reward import formation_divergence, formation_targets, target_mass
 from rfs_swarm_env.swarm.steering import join_radii
@@ -83,7 +84,7 @@ BATCH_INFO_KEYS = (
 """The keys of :meth:`BatchSimulator.step`'s ``info`` (arrays of shape (B,)): the single
 simulator's, without the id lists, the central filter's ``ospa`` and ``ospa_step``.
 ``ospa_agents`` is the single simulator's per-agent diagnostic
-(:func:`rfs_swarm_env.swarm.observers.agent_ospa`, 0 without per-agent filters), computed for
+(:func:`rfs_swarm_env.swarm.diagnostics.agent_ospa`, 0 without per-agent filters), computed for
 a swarm at its reset and at its steps ``1, 1 + k, ...`` (``k = observer.diagnostics_every``;
 the steps in between repeat its last value; ``0``: off, always 0)."""
 
@@ -456,7 +457,7 @@ class BatchSimulator:
         """``info["ospa_agents"]`` (B,): recomputed for the swarms due (at their reset, at
         steps ``1, 1 + k, ...``; with ``rows`` only those swarms, the reset ones), otherwise
         their last values; zeros without per-agent filters or with ``diagnostics_every = 0``
-        (:func:`~rfs_swarm_env.swarm.observers.agent_ospa`, as the single simulator's)."""
+        (:func:`~rfs_swarm_env.swarm.diagnostics.agent_ospa`, as the single simulator's)."""
         every = self.config.observer.diagnostics_every
         if self.agents is None or every == 0:
             return np.zeros(self.n_swarms)

@@ -23,11 +23,11 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 
 from rfs_swarm_env._kernels.groups import core_membership
-from rfs_swarm_env.gm.metrics import ospa
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.gm.phd import PHDFilter, PHDModel, extract
 from rfs_swarm_env.gm.phd import scan as phd_scan
 from rfs_swarm_env.swarm.config import SwarmConfig
+from rfs_swarm_env.swarm.diagnostics import agent_ospa, disc_ospa
 from rfs_swarm_env.swarm.footprint import expected_neighbours
 from rfs_swarm_env.swarm.groups import assign_by_likelihood, moment_match, present
 from rfs_swarm_env.swarm.population import birth_intensity
@@ -274,7 +274,8 @@ class AgentPHDObservers(Observer):
 
     def diagnostics(self, sim: SwarmSimulator) -> dict[str, float]:
         """``{"ospa_agents": ...}``: mean OSPA of the ``observer.ospa_observers`` lowest alive
-        ids' estimates vs the other agents within sensing range (:func:`agent_ospa`)."""
+        ids' estimates vs the other agents within sensing range
+        (:func:`.diagnostics.agent_ospa`)."""
         value = agent_ospa(sim.states[None], sim.alive[None], self.intensity, self.config)
         return {"ospa_agents": float(value[0])}
 
@@ -532,79 +533,3 @@ def warn_neighbours(config: SwarmConfig) -> None:
             UserWarning,
             stacklevel=3,
         )
-
-
-def agent_ospa(
-    states: np.ndarray,
-    alive: np.ndarray,
-    intensity: GaussianMixture,
-    config: SwarmConfig,
-    swarms: np.ndarray | None = None,
-) -> np.ndarray:
-    """``info["ospa_agents"]`` of each swarm: the mean OSPA of its ``observer.ospa_observers``
-    lowest alive ids' estimates vs the other agents within sensing range.
-
-    Agent ``a``'s estimate (:func:`rfs_swarm_env.gm.phd.extract` of its intensity, positions)
-    is compared with the positions of the other alive agents of its swarm within
-    ``sensing.sensing_range`` of it by :func:`disc_ospa` on that disc (``observer.ospa_cutoff``,
-    ``ospa_order``, at most ``ospa_max_points`` points). One extraction for every evaluated
-    agent of every swarm; the OSPAs (an optimal assignment each) are computed one by one, for
-    ``ospa_observers`` agents per swarm.
-
-    Parameters
-    ----------
-    states : array, shape (B, C, >= 2)
-        Agent states by swarm and id (the first two entries the position, m).
-    alive : bool array, shape (B, C)
-    intensity : GaussianMixture, batch (B C,)
-        The per-agent posteriors, row ``b C + i`` for agent ``i`` of swarm ``b``.
-    config : SwarmConfig
-    swarms : bool array, shape (B,), optional
-        The swarms evaluated (default all); the others get 0.
-
-    Returns
-    -------
-    array, shape (B,)
-        0 for a swarm without alive agents, or with ``ospa_observers = 0``.
-    """
-    obs = config.observer
-    B, C = alive.shape
-    live = alive if swarms is None else alive & swarms[:, None]
-    if obs.ospa_observers == 0 or not live.any():
-        return np.zeros(B)
-    b, i = np.nonzero(live & (np.cumsum(live, axis=1) <= obs.ospa_observers))
-    est, mask = extract(intensity[b * C + i], obs.extract_threshold)
-    r = config.sensing.sensing_range
-    me = states[b, i, :2]
-    pos = states[b, :, :2]  # (n, C, 2): each evaluated agent's swarm
-    near = alive[b] & (np.sum((pos - me[:, None]) ** 2, axis=-1) <= r * r)
-    near &= np.any(pos != me[:, None], axis=-1)  # not itself
-    values = [  # a handful of evaluated agents per swarm, every diagnostics_every steps
-        disc_ospa(pos[k][near[k]], est[k][mask[k]][:, :2], me[k], r, obs) for k in range(b.size)
-    ]
-    total = np.bincount(b, weights=values, minlength=B)
-    return total / np.maximum(np.bincount(b, minlength=B), 1)
-
-
-def disc_ospa(truth: np.ndarray, est: np.ndarray, centre: np.ndarray, radius: float, obs) -> float:
-    """OSPA of ``truth`` and ``est`` restricted to the disc ``|x - centre| <= R``.
-
-    ``R = radius`` unless one of the restricted sets would then hold more than
-    ``obs.ospa_max_points`` points; ``R`` is then the largest radius that holds at most that
-    many points of either set (the ``K``-th smallest distance of each set bounds it).
-    With ``radius = inf`` and both sets within the limit this is the plain OSPA.
-    """
-    cap = obs.ospa_max_points
-    r2 = radius * radius
-    dt = np.sum((truth - centre) ** 2, axis=1)
-    de = np.sum((est - centre) ** 2, axis=1)
-    if np.isfinite(r2):
-        truth, dt = truth[dt <= r2], dt[dt <= r2]
-        est, de = est[de <= r2], de[de <= r2]
-    if truth.shape[0] > cap or est.shape[0] > cap:
-        bound = np.inf
-        for d in (dt, de):
-            if d.size > cap:  # strictly inside the (cap + 1)-th nearest point of this set
-                bound = min(bound, float(np.partition(d, cap)[cap]))
-        truth, est = truth[dt < bound], est[de < bound]
-    return float(ospa(truth, est, obs.ospa_cutoff, obs.ospa_order))

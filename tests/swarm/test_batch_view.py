@@ -9,7 +9,7 @@ import pytest
 from rfs_swarm_env import BatchSimulator
 from rfs_swarm_env.swarm.batch_view import SwarmView
 from rfs_swarm_env.swarm.config import make_config
-from rfs_swarm_env.swarm.observers import agent_ospa
+from rfs_swarm_env.swarm.diagnostics import agent_ospa
 
 SMALL = {
     "n_agents": 12,

@@ -11,7 +11,8 @@ import pytest
 
 from rfs_swarm_env.gm.metrics import ospa
 from rfs_swarm_env.swarm.config import ObserverConfig, SwarmConfig, expected_neighbours
-from rfs_swarm_env.swarm.observers import Observer, disc_ospa, observers_for
+from rfs_swarm_env.swarm.diagnostics import disc_ospa
+from rfs_swarm_env.swarm.observers import Observer, observers_for
 from rfs_swarm_env.swarm.simulator import SwarmSimulator
 
 
