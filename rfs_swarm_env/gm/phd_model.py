@@ -401,6 +401,70 @@ def unbatched(
     return intensity, measurements, mask, detection_prob, newborn, True
 
 
+@dataclass(frozen=True)
+class UpdateInput:
+    """The checked arguments of a measurement update (:func:`update_input`).
+
+    Attributes
+    ----------
+    intensity : GaussianMixture, batch shape (B,), J components
+        The predicted intensity.
+    measurements : array, shape (B, M, m)
+        Zero at the masked slots.
+    mask : bool array, shape (B, M)
+    detection_prob : array, shape (B, J)
+        ``p_D`` at each predicted component mean.
+    clutter_intensity : array, shape (B,)
+        ``kappa`` per filter.
+    newborn : bool array, shape (B, J)
+        The measurement-driven birth components.
+    squeeze : bool
+        The input was unbatched: the result drops its batch axis.
+    """
+
+    intensity: GaussianMixture
+    measurements: np.ndarray
+    mask: np.ndarray
+    detection_prob: np.ndarray
+    clutter_intensity: np.ndarray
+    newborn: np.ndarray
+    squeeze: bool
+
+
+def update_input(
+    model: PHDModel,
+    intensity: GaussianMixture,
+    measurements: np.ndarray,
+    mask: np.ndarray | None,
+    detection_prob: DetectionProb,
+    clutter_intensity: float | np.ndarray | None,
+    newborn: np.ndarray | None = None,
+    *,
+    allow_unbatched: bool = True,
+) -> UpdateInput:
+    """The arguments of a measurement update (``update``, ``unexplained_prob``,
+    ``update_and_reduce``: see :func:`rfs_swarm_env.gm.phd.update` for their meaning) checked
+    and as arrays; unbatched input (with measurements ``(M, m)``) gets a batch axis of size 1
+    unless ``allow_unbatched`` is False."""
+    squeeze = False
+    if allow_unbatched:
+        intensity, measurements, mask, detection_prob, newborn, squeeze = unbatched(
+            intensity, measurements, mask, detection_prob, newborn
+        )
+    check_intensity(model, intensity, batched=True)
+    B, J = intensity.weights.shape
+    Z, mk = as_measurements(model, measurements, mask, B)
+    return UpdateInput(
+        intensity,
+        Z,
+        mk,
+        detection_array(model, detection_prob, intensity.means),
+        clutter_array(model, clutter_intensity, B),
+        newborn_array(newborn, (B, J)),
+        squeeze,
+    )
+
+
 def detection_prob_in_range(
     positions: np.ndarray, sensor_positions: np.ndarray, sensing_range: float, p_d: float
 ) -> np.ndarray:

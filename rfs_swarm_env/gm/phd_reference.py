@@ -13,16 +13,7 @@ import math
 import numpy as np
 
 from rfs_swarm_env.gm.mixture import GaussianMixture
-from rfs_swarm_env.gm.phd_model import (
-    DetectionProb,
-    PHDModel,
-    as_measurements,
-    check_intensity,
-    clutter_array,
-    detection_array,
-    newborn_array,
-    unbatched,
-)
+from rfs_swarm_env.gm.phd_model import DetectionProb, PHDModel, check_intensity, update_input
 
 __all__ = ["predict", "predict_newborn", "unexplained_prob", "update"]
 
@@ -105,6 +96,24 @@ def _log_likelihoods(
     return log_q, nu, K, P_post
 
 
+def _normaliser(
+    pw: np.ndarray, log_q: np.ndarray, kappa: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The terms of ``w_j(z)`` in the log domain, from ``p_{D,j} w_j`` (B, J), ``ln q_j(z)``
+    (B, M, J) and ``kappa`` (B,): ``ln(p_D w_j q_j(z))`` (B, M, J) (-inf for zero weight),
+    ``ln kappa`` (B,) (-inf for 0), the shift (B, M) (the largest term; 0 where none is
+    finite), whether it is finite (B, M), and the normaliser ``kappa + sum_l p_{D,l} w_l
+    q_l(z)`` divided by ``exp(shift)`` (B, M)."""
+    with np.errstate(divide="ignore"):
+        log_num = np.log(pw)[:, None, :] + log_q
+        log_kappa = np.log(kappa)
+    top = np.maximum(np.max(log_num, axis=-1), log_kappa[:, None])
+    finite = np.isfinite(top)
+    shift = np.where(finite, top, 0.0)
+    denom = np.exp(log_kappa[:, None] - shift) + np.exp(log_num - shift[..., None]).sum(-1)
+    return log_num, log_kappa, shift, finite, denom
+
+
 def update(
     model: PHDModel,
     intensity: GaussianMixture,
@@ -147,30 +156,22 @@ def update(
     Numerically safe: weights are normalised in the log domain, so zero weights, huge clutter or
     vanishing likelihoods give zeros, never NaN.
     """
-    intensity, measurements, mask, detection_prob, newborn, squeeze = unbatched(
-        intensity, measurements, mask, detection_prob, newborn
+    inp = update_input(
+        model, intensity, measurements, mask, detection_prob, clutter_intensity, newborn
     )
-    check_intensity(model, intensity, batched=True)
+    intensity, Z, mk, squeeze = inp.intensity, inp.measurements, inp.mask, inp.squeeze
     B, J = intensity.weights.shape
     d = model.dim
-    Z, mk = as_measurements(model, measurements, mask, B)
     M = Z.shape[1]
-    pd = detection_array(model, detection_prob, intensity.means)
-    kappa = clutter_array(model, clutter_intensity, B)
-    nb = newborn_array(newborn, (B, J))
     w = intensity.weights
-    w_miss = np.where(nb, 0.0, (1.0 - pd) * w)
+    w_miss = np.where(inp.newborn, 0.0, (1.0 - inp.detection_prob) * w)
     if J == 0:
         out = GaussianMixture.empty(d, (B,))
         return out[0] if squeeze else out
     log_q, nu, K, P_post = _log_likelihoods(model, intensity, Z)
-    with np.errstate(divide="ignore"):
-        log_num = np.log(pd * w)[:, None, :] + log_q  # (B, M, J), -inf for zero weight
-        log_kappa = np.log(kappa)  # -inf for kappa = 0
-    top = np.maximum(np.max(log_num, axis=-1), log_kappa[:, None])  # (B, M)
-    finite = np.isfinite(top)
-    shift = np.where(finite, top, 0.0)
-    denom = np.exp(log_kappa[:, None] - shift) + np.exp(log_num - shift[..., None]).sum(-1)
+    log_num, _, shift, finite, denom = _normaliser(
+        inp.detection_prob * w, log_q, inp.clutter_intensity
+    )
     w_det = np.where(
         finite[..., None] & mk[..., None],
         np.exp(log_num - shift[..., None]) / np.where(finite, denom, 1.0)[..., None],
@@ -201,20 +202,21 @@ def unexplained_prob(
     The probability that ``z`` is not explained by the predicted intensity (1 if nothing can
     explain it, 0 for masked slots); numpy reference of what :func:`update_and_reduce` returns.
     """
-    check_intensity(model, intensity, batched=True)
-    B, J = intensity.weights.shape
-    Z, mk = as_measurements(model, measurements, mask, B)
-    pd = detection_array(model, detection_prob, intensity.means)
-    kappa = clutter_array(model, clutter_intensity, B)
-    if J == 0:
+    inp = update_input(
+        model,
+        intensity,
+        measurements,
+        mask,
+        detection_prob,
+        clutter_intensity,
+        allow_unbatched=False,
+    )
+    intensity, mk = inp.intensity, inp.mask
+    if intensity.n_components == 0:
         return mk.astype(np.float64)
-    log_q, _, _, _ = _log_likelihoods(model, intensity, Z)
-    with np.errstate(divide="ignore"):
-        log_num = np.log(pd * intensity.weights)[:, None, :] + log_q
-        log_kappa = np.log(kappa)
-    top = np.maximum(np.max(log_num, axis=-1), log_kappa[:, None])
-    finite = np.isfinite(top)
-    shift = np.where(finite, top, 0.0)
-    denom = np.exp(log_kappa[:, None] - shift) + np.exp(log_num - shift[..., None]).sum(-1)
+    log_q, _, _, _ = _log_likelihoods(model, intensity, inp.measurements)
+    _, log_kappa, shift, finite, denom = _normaliser(
+        inp.detection_prob * intensity.weights, log_q, inp.clutter_intensity
+    )
     u = np.where(finite, np.exp(log_kappa[:, None] - shift) / np.where(finite, denom, 1.0), 1.0)
     return np.where(mk, u, 0.0)

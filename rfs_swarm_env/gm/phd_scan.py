@@ -21,11 +21,9 @@ from rfs_swarm_env.gm.phd_model import (
     check_intensity,
     clutter_array,
     contiguous,
-    detection_array,
     flat_batch,
-    newborn_array,
     nonneg,
-    unbatched,
+    update_input,
 )
 from rfs_swarm_env.gm.phd_reference import predict, predict_newborn
 
@@ -197,19 +195,17 @@ def update_and_reduce(
         model.merge_threshold if merge_threshold is None else merge_threshold,
         model.max_components if max_components is None else max_components,
     )
-    intensity, measurements, mask, detection_prob, newborn, squeeze = unbatched(
-        intensity, measurements, mask, detection_prob, newborn
+    inp = update_input(
+        model, intensity, measurements, mask, detection_prob, clutter_intensity, newborn
     )
-    check_intensity(model, intensity, batched=True)
-    B, J = intensity.weights.shape
-    Z, mk = as_measurements(model, measurements, mask, B)
-    pd = detection_array(model, detection_prob, intensity.means)
-    kappa = clutter_array(model, clutter_intensity, B)
-    kind = np.where(newborn_array(newborn, (B, J)), _k.PREDICTED_NEWBORN, _k.PREDICTED)
-    sources = (intensity.weights, intensity.means, intensity.covs, kind, pd)
+    intensity = inp.intensity
+    B = intensity.weights.shape[0]
+    kind = np.where(inp.newborn, _k.PREDICTED_NEWBORN, _k.PREDICTED)
+    sources = (intensity.weights, intensity.means, intensity.covs, kind, inp.detection_prob)
     sensing = (np.zeros((B, model.measurement_dim)), np.full(B, np.inf))
-    out, u = _run_scan(model, sources, sensing, (Z, mk, kappa), reduction, np.inf)
-    if squeeze:
+    meas = (inp.measurements, inp.mask, inp.clutter_intensity)
+    out, u = _run_scan(model, sources, sensing, meas, reduction, np.inf)
+    if inp.squeeze:
         out, u = out[0], u[0]
     return (out, u) if return_unexplained else out
 
