@@ -95,16 +95,9 @@ DEFAULT_ENV = "RFSSwarmGroundTruth-v0"
 # signal for PPO far from the targets (docs/results/README.md); the evaluation uses the default
 DEFAULT_ENV_KWARGS = '{"reward": {"attraction_weight": 1.0}}'
 DEFAULT_PARALLEL = "rfs_swarm_env:parallel_env"
-VERSION_PACKAGES = (
-    "rfs_swarm_env",
-    "stable_baselines3",
-    "torch",
-    "gymnasium",
-    "pettingzoo",
-    "numpy",
-    "scipy",
-    "numba",
-)
+RUNTIME_PACKAGES = ("torch", "gymnasium", "pettingzoo", "numpy", "scipy", "numba")
+"""The packages below the trainer whose versions every training run records."""
+VERSION_PACKAGES = ("rfs_swarm_env", "stable_baselines3", *RUNTIME_PACKAGES)
 
 
 # ------------------------------------------------------------------------------------ helpers
@@ -118,6 +111,16 @@ def versions(packages: Sequence[str] = VERSION_PACKAGES) -> dict[str, str]:
         except ImportError:
             out[name] = "not installed"
     return out
+
+
+def utc_timestamp() -> str:
+    """Now in UTC, ISO 8601 to the second (``config.json``'s ``started`` / ``finished``)."""
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+
+
+def command_line(argv: Sequence[str] | None, script: str) -> list[str]:
+    """The recorded command: this process' own when ``argv`` is None, else ``[script, *argv]``."""
+    return [sys.executable, *sys.argv] if argv is None else [script, *argv]
 
 
 def parse_json_object(text: str, option: str) -> dict[str, Any]:
@@ -729,7 +732,7 @@ def main(argv: Sequence[str] | None = None) -> Path:
     callbacks = make_callbacks(args, out, eval_venv, n_total)
     unit = TIMESTEP_UNITS["multi" if args.multi_agent else "single"]
     record: dict[str, Any] = {
-        "command": [sys.executable, *sys.argv] if argv is None else ["train_ppo.py", *argv],
+        "command": command_line(argv, "train_ppo.py"),
         "args": _jsonable({k: v for k, v in vars(args).items() if k != "env_kwargs_dict"}),
         "setting": "multi-agent" if args.multi_agent else "single-agent",
         "env_id": None if args.multi_agent else args.env,
@@ -746,7 +749,7 @@ def main(argv: Sequence[str] | None = None) -> Path:
         "action_repeat": args.action_repeat,
         "vec_env": multi_vec_env_kind(args) if args.multi_agent else vec_env_kind(args),
         "versions": versions(),
-        "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "started": utc_timestamp(),
     }
     if not args.multi_agent:
         record["spec_kwargs"] = spec_kwargs
@@ -773,7 +776,7 @@ def main(argv: Sequence[str] | None = None) -> Path:
     trained = int(model.num_timesteps)  # SB3 samples: the unit of --total-timesteps
     record.update(
         {
-            "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "finished": utc_timestamp(),
             "wall_clock_s": round(wall, 1),
             "timesteps_trained": trained,
             # single agent: at most (an episode's last decision may be cut by its end)

@@ -51,31 +51,26 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 from typing import Any
 
 import numpy as np
-from train_ppo import versions as ppo_versions
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from train_ppo import _jsonable, parse_json_object
+from train_ppo import (
+    RUNTIME_PACKAGES,
+    _jsonable,
+    command_line,
+    parse_json_object,
+    utc_timestamp,
+)
+from train_ppo import versions as ppo_versions
 
 MULTI = "parallel"
 VECTORIZE = ("sync", "native")
 # RLlib batches the agents of a step in set order, which follows Python's per-process string
 # hashing: without a fixed hash seed in the env runners a seeded run does not repeat
 RUNTIME_ENV = {"env_vars": {"PYTHONHASHSEED": "0"}}
-VERSION_PACKAGES = (
-    "rfs_swarm_env",
-    "ray",
-    "torch",
-    "gymnasium",
-    "pettingzoo",
-    "numpy",
-    "scipy",
-    "numba",
-)
+VERSION_PACKAGES = ("rfs_swarm_env", "ray", *RUNTIME_PACKAGES)
 
 
 def versions() -> dict[str, str]:
@@ -325,7 +320,7 @@ def main(argv: Sequence[str] | None = None) -> Path:
     if args.resume is not None:
         algo.restore_from_path(str(args.resume.resolve()))
     record: dict[str, Any] = {
-        "command": [sys.executable, *sys.argv] if argv is None else ["train_rllib.py", *argv],
+        "command": command_line(argv, "train_rllib.py"),
         "args": _jsonable(vars(args)),
         "setting": "multi-agent" if setting == "multi" else "single-agent",
         "env": args.env,
@@ -338,7 +333,7 @@ def main(argv: Sequence[str] | None = None) -> Path:
         "ray_address": args.address,
         "cluster_resources": _jsonable(ray.cluster_resources()),
         "versions": versions(),
-        "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "started": utc_timestamp(),
     }
     (out / "config.json").write_text(json.dumps(_jsonable(record), indent=2))
     try:
@@ -379,7 +374,7 @@ def main(argv: Sequence[str] | None = None) -> Path:
     algo.save_to_path(str(ckpt))
     record.update(
         {
-            "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "finished": utc_timestamp(),
             "iterations_trained": len(rows),
             "wall_clock_s": round(time.perf_counter() - t_start, 1),
             "checkpoint": str(ckpt),
