@@ -42,37 +42,52 @@ MULTI_KWARGS = json.dumps(
         "observer": {"mode": "per_agent"},
     }
 )
+MULTI_PPO = ["--learning-rate", "3e-4", "--gamma", "0.95"]
+"""The committed multi-agent run's PPO settings beside the defaults of ``train_ppo.py``."""
+
+
+def ppo_args(
+    env_kwargs: str, vec_env: str, n_envs: int, n_steps: int, batch_size: int, n_epochs: int
+) -> list[str]:
+    """The ``train_ppo.py`` options of one setting (its vector env, rollout and minibatches)."""
+    options = {
+        "--env-kwargs": env_kwargs,
+        "--vec-env": vec_env,
+        "--n-envs": n_envs,
+        "--n-steps": n_steps,
+        "--batch-size": batch_size,
+        "--n-epochs": n_epochs,
+    }
+    return [str(x) for option in options.items() for x in option]
+
+
 # name, unit, budget, arguments
 RUNS = [
     (
         "single agent, --vec-env dummy (2 envs, the committed run's settings)",
         "decisions/s",
         8192,
-        ["--env-kwargs", SINGLE_KWARGS, "--vec-env", "dummy", "--n-envs", "2"]
-        + ["--n-steps", "512", "--batch-size", "128", "--n-epochs", "10"],
+        ppo_args(SINGLE_KWARGS, "dummy", 2, n_steps=512, batch_size=128, n_epochs=10),
     ),
     (
         "single agent, --vec-env native (256 swarms)",
         "decisions/s",
         65536,
-        ["--env-kwargs", SINGLE_KWARGS, "--vec-env", "native", "--n-envs", "256"]
-        + ["--n-steps", "16", "--batch-size", "1024", "--n-epochs", "10"],
+        ppo_args(SINGLE_KWARGS, "native", 256, n_steps=16, batch_size=1024, n_epochs=10),
     ),
     (
         "multi-agent, --vec-env dummy (1 parallel env x 64 slots, the committed run's settings)",
         "agent-slot steps/s",
         65536,
-        ["--multi-agent", "--env-kwargs", MULTI_KWARGS, "--vec-env", "dummy", "--n-envs", "1"]
-        + ["--n-slots", "64", "--n-steps", "256", "--batch-size", "2048", "--n-epochs", "5"]
-        + ["--learning-rate", "3e-4", "--gamma", "0.95"],
+        ["--multi-agent", "--n-slots", "64", *MULTI_PPO]
+        + ppo_args(MULTI_KWARGS, "dummy", 1, n_steps=256, batch_size=2048, n_epochs=5),
     ),
     (
         "multi-agent, --vec-env native (16 swarms x 32 slots)",
         "agent-slot steps/s",
         196608,
-        ["--multi-agent", "--env-kwargs", MULTI_KWARGS, "--vec-env", "native", "--n-envs", "16"]
-        + ["--n-slots", "32", "--n-steps", "64", "--batch-size", "4096", "--n-epochs", "5"]
-        + ["--learning-rate", "3e-4", "--gamma", "0.95"],
+        ["--multi-agent", "--n-slots", "32", *MULTI_PPO]
+        + ppo_args(MULTI_KWARGS, "native", 16, n_steps=64, batch_size=4096, n_epochs=5),
     ),
 ]
 

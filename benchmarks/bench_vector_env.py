@@ -55,6 +55,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import vmas_anchor
+from step_timing import Timing
 
 import rfs_swarm_env  # registers the ids; parallel_env
 from rfs_swarm_env.utils.extras import require_extra
@@ -65,28 +66,6 @@ GROUND_TRUTH = "RFSSwarmGroundTruth-v0"
 CENTRAL = "RFSSwarm-v0"
 PLOT_PATH = Path(__file__).resolve().parents[1] / "docs" / "vector_env_scaling.png"
 MEMORY_STEPS = 50
-
-
-@dataclass(frozen=True)
-class Timing:
-    """Rates of one timed loop (warm-up excluded)."""
-
-    num_envs: int
-    steps: int  # batched steps timed (env.step calls)
-    seconds: float  # wall seconds of the timed loop
-    alive: float  # mean alive agents per env over the timed steps
-
-    @property
-    def env_steps_per_s(self) -> float:
-        return self.num_envs * self.steps / self.seconds
-
-    @property
-    def agent_steps_per_s(self) -> float:
-        return self.alive * self.env_steps_per_s
-
-    @property
-    def ms_per_step(self) -> float:
-        return 1000.0 * self.seconds / self.steps
 
 
 @dataclass(frozen=True)
@@ -300,9 +279,41 @@ def vmas_cell(v: vmas_anchor.VmasTiming | None, *, with_ms: bool = True) -> str:
     return fmt_rate(v.agent_steps_per_s, "agent-steps/s")
 
 
-def rate_ms(t: Timing | vmas_anchor.VmasTiming) -> str:
+def rate_ms(t: Timing) -> str:
     """``agent-steps/s (ms/step)`` of a measurement."""
     return f"{fmt_rate(t.agent_steps_per_s, 'agent-steps/s')} ({t.ms_per_step:,.2f} ms/step)"
+
+
+def versus(
+    setting: str,
+    ours: float | None,
+    base: float | None,
+    unit: str,
+    goal: str,
+    *,
+    factor: float,
+    floor: float | None = None,
+    skip: str | None = None,
+    base_cell: str | None = None,
+) -> list[Row]:
+    """The row of ours against a baseline rate (``None``: not measured), in ``unit``.
+
+    Met when ours >= ``factor`` x the baseline (and >= ``floor`` where given); ``skip`` is the
+    cell of ours when it was not measured, ``base_cell`` the baseline's (default: its rate).
+    """
+    checks = [None if ours is None or base is None else ours >= factor * base]
+    if floor is not None:
+        checks.insert(0, None if ours is None else ours >= floor)
+    return [
+        Row(
+            setting,
+            skip or fmt_rate(ours, unit),
+            fmt_rate(base, unit) if base_cell is None else base_cell,
+            ratio(ours, base),
+            goal,
+            met(*checks),
+        )
+    ]
 
 
 SKIPPED = "skipped (--no-native)"
@@ -327,20 +338,17 @@ def row_vmas(ctx: Context) -> list[Row]:
     skip = not_native(ctx, GROUND_TRUTH)
     ours = None if skip else ctx.ours(GROUND_TRUTH, b).agent_steps_per_s
     v = ctx.vmas(b)
-    base = None if v is None else v.agent_steps_per_s
-    return [
-        Row(
-            f"no observer, B={b} x {N_AGENTS} (vs VMAS dispersion, {N_AGENTS} agents, {b} envs)",
-            skip or fmt_rate(ours, "agent-steps/s"),
-            vmas_cell(v, with_ms=False),
-            ratio(ours, base),
-            ">= 5 M agent-steps/s and >= 50x VMAS",
-            met(
-                None if ours is None else ours >= 5e6,
-                None if ours is None or base is None else ours >= 50 * base,
-            ),
-        )
-    ]
+    return versus(
+        f"no observer, B={b} x {N_AGENTS} (vs VMAS dispersion, {N_AGENTS} agents, {b} envs)",
+        ours,
+        None if v is None else v.agent_steps_per_s,
+        "agent-steps/s",
+        ">= 5 M agent-steps/s and >= 50x VMAS",
+        factor=50,
+        floor=5e6,
+        skip=skip,
+        base_cell=vmas_cell(v, with_ms=False),
+    )
 
 
 @row("sync")
@@ -351,16 +359,15 @@ def row_sync(ctx: Context) -> list[Row]:
     ours = None if skip else ctx.ours(GROUND_TRUTH, b).agent_steps_per_s
     sync = gym.make_vec(GROUND_TRUTH, num_envs=b, vectorization_mode="sync")
     base = time_vector(sync, ctx.args.seconds, warmup=1).agent_steps_per_s
-    return [
-        Row(
-            f"no observer, B={b} x {N_AGENTS} (vs SyncVectorEnv of {b} single envs)",
-            skip or fmt_rate(ours, "agent-steps/s"),
-            fmt_rate(base, "agent-steps/s"),
-            ratio(ours, base),
-            ">= 20x",
-            met(None if ours is None else ours >= 20 * base),
-        )
-    ]
+    return versus(
+        f"no observer, B={b} x {N_AGENTS} (vs SyncVectorEnv of {b} single envs)",
+        ours,
+        base,
+        "agent-steps/s",
+        ">= 20x",
+        factor=20,
+        skip=skip,
+    )
 
 
 @row("central")
@@ -370,16 +377,16 @@ def row_central(ctx: Context) -> list[Row]:
     skip = not_native(ctx, CENTRAL)
     ours = None if skip else ctx.ours(CENTRAL, b).env_steps_per_s
     base = time_single(gym.make(CENTRAL), ctx.args.seconds).env_steps_per_s
-    return [
-        Row(
-            f"central observer, B={b} x {N_AGENTS} (vs one {CENTRAL} env)",
-            skip or fmt_rate(ours, "env-steps/s"),
-            fmt_rate(base, "env-steps/s"),
-            ratio(ours, base),
-            ">= 2,000 env-steps/s and >= 2x single",
-            met(None if ours is None else ours >= 2000, None if ours is None else ours >= 2 * base),
-        )
-    ]
+    return versus(
+        f"central observer, B={b} x {N_AGENTS} (vs one {CENTRAL} env)",
+        ours,
+        base,
+        "env-steps/s",
+        ">= 2,000 env-steps/s and >= 2x single",
+        factor=2,
+        floor=2000,
+        skip=skip,
+    )
 
 
 PER_AGENT_STEPS = (3, 40)
@@ -426,18 +433,16 @@ def row_per_agent(ctx: Context) -> list[Row]:
     """Per-agent observers, B = 16: the batched multi-agent env vs one PettingZoo env."""
     b = 16
     ours = None if not ctx.native else time_multiagent(b).agent_steps_per_s
-    base = time_parallel().agent_steps_per_s
-    return [
-        Row(
-            f"per-agent observers, B={b} x {N_AGENTS}, steps {PER_AGENT_STEPS[0]}-"
-            f"{sum(PER_AGENT_STEPS) - 1} (vs one PettingZoo parallel env)",
-            "native env skipped" if ours is None else fmt_rate(ours, "agent-steps/s"),
-            fmt_rate(base, "agent-steps/s"),
-            ratio(ours, base),
-            ">= 1.5x its agent-steps/s",
-            met(None if ours is None else ours >= 1.5 * base),
-        )
-    ]
+    return versus(
+        f"per-agent observers, B={b} x {N_AGENTS}, steps {PER_AGENT_STEPS[0]}-"
+        f"{sum(PER_AGENT_STEPS) - 1} (vs one PettingZoo parallel env)",
+        ours,
+        time_parallel().agent_steps_per_s,
+        "agent-steps/s",
+        ">= 1.5x its agent-steps/s",
+        factor=1.5,
+        skip=None if ctx.native else SKIPPED,
+    )
 
 
 @row("memory")

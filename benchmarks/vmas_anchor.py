@@ -30,6 +30,8 @@ import importlib.util
 import time
 from dataclasses import dataclass
 
+from step_timing import Timing
+
 MISSING = "VMAS not installed (pip install rfs-swarm-env[bench])"
 """The cell text of a VMAS measurement when ``vmas`` (or ``torch``) cannot be imported."""
 
@@ -37,29 +39,16 @@ SCENARIO = "dispersion"
 
 
 @dataclass(frozen=True)
-class VmasTiming:
-    """One VMAS measurement (rates over the timed loop, warm-up excluded)."""
+class VmasTiming(Timing):
+    """One VMAS measurement (rates over the timed loop, warm-up excluded); ``alive`` is the
+    scenario's ``n_agents`` (VMAS has no births or deaths)."""
 
-    num_envs: int
-    n_agents: int
-    steps: int  # batched steps timed
-    seconds: float  # wall seconds of the timed loop
     threads: int  # torch intra-op threads
 
     @property
-    def env_steps_per_s(self) -> float:
-        """Sub-environment steps per second, ``num_envs * steps / seconds``."""
-        return self.num_envs * self.steps / self.seconds
-
-    @property
-    def agent_steps_per_s(self) -> float:
-        """Agent steps per second, ``n_agents * env_steps_per_s``."""
-        return self.n_agents * self.env_steps_per_s
-
-    @property
-    def ms_per_step(self) -> float:
-        """Wall milliseconds per batched step."""
-        return 1000.0 * self.seconds / self.steps
+    def n_agents(self) -> int:
+        """Agents per env."""
+        return int(self.alive)
 
 
 def available() -> bool:
@@ -109,7 +98,7 @@ def time_vmas(
         env.step(actions[steps % n_batches])
         steps += 1
     wall = time.perf_counter() - start
-    return VmasTiming(num_envs, n_agents, steps, wall, torch.get_num_threads())
+    return VmasTiming(num_envs, steps, wall, float(n_agents), threads=torch.get_num_threads())
 
 
 def main() -> None:
