@@ -85,19 +85,25 @@ def _index(name: str) -> int:
     return int(name.split("_")[1])
 
 
-def _compare_to_parallel(vec, par, obs_v, obs_p, b, *, rew_v=None, rew_p=None, **arrays):
-    """Swarm ``b`` of the batched outputs against the parallel env's dicts, agent by agent;
-    every slot the parallel env does not report holds zeros / False in the batch."""
+def _compare_to_parallel(vec, b, out_v, out_p) -> np.ndarray:
+    """Swarm ``b`` of the batch's ``reset`` / ``step`` output ``out_v`` against the parallel
+    env's ``out_p``, agent by agent: the observations, and of a step the rewards, terminations
+    and truncations; every slot the parallel env does not report holds zeros / False in the
+    batch. Returns the ids of the agents the parallel env reports, in its order."""
+    obs_v, obs_p = out_v[0], out_p[0]
     ids = np.array([_index(a) for a in obs_p], dtype=np.int64)
     rest = np.setdiff1d(np.arange(vec.capacity), ids)
     np.testing.assert_allclose(obs_v[b, ids], np.stack([obs_p[a] for a in obs_p]), atol=1e-5)
     assert not obs_v[b, rest].any()
-    if rew_v is not None:
-        np.testing.assert_allclose(rew_v[b, ids], [rew_p[a] for a in obs_p], rtol=1e-12, atol=1e-12)
-        assert not rew_v[b, rest].any()
-    for name, (v, p) in arrays.items():
+    if len(out_v) == 2:  # reset: (obs, infos)
+        return ids
+    rew_v, rew_p = out_v[1], out_p[1]
+    np.testing.assert_allclose(rew_v[b, ids], [rew_p[a] for a in obs_p], rtol=1e-12, atol=1e-12)
+    assert not rew_v[b, rest].any()
+    for name, v, p in zip(("terminations", "truncations"), out_v[2:4], out_p[2:4], strict=True):
         np.testing.assert_array_equal(v[b, ids], [p[a] for a in obs_p], err_msg=name)
         assert not v[b, rest].any(), name
+    return ids
 
 
 # --------------------------------------------------------------------------- vs parallel env
@@ -128,31 +134,22 @@ def test_each_swarm_is_the_parallel_env_without_randomness(
     assert vec.observation_space.shape == (B, 16, vec.single_observation_space.shape[0])
     x0 = _initial_states(16)
     # different seeds: nothing random is left, so the streams must not matter
-    obs_v, info_v = vec.reset(seed=3, options={"initial_states": x0})
-    obs_p, info_p = par.reset(seed=11, options={"initial_states": x0})
+    out_v = vec.reset(seed=3, options={"initial_states": x0})
+    out_p = par.reset(seed=11, options={"initial_states": x0})
     for b in range(B):
-        _compare_to_parallel(vec, par, obs_v, obs_p, b)
+        _compare_to_parallel(vec, b, out_v, out_p)
         np.testing.assert_array_equal(vec.state()[b], par.state())
-    np.testing.assert_array_equal(info_v["born"], np.ones((B, 16), bool))
+    np.testing.assert_array_equal(out_v[1]["born"], np.ones((B, 16), bool))
     rng = np.random.default_rng(1)
     for t in range(T):
         a = rng.uniform(-1.2, 1.2, (16, 2)).astype(np.float32)  # some out of the box: clipped
-        obs_v, rew_v, term_v, trunc_v, info_v = vec.step(np.broadcast_to(a, (B, 16, 2)))
-        obs_p, rew_p, term_p, trunc_p, info_p = par.step({n: a[_index(n)] for n in par.agents})
+        out_v = vec.step(np.broadcast_to(a, (B, 16, 2)))
+        out_p = par.step({n: a[_index(n)] for n in par.agents})
+        obs_v, _, term_v, trunc_v, info_v = out_v
+        obs_p, info_p = out_p[0], out_p[4]
         assert len(obs_p) == 16
         for b in range(B):
-            _compare_to_parallel(
-                vec,
-                par,
-                obs_v,
-                obs_p,
-                b,
-                rew_v=rew_v,
-                rew_p=rew_p,
-                terminations=(term_v, term_p),
-                truncations=(trunc_v, trunc_p),
-            )
-            ids = [_index(n) for n in obs_p]
+            ids = _compare_to_parallel(vec, b, out_v, out_p)
             for key in PER_AGENT_INFO:
                 present = key == "control_cost" or (
                     key == "difference_divergence" and team_reward == "difference"
@@ -193,22 +190,13 @@ def test_extinction_matches_parallel_env_and_restarts_next_step(noiseless_sensor
     vec.reset(seed=0, options={"initial_states": x0})
     par.reset(seed=0, options={"initial_states": x0})
     a = np.random.default_rng(2).uniform(-1, 1, (16, 2)).astype(np.float32)
-    obs_v, rew_v, term_v, trunc_v, info_v = vec.step(np.stack([a, a]))
-    obs_p, rew_p, term_p, trunc_p, info_p = par.step({n: a[_index(n)] for n in par.agents})
+    out_v = vec.step(np.stack([a, a]))
+    out_p = par.step({n: a[_index(n)] for n in par.agents})
+    obs_p, _, term_p, trunc_p, info_p = out_p
+    info_v = out_v[4]
     assert par.agents == [] and all(term_p.values()) and not any(trunc_p.values())
     for b in range(2):
-        _compare_to_parallel(
-            vec,
-            par,
-            obs_v,
-            obs_p,
-            b,
-            rew_v=rew_v,
-            rew_p=rew_p,
-            terminations=(term_v, term_p),
-            truncations=(trunc_v, trunc_p),
-        )
-        ids = [_index(n) for n in obs_p]
+        ids = _compare_to_parallel(vec, b, out_v, out_p)
         np.testing.assert_allclose(
             info_v["local_divergence"][b, ids], [info_p[n]["local_divergence"] for n in obs_p]
         )
@@ -216,7 +204,7 @@ def test_extinction_matches_parallel_env_and_restarts_next_step(noiseless_sensor
     np.testing.assert_array_equal(info_v["n_alive"], [0, 0])
     assert not info_v["alive"].any() and info_v["acted"].all()
     # extinction ends the episode: the next step restarts both swarms
-    obs_v, rew_v, term_v, trunc_v, info_v = vec.step(np.zeros((2, 16, 2)))
+    _, rew_v, term_v, trunc_v, info_v = vec.step(np.zeros((2, 16, 2)))
     assert info_v["reset"].all() and not rew_v.any() and not (term_v | trunc_v).any()
     np.testing.assert_array_equal(info_v["born"], np.ones((2, 16), bool))
     np.testing.assert_array_equal(info_v["episode"], [2, 2])

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 pytest.importorskip("stable_baselines3")
+from sb3_helpers import assert_same_episode, assert_vec_step
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecEnv
 
@@ -198,26 +199,19 @@ class SlotReference:
         return self.observations(obs), rewards, dones, infos
 
 
-def _check_step(out, expect):
-    obs, rew, done, infos = out
-    e_obs, e_rew, e_done, e_infos = expect
-    assert obs.dtype == np.float32 and rew.dtype == np.float32 and done.dtype == np.bool_
-    np.testing.assert_array_equal(obs, e_obs)
-    np.testing.assert_array_equal(rew, e_rew.astype(np.float32))
-    np.testing.assert_array_equal(done, e_done)
-    for got, want in zip(infos, e_infos, strict=True):
-        assert set(want) <= set(got)
-        if "terminal_observation" in want:
-            assert got["terminal_observation"].dtype == np.float32
-            np.testing.assert_array_equal(got["terminal_observation"], want["terminal_observation"])
-            assert got["TimeLimit.truncated"] is want["TimeLimit.truncated"]
-        else:
-            assert "terminal_observation" not in got and "TimeLimit.truncated" not in got
-        if "episode" in want:
-            assert got["episode"]["l"] == want["episode"]["l"]
-            assert got["episode"]["r"] == pytest.approx(want["episode"]["r"], abs=1e-6)
-        else:
-            assert "episode" not in got
+def _check_info(got, want):
+    """A slot's info: the reference's keys (and maybe more), the SB3 ones only where expected."""
+    assert set(want) <= set(got)
+    if "terminal_observation" in want:
+        assert got["terminal_observation"].dtype == np.float32
+        np.testing.assert_array_equal(got["terminal_observation"], want["terminal_observation"])
+        assert got["TimeLimit.truncated"] is want["TimeLimit.truncated"]
+    else:
+        assert "terminal_observation" not in got and "TimeLimit.truncated" not in got
+    if "episode" in want:
+        assert_same_episode(got["episode"], want["episode"])
+    else:
+        assert "episode" not in got
 
 
 def _run(n_swarms, n_slots, n_steps, seed=0, **kw):
@@ -246,7 +240,7 @@ def _run(n_swarms, n_slots, n_steps, seed=0, **kw):
         actions = rng.uniform(-1, 1, (env.num_envs, 2)).astype(np.float32)
         out = env.step(actions)
         expect = ref.step(actions, rec.log, native.max_cycles)
-        _check_step(out, expect)
+        assert_vec_step(out, expect, _check_info)
         np.testing.assert_array_equal(env.alive_mask, ref.alive_mask())
         np.testing.assert_array_equal(env._overflow, ref.overflow)
         infos = out[3]

@@ -15,6 +15,7 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 from gymnasium.vector import AutoresetMode
+from sb3_helpers import assert_same_episode, assert_vec_step
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
@@ -75,23 +76,16 @@ class ManualSB3:
         return obs, reward, done, infos
 
 
-def _compare(out, expect):
-    obs, rew, done, infos = out
-    e_obs, e_rew, e_done, e_infos = expect
-    assert obs.dtype == np.float32 and rew.dtype == np.float32 and done.dtype == np.bool_
-    np.testing.assert_array_equal(obs, e_obs)
-    np.testing.assert_array_equal(rew, e_rew.astype(np.float32))
-    np.testing.assert_array_equal(done, e_done)
-    for got, want in zip(infos, e_infos, strict=True):
-        assert set(got) == set(want)
-        for k, v in want.items():
-            if k == "episode":
-                assert got[k]["l"] == v["l"]
-                assert got[k]["r"] == pytest.approx(v["r"], abs=1e-6)
-            elif k == "TimeLimit.truncated":
-                assert got[k] is v
-            else:
-                np.testing.assert_array_equal(got[k], v, err_msg=k)
+def _check_info(got, want):
+    """An env's info: exactly the reference's keys and values."""
+    assert set(got) == set(want)
+    for k, v in want.items():
+        if k == "episode":
+            assert_same_episode(got[k], v)
+        elif k == "TimeLimit.truncated":
+            assert got[k] is v
+        else:
+            np.testing.assert_array_equal(got[k], v, err_msg=k)
 
 
 @pytest.mark.parametrize(
@@ -113,7 +107,7 @@ def test_decisions_match_manual_stepping_of_the_vector_env(action_repeat, max_st
     for _ in range(8):
         a = rng.uniform(-1, 1, (B, *env.action_space.shape)).astype(np.float32)
         out = env.step(a)
-        _compare(out, ref.step(a))
+        assert_vec_step(out, ref.step(a), _check_info)
         n_done += out[2].sum()
         n_trunc += sum(info.get("TimeLimit.truncated", False) for info in out[3])
     assert n_done > 0
