@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from helpers import central_difference
 
 from rfs_swarm_env._kernels import mpc as kern
 from rfs_swarm_env.control.mpc import RFSMPC, double_integrator
@@ -104,16 +105,6 @@ def test_zero_gains_match_horizon_objective(name, horizon, zero):
 
 
 # ------------------------------------------------------------------ (2) finite differences
-def central_difference(fun, x: np.ndarray, h: float) -> np.ndarray:
-    out = np.empty_like(x)
-    for idx in np.ndindex(x.shape):
-        xp, xm = x.copy(), x.copy()
-        xp[idx] += h
-        xm[idx] -= h
-        out[idx] = (fun(xp) - fun(xm)) / (2 * h)
-    return out
-
-
 @pytest.mark.parametrize("name", list(KINDS))
 @pytest.mark.parametrize("horizon", [1, 4])
 def test_gradient_matches_central_differences(name, horizon):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import central_difference
 from scipy.stats import multivariate_normal
 
 from rfs_swarm_env.gm.divergence import (
@@ -221,20 +222,13 @@ def test_registry_mass_requirements():
 
 
 # --------------------------------------------------------------------------- gradients
-def _central(value_at, x, eps):
-    """Central differences of the scalar ``value_at(x')`` in every entry of ``x``."""
-    out = np.zeros_like(x)
-    for idx in np.ndindex(x.shape):
-        xp, xm = x.copy(), x.copy()
-        xp[idx] += eps
-        xm[idx] -= eps
-        out[idx] = (value_at(xp) - value_at(xm)) / (2 * eps)
-    return out
-
-
 def _fd_grad(fn, f, g, eps=1e-6, **kw):
-    gm = _central(lambda m: fn(GaussianMixture(f.weights, m, f.covs), g, **kw), f.means, eps)
-    gw = _central(lambda w: fn(GaussianMixture(w, f.means, f.covs), g, **kw), f.weights, eps)
+    gm = central_difference(
+        lambda m: fn(GaussianMixture(f.weights, m, f.covs), g, **kw), f.means, eps
+    )
+    gw = central_difference(
+        lambda w: fn(GaussianMixture(w, f.means, f.covs), g, **kw), f.weights, eps
+    )
     return gm, gw
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import assert_same_padded
 from scipy import stats
 
 from rfs_swarm_env import BatchSimulator
@@ -137,12 +138,9 @@ def test_agent_scans_limits() -> None:
         _scan(states, alive, streams, swarms=np.ones(B + 1, dtype=bool))
 
 
-def _same_scan(a, b) -> None:
-    m = b.mask.shape[1]
-    assert not np.any(a.mask[:, m:])
-    np.testing.assert_array_equal(a.mask[:, :m], b.mask)
-    np.testing.assert_array_equal(a.source[:, :m], b.source)
-    np.testing.assert_array_equal(a.measurements[:, :m], b.measurements)
+def _padded(scan, rows=slice(None)) -> tuple[np.ndarray, ...]:
+    """The rows ``rows`` of a scan as ``(mask, source, measurements)``."""
+    return scan.mask[rows], scan.source[rows], scan.measurements[rows]
 
 
 def test_a_swarm_scans_the_same_alone_as_inside_a_batch() -> None:
@@ -157,9 +155,7 @@ def test_a_swarm_scans_the_same_alone_as_inside_a_batch() -> None:
         rows = sb == b
         np.testing.assert_array_equal(si1, np.flatnonzero(alive[b]))
         assert np.all(sb1 == 0)
-        _same_scan(
-            type(scan)(scan.measurements[rows], scan.mask[rows], scan.source[rows], 0.0), one
-        )
+        assert_same_padded(_padded(scan, rows), _padded(one))
         np.testing.assert_array_equal(alone[0], streams[b])
     # a masked scan: the same rows, and the other streams untouched
     masked = start.copy()
@@ -168,7 +164,7 @@ def test_a_swarm_scans_the_same_alone_as_inside_a_batch() -> None:
     part, sbp, _ = _scan(states, alive, masked, swarms=chosen)
     np.testing.assert_array_equal(np.unique(sbp), [2, 7])
     rows = np.isin(sb, [2, 7])
-    _same_scan(type(scan)(scan.measurements[rows], scan.mask[rows], scan.source[rows], 0.0), part)
+    assert_same_padded(_padded(scan, rows), _padded(part))
     np.testing.assert_array_equal(masked[chosen], streams[chosen])
     np.testing.assert_array_equal(masked[~chosen], start[~chosen])
     # another seed, another scan

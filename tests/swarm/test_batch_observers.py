@@ -11,6 +11,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+from helpers import assert_same_padded
 from scipy import stats
 
 import rfs_swarm_env  # noqa: F401  (registers the env ids)
@@ -98,11 +99,7 @@ def test_global_scans_rows_depend_on_their_own_stream_only() -> None:
     rows = [3, 17, 39]
     sub = start[rows].copy()
     z2, mask2, src2 = _scan(positions[rows], alive[rows], sub)
-    m = mask2.shape[1]
-    assert not np.any(mask[rows][:, m:])
-    np.testing.assert_array_equal(mask[rows][:, :m], mask2)
-    np.testing.assert_array_equal(src[rows][:, :m], src2)
-    np.testing.assert_array_equal(z[rows][:, :m], z2)
+    assert_same_padded((mask[rows], src[rows], z[rows]), (mask2, src2, z2))
     np.testing.assert_array_equal(streams[rows], sub)
     # the same seed in another batch gives the same scan; another seed another scan
     other = streams_rng.seed_streams([5, 100 + 17, 6])
