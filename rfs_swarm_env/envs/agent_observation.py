@@ -46,6 +46,7 @@ from rfs_swarm_env.envs.observation import (
     covs_from_chol,
     layout_table,
     set_bounds,
+    state_bounds,
 )
 from rfs_swarm_env.gm.mixture import GaussianMixture
 
@@ -117,15 +118,14 @@ class AgentObservationLayout:
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         scale = arena_scales(self.arena, self.max_speed, self.max_weight, self.t_max)
-        x0, x1, y0, y1 = self.arena
-        v = self.max_speed
+        s_lo, s_hi = state_bounds(self.arena, self.max_speed)  # own state
         # relative means: |m_j - x| <= (s_p, s_p, s_v, s_v), the same scales as the factors
         c_lo, c_hi = component_bounds(self.n_components, -scale, scale, scale, self.max_weight)
         t_lo, t_hi = component_bounds(self.n_targets, -scale, scale, scale, self.max_weight)
         set_bounds(
             self,
-            np.concatenate([[x0, y0, -v, -v], np.zeros(self.n_groups), c_lo, t_lo, [0.0]]),
-            np.concatenate([[x1, y1, v, v], np.ones(self.n_groups), c_hi, t_hi, [self.t_max]]),
+            np.concatenate([s_lo, np.zeros(self.n_groups), c_lo, t_lo, [0.0]]),
+            np.concatenate([s_hi, np.ones(self.n_groups), c_hi, t_hi, [self.t_max]]),
         )
 
     @property

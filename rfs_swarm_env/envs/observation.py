@@ -53,6 +53,16 @@ def arena_scales(
     return np.array([s_p, s_p, s_v, s_v])
 
 
+def state_bounds(
+    arena: tuple[float, float, float, float], max_speed: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds ``(lo, hi)``, shape ``(4,)`` each, of an absolute state ``[p_x, p_y, v_x, v_y]``:
+    the position in the arena, each velocity component in ``[-max_speed, max_speed]``."""
+    x0, x1, y0, y1 = arena
+    v = max_speed
+    return np.array([x0, y0, -v, -v]), np.array([x1, y1, v, v])
+
+
 def component_bounds(
     n: int, mean_lo: np.ndarray, mean_hi: np.ndarray, scale: np.ndarray, max_weight: float
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -157,9 +167,7 @@ class ObservationLayout:
         if self.n_groups < 1 or self.n_targets < 1:
             raise ValueError("n_groups and n_targets must be >= 1")
         scale = arena_scales(self.arena, self.max_speed, self.max_weight, self.t_max)
-        x0, x1, y0, y1 = self.arena
-        v = self.max_speed
-        mean_lo, mean_hi = np.array([x0, y0, -v, -v]), np.array([x1, y1, v, v])
+        mean_lo, mean_hi = state_bounds(self.arena, self.max_speed)
         g_lo, g_hi = component_bounds(self.n_groups, mean_lo, mean_hi, scale, self.max_weight)
         t_lo, t_hi = component_bounds(self.n_targets, mean_lo, mean_hi, scale, self.max_weight)
         set_bounds(
