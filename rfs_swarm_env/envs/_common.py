@@ -13,24 +13,32 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium import spaces
 
 from rfs_swarm_env.envs.agent_observation import AgentObservationLayout
 from rfs_swarm_env.envs.observation import ObservationLayout
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.swarm.config import SwarmConfig, make_config
 from rfs_swarm_env.swarm.formation import as_formation, make_formation
+from rfs_swarm_env.swarm.steering import command_from_action, command_width
+from rfs_swarm_env.utils.validation import real_array
 
 __all__ = [
     "MultiAgentStep",
     "agent_layout",
     "as_action_repeat",
+    "as_step_count",
     "check_near_misses",
     "check_render_mode",
+    "commander_command",
     "commander_layout",
+    "commander_spaces",
     "n_targets",
+    "render_fps",
     "repeat_step",
     "resolve_config",
     "scene",
+    "set_render_options",
     "targets_option",
     "view_bounds",
 ]
@@ -79,6 +87,18 @@ def check_render_mode(render_mode: str | None, modes: Sequence[str]) -> None:
         raise ValueError(f"render_mode must be one of {list(modes)} or None, got {render_mode!r}")
 
 
+def set_render_options(
+    env: Any, render_mode: str | None, width: int, height: int, show_heatmap: bool
+) -> None:
+    """Check ``render_mode`` against ``env.metadata["render_modes"]`` (:func:`check_render_mode`)
+    and store the settings that :class:`~rfs_swarm_env.render.renderer.SceneRendering` reads:
+    ``env.render_mode``, ``env._render_size = (width, height)`` (px), ``env._show_heatmap``."""
+    check_render_mode(render_mode, env.metadata["render_modes"])
+    env.render_mode = render_mode
+    env._render_size = (int(width), int(height))
+    env._show_heatmap = bool(show_heatmap)
+
+
 def n_targets(cfg: SwarmConfig) -> int:
     """Number of targets of the configured formation (the observation's target slots)."""
     # the generator only fixes the positions of a "random" formation, not their number
@@ -96,6 +116,45 @@ def commander_layout(cfg: SwarmConfig, capacity: int) -> ObservationLayout:
         max_weight=float(max(capacity, 1)),
         t_max=cfg.max_steps * cfg.dt,
     )
+
+
+def commander_spaces(cfg: SwarmConfig) -> tuple[ObservationLayout, spaces.Box, spaces.Box]:
+    """The commander task's observation layout (capacity ``cfg.max_agents``) and one env's
+    observation and action spaces: ``Box(low, high, (15 K + 15 T + 1,))`` and
+    ``Box(-1, 1, (K, w))`` (``w``: :func:`~rfs_swarm_env.swarm.steering.command_width`), float32.
+    """
+    lay = commander_layout(cfg, cfg.max_agents)
+    observation = spaces.Box(lay.low, lay.high, dtype=np.float32)
+    action = spaces.Box(-1.0, 1.0, shape=(cfg.n_groups, command_width(cfg)), dtype=np.float32)
+    return lay, observation, action
+
+
+def commander_command(
+    action: Any, cfg: SwarmConfig, shape: tuple[int, ...], name: str
+) -> dict[str, np.ndarray]:
+    """The simulator's ``step`` keyword of a commander action: ``{"group_command": ...}``
+    (``w = 4``, covariance steering) or ``{"group_accel": ...}`` (``w = 2``).
+
+    ``action`` of ``shape`` ``(..., K, w)`` in ``[-1, 1]`` (clipped), or ``(..., K w)``, each
+    command flat row-major; any other shape and NaN / inf raise ``ValueError`` naming ``name``,
+    a non-real dtype ``TypeError``.
+    """
+    a = real_array(name, action)
+    if a.shape != shape:
+        if a.shape == shape[:-2] + (shape[-2] * shape[-1],):
+            a = a.reshape(shape)
+        else:
+            raise ValueError(f"{name} must have shape {shape}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} {'contain' if name.endswith('s') else 'contains'} NaN or inf")
+    command = command_from_action(a, cfg)  # clips to [-1, 1] first
+    return {"group_command" if shape[-1] == 4 else "group_accel": command}
+
+
+def render_fps(cfg: SwarmConfig) -> int:
+    """The frame rate of the rendered envs: real time where possible (``dt = 0.1`` s ->
+    10 fps), in ``[1, 30]``."""
+    return int(min(30, max(1, round(1 / cfg.dt))))
 
 
 def agent_layout(cfg: SwarmConfig, n_components: int, capacity: int) -> AgentObservationLayout:
@@ -185,8 +244,13 @@ def check_near_misses(options: Mapping[str, Any], known: Sequence[str]) -> None:
 
 
 def as_action_repeat(value: Any, name: str = "action_repeat") -> int:
-    """``value`` as a number of env steps per decision: an int >= 1 (``TypeError`` /
-    ``ValueError`` naming ``name`` otherwise)."""
+    """``value`` as a number of env steps per decision (:func:`as_step_count`)."""
+    return as_step_count(value, name)
+
+
+def as_step_count(value: Any, name: str) -> int:
+    """``value`` as a number of env steps: an int >= 1 (an integral float is taken;
+    ``TypeError`` / ``ValueError`` naming ``name`` otherwise)."""
     if isinstance(value, bool) or int(value) != value:
         raise TypeError(f"{name} must be an int, got {value!r}")
     if value < 1:

@@ -6,21 +6,21 @@ from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 
 from rfs_swarm_env.envs._common import (
-    check_render_mode,
-    commander_layout,
+    commander_command,
+    commander_spaces,
+    render_fps,
     resolve_config,
     scene,
+    set_render_options,
     targets_option,
     view_bounds,
 )
 from rfs_swarm_env.render.renderer import SceneRendering
 from rfs_swarm_env.swarm.config import SwarmConfig
-from rfs_swarm_env.swarm.simulator import StepResult, SwarmSimulator
-from rfs_swarm_env.swarm.steering import command_from_action, command_width, zero_action
-from rfs_swarm_env.utils.validation import real_array
+from rfs_swarm_env.swarm.simulator import SwarmSimulator
+from rfs_swarm_env.swarm.steering import zero_action
 
 __all__ = ["RFSSwarmEnv"]
 
@@ -158,21 +158,12 @@ class RFSSwarmEnv(SceneRendering, gym.Env):
         **overrides: Any,
     ) -> None:
         cfg = resolve_config(config, preset, overrides)
-        check_render_mode(render_mode, self.metadata["render_modes"])
+        set_render_options(self, render_mode, render_width, render_height, show_heatmap)
         self.config = cfg
-        self.render_mode = render_mode
-        self._render_size = (int(render_width), int(render_height))
-        self._show_heatmap = bool(show_heatmap)
         self.simulator = SwarmSimulator(cfg)
-        self.observation_layout = commander_layout(cfg, cfg.max_agents)
-        lay = self.observation_layout
-        self.observation_space = spaces.Box(lay.low, lay.high, dtype=np.float32)
-        self.action_space = spaces.Box(
-            -1.0, 1.0, shape=(cfg.n_groups, command_width(cfg)), dtype=np.float32
-        )
+        self.observation_layout, self.observation_space, self.action_space = commander_spaces(cfg)
         self._last_divergence: float | None = None
-        # real-time playback where possible (dt = 0.1 s -> 10 fps), at most 30 fps
-        self.metadata = {**self.metadata, "render_fps": int(min(30, max(1, round(1 / cfg.dt))))}
+        self.metadata = {**self.metadata, "render_fps": render_fps(cfg)}
         self._view = view_bounds(cfg)
 
     # ------------------------------------------------------------------ gymnasium API
@@ -192,20 +183,8 @@ class RFSSwarmEnv(SceneRendering, gym.Env):
         A flat action of ``K w`` entries is read row-major (group by group); any other shape or
         NaN / inf raises ``ValueError``, a non-real dtype (e.g. complex) ``TypeError``.
         """
-        a = real_array("action", action)
-        shape = self.action_space.shape
-        if a.shape != shape:
-            if a.ndim == 1 and a.size == int(np.prod(shape)):
-                a = a.reshape(shape)
-            else:
-                raise ValueError(f"action must have shape {shape}, got {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError("action contains NaN or inf")
-        command = command_from_action(a, self.config)  # clips to [-1, 1] first
-        if shape[1] == 4:
-            result: StepResult = self.simulator.step(group_command=command)
-        else:
-            result = self.simulator.step(command)
+        command = commander_command(action, self.config, self.action_space.shape, "action")
+        result = self.simulator.step(**command)
         self._last_divergence = result.info["divergence"]
         obs = self._observation()
         if self.render_mode == "human":

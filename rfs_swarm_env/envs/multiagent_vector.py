@@ -9,13 +9,8 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 
-from rfs_swarm_env.envs._common import (
-    agent_layout,
-    commander_layout,
-    resolve_config,
-    targets_option,
-)
-from rfs_swarm_env.envs.vector_env import reset_arguments
+from rfs_swarm_env.envs._common import agent_layout, commander_layout, resolve_config
+from rfs_swarm_env.envs.vector_env import batch_reset, next_step_reset
 from rfs_swarm_env.swarm.batch import BatchSimulator
 from rfs_swarm_env.swarm.config import SwarmConfig
 from rfs_swarm_env.swarm.reward import difference_divergence, local_divergence
@@ -200,9 +195,9 @@ class RFSSwarmMultiAgentVectorEnv:
         """Reset every swarm, or those of ``options["reset_mask"]``; ``seed`` as in
         :meth:`RFSSwarmVectorEnv.reset`. Returns ``(obs (B, C, D), info)`` with the new agents
         as ``info["born"]``."""
-        options, mask, rows, seeds = reset_arguments(seed, options, self.num_envs, self._started)
-        options = targets_option(options, self.config, self.observation_layout.n_targets)
-        info = self.sim.reset(seeds, mask, options)
+        info, rows = batch_reset(
+            self.sim, seed, options, self._started, self.observation_layout.n_targets
+        )
         self._started = True
         self.episode[rows] += 1
         self._autoreset[rows] = False
@@ -252,9 +247,8 @@ class RFSSwarmMultiAgentVectorEnv:
         obs = self.observations(report)
         auto = self._autoreset.copy()
         if auto.any():  # NEXT_STEP: the swarms whose episode ended start again instead
-            reset_info = sim.reset(None, auto)
+            info = next_step_reset(sim, auto, info)
             self.episode[auto] += 1
-            info = {k: np.where(auto, reset_info[k], v) for k, v in info.items()}
             fresh = sim.alive & auto[:, None]
             keep = ~auto[:, None]
             obs = np.where(auto[:, None, None], self.observations(fresh), obs)

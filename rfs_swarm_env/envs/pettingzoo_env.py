@@ -14,10 +14,10 @@ from pettingzoo import ParallelEnv
 from rfs_swarm_env.envs._common import (
     MultiAgentStep,
     check_near_misses,
-    check_render_mode,
     n_targets,
     resolve_config,
     scene,
+    set_render_options,
 )
 from rfs_swarm_env.envs.multiagent_vector import (
     RFSSwarmMultiAgentVectorEnv,
@@ -253,7 +253,7 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
         **overrides: Any,
     ) -> None:
         cfg = _episode_config(resolve_config(config, preset, overrides), max_cycles, overrides)
-        check_render_mode(render_mode, self.metadata["render_modes"])
+        set_render_options(self, render_mode, render_width, render_height, show_heatmap)
         lam = _check_agent_options(cfg, n_observed_components, local_reward_weight, team_reward)
         _check_env_memory(cfg, int(n_observed_components))
         self.core = RFSSwarmMultiAgentVectorEnv(
@@ -265,7 +265,6 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
         )
         self.config = self.core.config
         self.max_cycles = cfg.max_steps
-        self.render_mode = render_mode
         self.local_reward_weight = lam
         self.team_reward = team_reward
         self.simulator = SwarmView(self.core.sim)
@@ -279,8 +278,6 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
         self.state_space = spaces.Box(
             self.state_layout.low, self.state_layout.high, dtype=np.float32
         )
-        self._render_size = (int(render_width), int(render_height))
-        self._show_heatmap = bool(show_heatmap)
         self._np_random: np.random.Generator | None = None
         self._np_random_seed: int | None = None
         # one space object per name, created on first use and then always the same object;

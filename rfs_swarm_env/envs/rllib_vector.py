@@ -81,6 +81,7 @@ from rfs_swarm_env.envs.rllib import (  # noqa: E402
     adapter_options,
     env_creator,
 )
+from rfs_swarm_env.envs.vector_env import seed_list  # noqa: E402
 from rfs_swarm_env.swarm.batch import BATCH_RESET_OPTIONS  # noqa: E402
 
 __all__ = ["RFSSwarmEnvRunner", "RFSSwarmVectorMultiAgentEnv", "SwarmSlot"]
@@ -225,18 +226,9 @@ class RFSSwarmVectorMultiAgentEnv(VectorMultiAgentEnv):
         """The core's seed of every row of ``rows`` (None elsewhere), as the adapter of
         vector index ``vector_index + b`` and its PettingZoo env would seed its reset."""
         B = self.num_envs
-        if seed is None:
-            given: list[Any] = [None] * B
-            if self._first_reset and self._base_seed is not None:
-                given = [self._base_seed + self.vector_index + b for b in range(B)]
-        elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
-            given = [int(seed) + b for b in range(B)]  # SyncVectorMultiAgentEnv's convention
-        elif isinstance(seed, (str, bytes)) or not isinstance(seed, Sequence | np.ndarray):
-            raise TypeError(f"seed must be None, an int or a list of {B} ints, got {seed!r}")
-        else:
-            given = list(seed)
-            if len(given) != B:
-                raise ValueError(f"seed must have one entry per env ({B}), got {len(given)}")
+        given = seed_list(seed, B)  # SyncVectorMultiAgentEnv's convention
+        if seed is None and self._first_reset and self._base_seed is not None:
+            given = [self._base_seed + self.vector_index + b for b in range(B)]
         out: list[Any] = [None] * B
         for b in np.flatnonzero(rows).tolist():
             s = given[b]

@@ -7,23 +7,24 @@ from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
 from rfs_swarm_env.envs._common import (
-    check_render_mode,
-    commander_layout,
+    as_step_count,
+    commander_command,
+    commander_spaces,
+    render_fps,
     resolve_config,
     scene,
+    set_render_options,
     targets_option,
     view_bounds,
 )
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.swarm.batch import BatchSimulator
 from rfs_swarm_env.swarm.config import SwarmConfig
-from rfs_swarm_env.swarm.steering import command_from_action, command_width, zero_action
-from rfs_swarm_env.utils.validation import real_array
+from rfs_swarm_env.swarm.steering import zero_action
 
 __all__ = ["RFSSwarmVectorEnv"]
 
@@ -106,31 +107,21 @@ class RFSSwarmVectorEnv(gym.vector.VectorEnv):
     ) -> None:
         self._renderer: Any = None  # first: close() must work if construction fails
         cfg = resolve_config(config, preset, overrides)
-        check_render_mode(render_mode, self.metadata["render_modes"])
+        set_render_options(self, render_mode, render_width, render_height, show_heatmap)
         self.config = cfg
         self.sim = BatchSimulator(cfg, num_envs)
         self.num_envs = self.sim.n_swarms
-        self.render_mode = render_mode
-        self._render_size = (int(render_width), int(render_height))
-        self._show_heatmap = bool(show_heatmap)
         self._render_envs = _indices(render_envs, self.num_envs)
         self._view = view_bounds(cfg)
-        self.observation_layout = commander_layout(cfg, cfg.max_agents)
-        lay = self.observation_layout
-        self.single_observation_space = spaces.Box(lay.low, lay.high, dtype=np.float32)
-        self.single_action_space = spaces.Box(
-            -1.0, 1.0, shape=(cfg.n_groups, command_width(cfg)), dtype=np.float32
-        )
+        lay, self.single_observation_space, self.single_action_space = commander_spaces(cfg)
+        self.observation_layout = lay
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self.metadata = {**self.metadata, "render_fps": int(min(30, max(1, round(1 / cfg.dt))))}
+        self.metadata = {**self.metadata, "render_fps": render_fps(cfg)}
         self.max_episode_steps = cfg.max_steps
         if max_episode_steps is not None:  # gym.make's TimeLimit: it can only end earlier
-            if isinstance(max_episode_steps, bool) or int(max_episode_steps) != max_episode_steps:
-                raise TypeError(f"max_episode_steps must be an int, got {max_episode_steps!r}")
-            if max_episode_steps < 1:
-                raise ValueError(f"max_episode_steps must be >= 1, got {max_episode_steps}")
-            self.max_episode_steps = min(cfg.max_steps, int(max_episode_steps))
+            limit = as_step_count(max_episode_steps, "max_episode_steps")
+            self.max_episode_steps = min(cfg.max_steps, limit)
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
         self._divergence = np.zeros(self.num_envs)
         self._started = False
@@ -148,9 +139,9 @@ class RFSSwarmVectorEnv(gym.vector.VectorEnv):
         The other ``options`` are the single env's (``"targets"``, ``"initial_states"``,
         ``"initial_swarm"``, ``"n_agents"``), applied to every env that is reset.
         """
-        options, mask, rows, seeds = reset_arguments(seed, options, self.num_envs, self._started)
-        options = targets_option(options, self.config, self.observation_layout.n_targets)
-        info = self.sim.reset(seeds, mask, options)
+        info, rows = batch_reset(
+            self.sim, seed, options, self._started, self.observation_layout.n_targets
+        )
         self._started = True
         self._autoreset[rows] = False
         self._divergence = np.where(rows, info["divergence"], self._divergence)
@@ -162,33 +153,19 @@ class RFSSwarmVectorEnv(gym.vector.VectorEnv):
         """Step every env with ``actions (B, K, w)`` in ``[-1, 1]`` (NEXT_STEP autoreset)."""
         if not self._started:
             raise RuntimeError("call reset() before step()")
-        B = self.num_envs
-        shape = self.action_space.shape
-        a = real_array("actions", actions)
-        if a.shape != shape:
-            if a.ndim == 2 and a.shape == (B, int(np.prod(shape[1:]))):
-                a = a.reshape(shape)
-            else:
-                raise ValueError(f"actions must have shape {shape}, got {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError("actions contain NaN or inf")
-        command = command_from_action(a, self.config)
-        if shape[2] == 4:
-            reward, terminated, info = self.sim.step(group_command=command)
-        else:
-            reward, terminated, info = self.sim.step(group_accel=command)
+        command = commander_command(actions, self.config, self.action_space.shape, "actions")
+        reward, terminated, info = self.sim.step(**command)
         truncated = ~terminated & (self.sim.step_count >= self.max_episode_steps)
         auto = self._autoreset.copy()
         if auto.any():  # NEXT_STEP: the envs that ended last step start again instead
-            reset_info = self.sim.reset(None, auto)
-            info = {k: np.where(auto, reset_info[k], v) for k, v in info.items()}
+            info = next_step_reset(self.sim, auto, info)
             reward = np.where(auto, 0.0, reward)
             terminated = terminated & ~auto
             truncated = truncated & ~auto
         self._autoreset = terminated | truncated
         self._divergence = info["divergence"]
-        obs = self._observation()
-        return obs, reward, terminated, truncated, _vector_info(info, np.ones(B, dtype=bool))
+        every = np.ones(self.num_envs, dtype=bool)
+        return self._observation(), reward, terminated, truncated, _vector_info(info, every)
 
     def zero_action(self) -> np.ndarray:
         """The action batch of zero control: ``action_space.shape``, float32."""
@@ -296,20 +273,55 @@ def reset_arguments(
             )
         if not started and not mask.all():
             raise ValueError("the first reset must reset every env (no reset_mask)")
-    if seed is None:
-        seeds: list[Any] = [None] * n
-    elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
-        seeds = [int(seed) + i for i in range(n)]
-    elif isinstance(seed, (str, bytes)) or not isinstance(seed, Sequence | np.ndarray):
-        raise TypeError(f"seed must be None, an int or a list of {n} ints, got {seed!r}")
-    else:
-        seeds = list(seed)
-        if len(seeds) != n:
-            raise ValueError(f"seed must have one entry per env ({n}), got {len(seeds)}")
+    seeds = seed_list(seed, n)
     if not started:
         seeds = [s if s is not None else np.random.SeedSequence() for s in seeds]
     rows = np.ones(n, dtype=bool) if mask is None else mask
     return options, mask, rows, seeds
+
+
+def seed_list(seed: int | Sequence[int | None] | None, n: int) -> list[Any]:
+    """One seed per env of a vector env's ``reset(seed)``, Gymnasium's convention: None (every
+    env None), an int ``s`` (env ``i`` gets ``s + i``) or a sequence of ``n`` entries
+    (``TypeError`` / ``ValueError`` otherwise)."""
+    if seed is None:
+        return [None] * n
+    if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+        return [int(seed) + i for i in range(n)]
+    if isinstance(seed, (str, bytes)) or not isinstance(seed, Sequence | np.ndarray):
+        raise TypeError(f"seed must be None, an int or a list of {n} ints, got {seed!r}")
+    seeds = list(seed)
+    if len(seeds) != n:
+        raise ValueError(f"seed must have one entry per env ({n}), got {len(seeds)}")
+    return seeds
+
+
+def batch_reset(
+    sim: BatchSimulator,
+    seed: int | Sequence[int | None] | None,
+    options: dict[str, Any] | None,
+    started: bool,
+    slots: int,
+) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """Reset ``sim`` for a batched env's ``reset(seed=seed, options=options)``
+    (:func:`reset_arguments`; ``options["targets"]`` of at most ``slots`` targets, see
+    :func:`~rfs_swarm_env.envs._common.targets_option`).
+
+    Returns the simulator's reset info (``(B,)`` arrays) and the rows reset, bool ``(B,)``.
+    """
+    options, mask, rows, seeds = reset_arguments(seed, options, sim.n_swarms, started)
+    options = targets_option(options, sim.config, slots)
+    return sim.reset(seeds, mask, options), rows
+
+
+def next_step_reset(
+    sim: BatchSimulator, auto: np.ndarray, info: dict[str, np.ndarray]
+) -> dict[str, np.ndarray]:
+    """``AutoresetMode.NEXT_STEP``: reset the swarms of ``auto`` (bool ``(B,)``, the episodes
+    that ended in the previous step; each continues its own random stream) and return the
+    step's ``info`` with their rows taken from the reset's."""
+    reset_info = sim.reset(None, auto)
+    return {k: np.where(auto, reset_info[k], v) for k, v in info.items()}
 
 
 def _vector_info(info: dict[str, np.ndarray], rows: np.ndarray) -> dict[str, Any]:
