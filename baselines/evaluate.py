@@ -55,6 +55,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -266,6 +267,18 @@ class TrainedPolicy(Policy):
         return self._held
 
 
+def normalisation_stats(model_path: Path) -> Path | None:
+    """The VecNormalize statistics saved with a ``train_ppo.py`` model, or None.
+
+    ``model.zip`` and ``best_model.zip`` have ``vecnormalize.pkl`` beside them; a checkpoint
+    ``ppo_N_steps.zip`` has ``ppo_vecnormalize_N_steps.pkl`` (SB3's ``CheckpointCallback``).
+    """
+    m = re.fullmatch(r"(.*)_(\d+)_steps", model_path.stem)
+    name = f"{m.group(1)}_vecnormalize_{m.group(2)}_steps.pkl" if m else "vecnormalize.pkl"
+    path = model_path.parent / name
+    return path if path.exists() else None
+
+
 class PPOPolicy(TrainedPolicy):
     """A ``train_ppo.py`` model with its VecNormalize observation statistics (if any)."""
 
@@ -288,9 +301,14 @@ class PPOPolicy(TrainedPolicy):
         self.config = json.loads(cfg_path.read_text()) if cfg_path else {}
         self.settings = ("multi",) if self.config.get("setting") == "multi-agent" else ("single",)
         self.model = PPO.load(model_path, device="cpu")
-        vn_path = folder / "vecnormalize.pkl"
+        vn_path = normalisation_stats(model_path)
         self.obs_rms = None
-        if vn_path.exists():
+        if vn_path is None and self.config.get("vecnormalize", {}).get("norm_obs"):
+            raise SystemExit(
+                f"--policy ppo: {model_path} was trained with normalised observations, but no "
+                f"vecnormalize.pkl (or the checkpoint's ppo_vecnormalize_N_steps.pkl) is beside it"
+            )
+        if vn_path is not None:
             with vn_path.open("rb") as fh:
                 vn = pickle.load(fh)  # a VecNormalize saved without its venv
             if vn.norm_obs:

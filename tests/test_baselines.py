@@ -163,6 +163,19 @@ def test_single_agent_train_evaluate(tmp_path, train_ppo, evaluate):
     videos = sorted((out / "videos").glob("*.mp4"))
     assert len(videos) == 4 and all(v.stat().st_size > 0 for v in videos)
 
+    # a checkpoint is loaded with its own normalisation statistics (SB3's file naming) ...
+    ckpt = sorted((run / "checkpoints").glob("ppo_*_steps.zip"))[-1]
+    stats = evaluate.normalisation_stats(ckpt)
+    assert (
+        stats is not None and stats.name == ckpt.stem.replace("ppo_", "ppo_vecnormalize_") + ".pkl"
+    )
+    assert evaluate.PPOPolicy(str(ckpt)).obs_rms is not None
+    assert evaluate.normalisation_stats(run / "model.zip") == run / "vecnormalize.pkl"
+    # ... and a model trained with normalised observations never runs without them
+    stats.unlink()
+    with pytest.raises(SystemExit, match="normalised observations"):
+        evaluate.PPOPolicy(str(ckpt))
+
 
 def test_seeded_training_is_deterministic(tmp_path, train_ppo):
     # the observer-free variant keeps this fast; the env's own determinism is tested with the env
