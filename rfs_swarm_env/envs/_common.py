@@ -105,17 +105,23 @@ def n_targets(cfg: SwarmConfig) -> int:
     return make_formation(cfg.formation, np.random.default_rng(0)).n_targets
 
 
+def _layout_sizes(cfg: SwarmConfig, capacity: int) -> dict[str, Any]:
+    """The keywords every observation layout of ``cfg`` shares: groups, target slots and the
+    bounds (arena, speed, weights up to ``capacity`` agents, time up to the episode's end)."""
+    return {
+        "n_groups": cfg.n_groups,
+        "n_targets": n_targets(cfg),
+        "arena": cfg.dynamics.arena,
+        "max_speed": cfg.dynamics.max_speed,
+        "max_weight": float(max(capacity, 1)),
+        "t_max": cfg.max_steps * cfg.dt,
+    }
+
+
 def commander_layout(cfg: SwarmConfig, capacity: int) -> ObservationLayout:
     """The commander's observation layout (groups, targets, time) of ``cfg``: the Gymnasium
     env's observation and the PettingZoo env's global state."""
-    return ObservationLayout(
-        n_groups=cfg.n_groups,
-        n_targets=n_targets(cfg),
-        arena=cfg.dynamics.arena,
-        max_speed=cfg.dynamics.max_speed,
-        max_weight=float(max(capacity, 1)),
-        t_max=cfg.max_steps * cfg.dt,
-    )
+    return ObservationLayout(**_layout_sizes(cfg, capacity))
 
 
 def commander_spaces(cfg: SwarmConfig) -> tuple[ObservationLayout, spaces.Box, spaces.Box]:
@@ -160,15 +166,7 @@ def render_fps(cfg: SwarmConfig) -> int:
 def agent_layout(cfg: SwarmConfig, n_components: int, capacity: int) -> AgentObservationLayout:
     """The per-agent observation layout of ``cfg`` (the PettingZoo env's and the batched
     multi-agent env's), with ``n_components`` observed PHD components."""
-    return AgentObservationLayout(
-        n_groups=cfg.n_groups,
-        n_components=int(n_components),
-        n_targets=n_targets(cfg),
-        arena=cfg.dynamics.arena,
-        max_speed=cfg.dynamics.max_speed,
-        max_weight=float(max(capacity, 1)),
-        t_max=cfg.max_steps * cfg.dt,
-    )
+    return AgentObservationLayout(n_components=int(n_components), **_layout_sizes(cfg, capacity))
 
 
 def targets_option(options: dict[str, Any] | None, cfg: SwarmConfig, slots: int) -> Any:
