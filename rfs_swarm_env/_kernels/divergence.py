@@ -1,7 +1,8 @@
 """The compiled divergence kernel (numba, cached on disk): one pass over the component pairs of
 a swarm mixture ``f = sum_i w_i N(m_i, P_i)`` and a formation ``g = sum_j v_j N(n_j, S_j)``
 that gives every divergence of the registry (:mod:`rfs_swarm_env.gm.divergence`) and its exact
-gradient, and the one adjoint (backward) pass of the MPC horizon (``docs/MATH.md`` §2–§4).
+gradient (``docs/MATH.md`` §2–§3); the MPC horizon's backward pass through these gradients is
+:func:`rfs_swarm_env._kernels.adjoint.adjoint`.
 
 With ``phi_ij = N(m_i; n_j, P_i + S_j)`` (``ln phi_ij`` is the pair's *log-term*):
 
@@ -25,9 +26,8 @@ Two pair evaluations (``mode``), the only thing that differs between the callers
   derivatives with respect to the means and the covariances (covariance steering).
 
 Kernels: :func:`step_terms` (the divergence of one mixture pair, optionally its gradient),
-:func:`adjoint` (the horizon's backward pass), :func:`divergence_terms` /
-:func:`divergence_value` (the reward's unbatched call), :func:`pair_precisions`,
-:func:`log_self_inner`.
+:func:`divergence_terms` / :func:`divergence_value` / :func:`divergence_values` (the reward's
+unbatched and batched calls), :func:`pair_precisions`, :func:`log_self_inner`.
 """
 
 from __future__ import annotations
@@ -117,17 +117,25 @@ def pair_precisions_2d(Pa, Pb, prec, lnorm):
 
 
 @njit(inline="always", **_NJIT)
-def _pair(mode, x, i, y, j, Px, Py, prec, lnorm, slot, a, b, diff, t):
+def _slots(prec, i, j):
+    """The indices ``(a, b)`` of the pair ``(i, j)`` in pair data ``prec (S, I', J', ...)``:
+    ``i`` and ``j``, or 0 on an axis of size 1 (one covariance shared by every component)."""
+    return (0 if prec.shape[1] == 1 else i), (0 if prec.shape[2] == 1 else j)
+
+
+@njit(inline="always", **_NJIT)
+def _pair(mode, x, i, y, j, Px, Py, prec, lnorm, slot, diff, t):
     """One pair term ``ln phi = base - q / 2`` between ``x[i]`` and ``y[j]``.
 
     Returns ``(ok, base, q)`` and fills ``t`` with ``-d ln phi / d theta_i``: the mean channels
     ``C^{-1} (x_i - y_j)`` and (``MODE_GAUSS2``) the covariance channels
     ``-(s s^T - C^{-1}) / 2`` (entries 00, 01, 11). ``MODE_PRECISION`` reads the stored
-    ``prec[slot, a, b]``, ``lnorm[slot, a, b]``;
+    ``prec[slot, a, b]``, ``lnorm[slot, a, b]`` (``a, b`` of :func:`_slots`);
     ``MODE_GAUSS2`` inverts ``C = Px[i] + Py[j]`` (position block) and returns ``q = 0`` with
     the whole log-term in ``base``. ``ok`` is ``False`` if ``C`` is not positive definite.
     """
     if mode == MODE_PRECISION:
+        a, b = _slots(prec, i, j)
         dd = x.shape[1]
         for r in range(dd):
             diff[r] = x[i, r] - y[j, r]
@@ -165,13 +173,11 @@ def _self_pass(mode, x, Px, logw, prec, lnorm, slot, want_grad, nmean, nch, gff,
     ``diag (K,)`` is scratch (the diagonal log-terms ``2 ln w_i + ln phi_ii``).
     """
     n_k = logw.shape[0]
-    share = prec.shape[1] == 1
     shift = -np.inf
     for i in range(n_k):
         if logw[i] == -np.inf:
             continue
-        a = 0 if share else i
-        ok, base, q = _pair(mode, x, i, x, i, Px, Px, prec, lnorm, slot, a, a, diff, t)
+        ok, base, q = _pair(mode, x, i, x, i, Px, Px, prec, lnorm, slot, diff, t)
         if not ok:
             return False, 0.0, 0.0
         diag[i] = 2.0 * logw[i] + base - 0.5 * q
@@ -181,18 +187,16 @@ def _self_pass(mode, x, Px, logw, prec, lnorm, slot, want_grad, nmean, nch, gff,
     for i in range(n_k):
         if logw[i] == -np.inf:
             continue
-        a = 0 if share else i
         e = math.exp(diag[i] - shift)
         total += e
         if want_grad and nch > nmean:  # C = 2 P_i: only the covariance channels (dC/dP_i = 2)
-            _pair(mode, x, i, x, i, Px, Px, prec, lnorm, slot, a, a, diff, t)
+            _pair(mode, x, i, x, i, Px, Px, prec, lnorm, slot, diff, t)
             for c in range(nmean, nch):
                 gff[i, c] -= 2.0 * e * t[c]
         for m in range(i + 1, n_k):
             if logw[m] == -np.inf:
                 continue
-            b = 0 if share else m
-            ok, base, q = _pair(mode, x, i, x, m, Px, Px, prec, lnorm, slot, a, b, diff, t)
+            ok, base, q = _pair(mode, x, i, x, m, Px, Px, prec, lnorm, slot, diff, t)
             if not ok:
                 return False, 0.0, 0.0
             e = logw[i] + logw[m] + base - 0.5 * q - shift
@@ -224,8 +228,6 @@ def rows_pass(
     """
     n_k = logw.shape[0]
     n_j = logv.shape[0]
-    share_t = prec_fg.shape[2] == 1
-    share_r = prec_fg.shape[1] == 1
     c0, n_acc = (nch, nch + 1) if curv else (0, nch)  # curvature: its channel only
     for i in range(n_k):
         rows[i] = -np.inf
@@ -235,17 +237,16 @@ def rows_pass(
             hq[i, c] = 0.0
         if logw[i] == -np.inf:
             continue
-        a = 0 if share_r else i
         run_max = -np.inf
         run_sum = 0.0
         for j in range(n_j):
             if logv[j] == -np.inf:
                 continue
-            b = 0 if share_t else j
-            ok, base, q = _pair(mode, x, i, tx, j, Px, S, prec_fg, lnorm_fg, slot, a, b, diff, t)
+            ok, base, q = _pair(mode, x, i, tx, j, Px, S, prec_fg, lnorm_fg, slot, diff, t)
             if not ok:
                 return False
             if curv:  # tr(C_ij^{-1}) / dd (MODE_PRECISION)
+                a, b = _slots(prec_fg, i, j)
                 tr = 0.0
                 for r in range(nch):
                     tr += prec_fg[slot, a, b, r, r]
@@ -381,112 +382,6 @@ def log_self_inner(x, logw, prec, lnorm):
     return -np.inf
 
 
-@njit(**_NJIT)
-def adjoint(u, G, GP, gains, MP, A, B, r, live, steer, grad_u, grad_g):
-    """Backward pass of a horizon objective ``J = sum_k r |u_k|^2 + sum_{k=1}^H D_k``.
-
-    With ``m_{k+1} = A m_k + B u_k`` and (``steer``) ``P_{k+1} = M_k P_k M_k^T + Q_n``,
-    ``M_k = A - B [kp I, kv I]``:
-
-    .. math::  \\lambda_k = \\partial D_k/\\partial m_k + A^T \\lambda_{k+1}, \\quad
-               \\partial J/\\partial u_{k-1} = 2 r u_{k-1} + B^T \\lambda_k,
-
-    .. math::  \\Lambda_k = \\partial D_k/\\partial P_k + M_k^T \\Lambda_{k+1} M_k, \\quad
-               \\partial J/\\partial M_{k-1} = 2 \\Lambda_k M_{k-1} P_{k-1},
-
-    ``dJ/dkp = <dJ/dM, -B [I 0]>``, ``dJ/dkv = <dJ/dM, -B [0 I]>``.
-
-    ``u (H, K, p)``; ``G (H, K, n)`` = ``dD_k/dm_k`` (full state); ``GP (H, K, 3)`` =
-    ``dD_k/dP_k`` position-block entries (00, 01, 11), ``gains (H, K, 2)``, ``MP (H, K, n, n)``
-    = ``M_k P_k`` (read only if ``steer``); ``live (K,)``: groups without cost get only the
-    control penalty. Writes ``grad_u (H, K, p)`` and (``steer``) ``grad_g (H, K, 2)``.
-    """
-    n_h, n_k, n_u = u.shape
-    n = A.shape[0]
-    M = np.empty((n, n))
-    lam = np.empty(n)
-    tmp = np.empty(n)
-    Lam = np.empty((n, n))
-    T = np.empty((n, n))
-    for i in range(n_k):
-        if not live[i]:
-            for k in range(n_h):
-                for c in range(n_u):
-                    grad_u[k, i, c] = 2.0 * r * u[k, i, c]
-                    if steer:
-                        grad_g[k, i, c] = 0.0
-            continue
-        for a in range(n):
-            lam[a] = 0.0
-            for b in range(n):
-                Lam[a, b] = 0.0
-        for k in range(n_h, 0, -1):
-            for c in range(n):
-                acc = G[k - 1, i, c]
-                for a in range(n):
-                    acc += A[a, c] * lam[a]
-                tmp[c] = acc
-            for c in range(n):
-                lam[c] = tmp[c]
-            for c in range(n_u):
-                acc = 2.0 * r * u[k - 1, i, c]
-                for a in range(n):
-                    acc += B[a, c] * lam[a]
-                grad_u[k - 1, i, c] = acc
-            if steer:
-                _covariance_adjoint(k, i, n_h, gains, MP, GP, A, B, M, Lam, T, grad_g)
-    return None
-
-
-@njit(inline="always", **_NJIT)
-def _covariance_adjoint(k, i, n_h, gains, MP, GP, A, B, M, Lam, T, grad_g):
-    """Step ``k`` of the covariance part of :func:`adjoint` (``Lam`` holds
-    ``Lambda_{k+1}`` on entry, ``Lambda_k`` on exit); writes ``grad_g[k - 1, i]``."""
-    n, n_u = B.shape
-    if k < n_h:
-        gain_matrix(A, B, gains[k, i, 0], gains[k, i, 1], M)
-        for a in range(n):
-            for b in range(n):
-                acc = 0.0
-                for c in range(n):
-                    acc += Lam[a, c] * M[c, b]
-                T[a, b] = acc
-        for a in range(n):
-            for b in range(a, n):
-                acc = 0.0
-                for c in range(n):
-                    acc += M[c, a] * T[c, b]
-                Lam[a, b] = acc
-                Lam[b, a] = acc
-    Lam[0, 0] += GP[k - 1, i, 0]
-    Lam[0, 1] += GP[k - 1, i, 1]
-    Lam[1, 0] += GP[k - 1, i, 1]
-    Lam[1, 1] += GP[k - 1, i, 2]
-    dkp = 0.0
-    dkv = 0.0
-    for a in range(n):
-        for c in range(n_u):
-            y_p = 0.0
-            y_v = 0.0
-            for b in range(n):
-                y_p += Lam[a, b] * MP[k - 1, i, b, c]
-                y_v += Lam[a, b] * MP[k - 1, i, b, c + n_u]
-            dkp -= y_p * B[a, c]
-            dkv -= y_v * B[a, c]
-    grad_g[k - 1, i, 0] = 2.0 * dkp
-    grad_g[k - 1, i, 1] = 2.0 * dkv
-
-
-@njit(inline="always", **_NJIT)
-def gain_matrix(A, B, kp, kv, M):
-    """``M = A - B [kp I_p, kv I_p]`` (``A (n, n)``, ``B (n, p)``, ``n = 2p``) into ``M``."""
-    n, p = B.shape
-    for a in range(n):
-        for c in range(p):
-            M[a, c] = A[a, c] - kp * B[a, c]
-            M[a, c + p] = A[a, c + p] - kv * B[a, c]
-
-
 # --------------------------------------------------------------------------- the reward's call
 @njit(inline="always", **_NJIT)
 def _carve(buf, off, n):
@@ -494,6 +389,17 @@ def _carve(buf, off, n):
     return buf[off : off + n], off + n
 
 
+@njit(inline="always", **_NJIT)
+def _carve_array(buf, off, shape):
+    """:func:`_carve` of ``prod(shape)`` entries as an array of ``shape`` (a tuple of ints)."""
+    n = 1
+    for s in shape:
+        n *= s
+    view, off = _carve(buf, off, n)
+    return view.reshape(shape), off
+
+
+@njit(inline="always", **_NJIT)
 def scratch_size(n_i, n_j, d):
     """Length of the scratch buffer of :func:`_reward_pass` for ``n_i`` swarm and ``n_j``
     target components of dimension ``d``."""
@@ -502,6 +408,31 @@ def scratch_size(n_i, n_j, d):
         2 * (n_i + n_j) + (n_i + n_j) * d * (d + 1) + pairs * (d * d + 1)
         + 2 * n_i + 3 * n_i * (d + 1) + 2 * (d + 1) + 2
     )  # fmt: skip
+
+
+@njit(inline="always", **_NJIT)
+def _n_live(w):
+    """The number of live components (``w > 0``) of weights ``w (K,)``."""
+    n = 0
+    for a in range(w.shape[0]):
+        n += w[a] > 0.0
+    return n
+
+
+@njit(inline="always", **_NJIT)
+def _copy_live(w, m, P, w_out, m_out, P_out):
+    """Copy the live components of ``w (K,)``, ``m (K, d)``, ``P (K, d, d)``, in order, to the
+    first rows of ``w_out``, ``m_out``, ``P_out`` (one row per live component)."""
+    d = m.shape[1]
+    k = 0
+    for a in range(w.shape[0]):
+        if w[a] > 0.0:
+            w_out[k] = w[a]
+            for r in range(d):
+                m_out[k, r] = m[a, r]
+                for c in range(d):
+                    P_out[k, r, c] = P[a, r, c]
+            k += 1
 
 
 @njit(**_NJIT)
@@ -515,60 +446,25 @@ def _reward_pass(wf, mf, Pf, wg, mg, Pg, kind, attr, buf):
     ``KIND_L2_QUADRATIC``/``KIND_L2_SOFTMIN`` and those of the swarm's live components).
     """
     d = mf.shape[1]
-    n_i = 0
-    for a in range(wf.shape[0]):
-        n_i += wf[a] > 0.0
-    n_j = 0
-    for a in range(wg.shape[0]):
-        n_j += wg[a] > 0.0
-    pairs = n_i * n_i + n_i * n_j + n_j * n_j
-    need = (
-        2 * (n_i + n_j) + (n_i + n_j) * d * (d + 1) + pairs * (d * d + 1)
-        + 2 * n_i + 3 * n_i * (d + 1) + 2 * (d + 1) + 2
-    )  # fmt: skip
+    n_i = _n_live(wf)
+    n_j = _n_live(wg)
+    need = scratch_size(n_i, n_j, d)
     if buf.shape[0] < need:
         buf = np.empty(need)
-    o = 0
-    w, o = _carve(buf, o, n_i)
+    w, o = _carve(buf, 0, n_i)
     v, o = _carve(buf, o, n_j)
-    x, o = _carve(buf, o, n_i * d)
-    x = x.reshape((n_i, d))
-    tx, o = _carve(buf, o, n_j * d)
-    tx = tx.reshape((n_j, d))
-    P, o = _carve(buf, o, n_i * d * d)
-    P = P.reshape((1, n_i, d, d))
-    S, o = _carve(buf, o, n_j * d * d)
-    S = S.reshape((1, n_j, d, d))
-    k = 0
-    for a in range(wf.shape[0]):
-        if wf[a] > 0.0:
-            w[k] = wf[a]
-            for r in range(d):
-                x[k, r] = mf[a, r]
-                for c in range(d):
-                    P[0, k, r, c] = Pf[a, r, c]
-            k += 1
-    k = 0
-    for a in range(wg.shape[0]):
-        if wg[a] > 0.0:
-            v[k] = wg[a]
-            for r in range(d):
-                tx[k, r] = mg[a, r]
-                for c in range(d):
-                    S[0, k, r, c] = Pg[a, r, c]
-            k += 1
-    prec_ff, o = _carve(buf, o, n_i * n_i * d * d)
-    prec_ff = prec_ff.reshape((1, n_i, n_i, d, d))
-    lnorm_ff, o = _carve(buf, o, n_i * n_i)
-    lnorm_ff = lnorm_ff.reshape((1, n_i, n_i))
-    prec_fg, o = _carve(buf, o, n_i * n_j * d * d)
-    prec_fg = prec_fg.reshape((1, n_i, n_j, d, d))
-    lnorm_fg, o = _carve(buf, o, n_i * n_j)
-    lnorm_fg = lnorm_fg.reshape((1, n_i, n_j))
-    prec_gg, o = _carve(buf, o, n_j * n_j * d * d)
-    prec_gg = prec_gg.reshape((1, n_j, n_j, d, d))
-    lnorm_gg, o = _carve(buf, o, n_j * n_j)
-    lnorm_gg = lnorm_gg.reshape((1, n_j, n_j))
+    x, o = _carve_array(buf, o, (n_i, d))
+    tx, o = _carve_array(buf, o, (n_j, d))
+    P, o = _carve_array(buf, o, (1, n_i, d, d))
+    S, o = _carve_array(buf, o, (1, n_j, d, d))
+    _copy_live(wf, mf, Pf, w, x, P[0])
+    _copy_live(wg, mg, Pg, v, tx, S[0])
+    prec_ff, o = _carve_array(buf, o, (1, n_i, n_i, d, d))
+    lnorm_ff, o = _carve_array(buf, o, (1, n_i, n_i))
+    prec_fg, o = _carve_array(buf, o, (1, n_i, n_j, d, d))
+    lnorm_fg, o = _carve_array(buf, o, (1, n_i, n_j))
+    prec_gg, o = _carve_array(buf, o, (1, n_j, n_j, d, d))
+    lnorm_gg, o = _carve_array(buf, o, (1, n_j, n_j))
     if d == 2:
         ok = (
             pair_precisions_2d(P, P, prec_ff, lnorm_ff)
@@ -592,10 +488,8 @@ def _reward_pass(wf, mf, Pf, wg, mg, Pg, kind, attr, buf):
     lgg = log_self_inner(tx, logv, prec_gg, lnorm_gg)
     rows, o = _carve(buf, o, n_i)
     qsum, o = _carve(buf, o, n_i)
-    work, o = _carve(buf, o, 3 * n_i * (d + 1))
-    work = work.reshape((3, n_i, d + 1))
-    vec, o = _carve(buf, o, 2 * (d + 1))
-    vec = vec.reshape((2, d + 1))
+    work, o = _carve_array(buf, o, (3, n_i, d + 1))
+    vec, o = _carve_array(buf, o, (2, d + 1))
     stats, o = _carve(buf, o, 2)
     cost = step_terms(
         MODE_PRECISION, x, P[0], logw, w, tx, S[0], logv, v, prec_ff, lnorm_ff, prec_fg,

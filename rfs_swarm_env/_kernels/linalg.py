@@ -10,6 +10,7 @@ calls these (numba inlines them), so each formula has one home:
 - :func:`half_logdet`: ``sum_r ln L[r, r] = ln det(A) / 2``;
 - :func:`cholesky_inverse` / :func:`spd_inverse`: ``A^{-1} = L^{-T} L^{-1}`` (symmetric);
 - :func:`cholesky_batch`: the factors of a batch ``P (n, d, d)``;
+- :func:`matmul`: the dense product ``out = A B`` (a plain triple loop, no BLAS call);
 - :func:`inverse2`: the closed-form inverse of a 2 x 2 SPD matrix (the measurement and
   position-marginal case), with its determinant;
 - :func:`lse_add`, :func:`log_sum_exp_sum`, :func:`lse_push`: log-sum-exp accumulation.
@@ -140,6 +141,18 @@ def cholesky_batch(P, out):
         if not cholesky(P[i], out[i], inv, False):
             return False
     return True
+
+
+@njit(inline="always", **_NJIT)
+def matmul(A, B, out):
+    """``out = A B`` for ``A (n, k)``, ``B (k, m)``, ``out (n, m)`` (not aliasing ``A`` or
+    ``B``); each entry summed from 0 in the order of ``k``."""
+    for a in range(A.shape[0]):
+        for b in range(B.shape[1]):
+            acc = 0.0
+            for c in range(A.shape[1]):
+                acc += A[a, c] * B[c, b]
+            out[a, b] = acc
 
 
 @njit(inline="always", **_NJIT)

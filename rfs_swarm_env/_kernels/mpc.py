@@ -30,6 +30,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from rfs_swarm_env._kernels.adjoint import adjoint, gain_matrix
 from rfs_swarm_env._kernels.divergence import (  # noqa: F401 (re-exported for the controllers)
     KIND_CS,
     KIND_L2,
@@ -37,8 +38,6 @@ from rfs_swarm_env._kernels.divergence import (  # noqa: F401 (re-exported for t
     KIND_L2_SOFTMIN,
     MODE_GAUSS2,
     MODE_PRECISION,
-    adjoint,
-    gain_matrix,
     log_self_inner,
     pair_precisions,
     rows_pass,
