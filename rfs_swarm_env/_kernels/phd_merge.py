@@ -302,6 +302,37 @@ def _mahalanobis(G, diff, d):
     return q + 2.0 * off
 
 
+# the position gate by lambda_max(P_pp) is used where the quadratic form d^T P^{-1} d rounds
+# far below this relative margin: tr(P) tr(P^{-1}) >= cond(P) is at most _COND_MAX
+_GATE_MARGIN = 1e-5
+_COND_MAX = 1e8
+
+
+@njit(inline="always", **_NJIT)
+def _position_gate(P, inv, bad, d):
+    """A bound ``g`` with ``|d_p|^2 <= U g`` for every difference ``d`` whose computed
+    ``d^T P^{-1} d`` is ``<= U`` (``d_p``: its first two coordinates): ``lambda_max(P_pp)``
+    widened by :data:`_GATE_MARGIN`, or ``tr P_pp`` (the looser bound) when ``P`` is not
+    positive definite, is not used (``bad``) or is ill-conditioned (``tr P tr P^{-1} >``
+    :data:`_COND_MAX`)."""
+    a0 = P[0, 0]
+    a1 = P[1, 1] if d > 1 else 0.0
+    trace = a0 + a1
+    if bad:
+        return trace
+    t, ti = 0.0, 0.0
+    for a in range(d):
+        t += P[a, a]
+        ti += inv[a, a]
+    if not t * ti <= _COND_MAX:
+        return trace
+    if d == 1:
+        return a0 * (1.0 + _GATE_MARGIN)
+    h = 0.5 * (a0 - a1)
+    b = 0.5 * (P[0, 1] + P[1, 0])
+    return (0.5 * (a0 + a1) + math.sqrt(h * h + b * b)) * (1.0 + _GATE_MARGIN)
+
+
 @njit(**_NJIT)
 def merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P):
     """:func:`_merge` of ``d = em.shape[1]``-dimensional components (``d = 4`` passed as a
@@ -321,23 +352,23 @@ def _merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P, d):
     cluster becomes its moment match ``(sum w, sum w m / sum w, sum w (P + (m~ - m)(m~ - m)^T)
     / sum w)``, its members summed in the order of ``np.argsort(em[:ne, 0])``.
 
-    A candidate lies within ``sqrt(U tr P_pp)`` of the leader in the first two coordinates
-    (``d^T P^{-1} d >= d_p^T P_pp^{-1} d_p >= |d_p|^2 / tr P_pp``, a Schur complement), so
-    each entry is listed in the grid cells its disc touches (:func:`_merge_grid`, lists in
-    increasing first coordinate) and a leader gates one cell list and the shared list of large
-    discs (:func:`_gate`, which drops the assigned entries), merged in increasing first
-    coordinate; equal first coordinates are then ordered as ``np.argsort`` orders them
-    (computed the first time a cluster has two such members). The inverse covariances of the
-    entries are computed before the loop (an error only once one that is not positive definite
-    is needed). Exact early stop: once ``jmax`` clusters exist and the weight not yet merged is
-    below the ``jmax``-th heaviest cluster, no later cluster can enter the output.
+    A candidate lies within ``sqrt(U lambda_max(P_pp))`` of the leader in the first two
+    coordinates (``d^T P^{-1} d >= d_p^T P_pp^{-1} d_p >= |d_p|^2 / lambda_max(P_pp)``, a Schur
+    complement; :func:`_position_gate`), so each entry is listed in the grid cells its disc
+    touches (:func:`_merge_grid`, lists in increasing first coordinate) and a leader gates one
+    cell list and the shared list of large discs (:func:`_gate`, which drops the assigned
+    entries), merged in increasing first coordinate; equal first coordinates are then ordered
+    as ``np.argsort`` orders them (computed the first time a cluster has two such members).
+    The inverse covariances of the entries are computed before the loop (an error only once
+    one that is not positive definite is needed). Exact early stop: once ``jmax`` clusters
+    exist and the weight not yet merged is below the ``jmax``-th heaviest cluster, no later
+    cluster can enter the output.
 
     Writes ``out_* (jmax, ...)`` sorted by decreasing weight (stable), zero padded (zero mean,
     identity covariance). Returns False if a needed covariance is not positive definite.
     """
     C = ctab.shape[0]
     inv = np.empty((C, d, d))
-    trace = np.empty(C)
     bad = np.zeros(C, dtype=np.bool_)  # not positive definite (an error once it is needed)
     used = np.zeros(C, dtype=np.bool_)
     for e in range(ne):
@@ -354,10 +385,9 @@ def _merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P, d):
         Li = np.zeros((d, d))
         for i in range(n_used):
             bad[idx[i]] = not spd_inverse(ctab[idx[i]], inv[idx[i]], L, Li)
-    r2 = np.empty(C)  # the squared position gate U tr P_pp of each covariance
+    r2 = np.empty(C)  # the squared position gate of each covariance (_position_gate)
     for c in range(C):
-        trace[c] = ctab[c, 0, 0] + (ctab[c, 1, 1] if d > 1 else 0.0)  # position block
-        r2[c] = U * trace[c]
+        r2[c] = U * _position_gate(ctab[c], inv[c], bad[c] or not used[c], d)
     pos = em  # the first two coordinates (a zero second one for d = 1)
     if d == 1:
         pos = np.zeros((ne, 2))

@@ -20,7 +20,8 @@ def _numba_argsort(x):
 def _loop_merge(ew, em, ec, ctab, U, jmax):
     """Greedy merge in Python floats, the kernel's operations in the kernel's order: leader the
     heaviest unassigned entry (lowest index on ties); members ``e == leader`` or within the
-    position gate ``|dp|^2 <= U tr P_pp`` and ``diff^T P^-1 diff <= U``; sums over the members
+    position gate ``|dp|^2 <= U tr P_pp`` (implied by the next test; the kernel pre-gates with the
+    tighter ``lambda_max``) and ``diff^T P^-1 diff <= U``; sums over the members
     in the order of numba's ``np.argsort`` of the first coordinates. None if a needed
     covariance is not positive definite."""
     ne, d = em.shape
@@ -197,3 +198,49 @@ def test_batched_4x4_inverses_equal_spd_inverse_bit_for_bit():
         assert bad[c] == (not ok) == (c in (3, 10, 17, 24, 30))
         if ok:
             np.testing.assert_array_equal(inv[c], ref)
+
+
+@njit(cache=False)
+def _gate_and_form(P, inv, bad, d, diffs, U):
+    """``(g, |d_p|^2, computed d^T P^-1 d)`` per row of ``diffs`` (the merge's own forms)."""
+    g = pm._position_gate(P, inv, bad, d)
+    n = diffs.shape[0]
+    out = np.empty((n, 2))
+    for i in range(n):
+        dp = diffs[i, 0] * diffs[i, 0] + (diffs[i, 1] * diffs[i, 1] if d > 1 else 0.0)
+        out[i, 0] = dp
+        out[i, 1] = pm._mahalanobis(inv, diffs[i], d)
+    return g, out
+
+
+@pytest.mark.parametrize("d", [1, 2, 4])
+def test_position_gate_keeps_every_member(d):
+    # the merge's pre-gate |d_p|^2 <= U g never drops a difference that the computed quadratic
+    # form accepts, also on the boundary d^T P^-1 d = U and for elongated, correlated
+    # covariances; it is lambda_max(P_pp) (tighter than tr P_pp), tr P_pp when P is flagged
+    # bad or ill-conditioned
+    rng = np.random.default_rng(5 + d)
+    U = 4.0
+    branches = set()
+    for _ in range(200):
+        A = rng.normal(size=(d, d)) * 10.0 ** rng.uniform(-3, 2, (d, 1))
+        P = A @ A.T + 1e-6 * np.eye(d)
+        ok, inv = _inverse(P)
+        assert ok
+        x = rng.normal(size=(400, d))
+        L = np.linalg.cholesky(P)
+        diffs = (x / np.linalg.norm(x, axis=1, keepdims=True)) @ L.T * np.sqrt(U)
+        diffs *= rng.choice([1.0, 1.0 - 1e-12, 1.0 + 1e-12, 0.5], (400, 1))
+        g, out = _gate_and_form(P, inv, False, d, diffs, U)
+        inside = out[:, 1] <= U
+        assert np.all(out[inside, 0] <= U * g)
+        tr = P[0, 0] + (P[1, 1] if d > 1 else 0.0)
+        cond = np.trace(P) * np.trace(inv)
+        branches.add(bool(cond <= pm._COND_MAX))
+        if cond <= pm._COND_MAX:
+            lam = np.linalg.eigvalsh(P[: min(d, 2), : min(d, 2)])[-1]
+            assert g == pytest.approx(lam * (1.0 + pm._GATE_MARGIN), rel=1e-12)
+        else:
+            assert g == tr
+        assert _gate_and_form(P, inv, True, d, diffs, U)[0] == tr
+    assert branches == {True, False} or d == 1
