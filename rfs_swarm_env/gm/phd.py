@@ -181,8 +181,8 @@ class PHDFilter:
     Each :meth:`step` runs one :func:`scan` for all filters or for the subset ``rows`` (e.g.
     the agents alive at this step; the others keep their state): predict the posterior and the
     pending measurement-driven births of the last scan (``model.adaptive_birth``), update,
-    reduce, and keep the births of this scan (:func:`birth_from_measurements`, then
-    :func:`compact_births`) for the next one. With ``detection_prob`` given the numpy
+    reduce, and keep the births of this scan (:func:`birth_from_measurements`, compacted as
+    :func:`compact_births` compacts) for the next one. With ``detection_prob`` given the numpy
     :func:`predict` runs first and :func:`update_and_reduce` evaluates it at the predicted
     means.
 
@@ -375,8 +375,9 @@ class PHDFilter:
             self.intensity.covs[ids] = post.covs
         if self.model.adaptive_birth:
             empty = prev.weights.sum(axis=1) <= 0 if self.seed_empty else None
-            new = birth_from_measurements(self.model, measurements, mask, u, empty=empty)
-            new = compact_births(new, self.birth_threshold)
+            new = birth_from_measurements(
+                self.model, measurements, mask, u, empty=empty, threshold=self.birth_threshold
+            )
             if keep_other_pending and ids is not None:
                 self._merge_pending(new, ids)
             else:

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from rfs_swarm_env.gm.mixture import GaussianMixture
-from rfs_swarm_env.gm.phd_model import PHDModel, as_measurements
+from rfs_swarm_env.gm.phd_model import PHDModel, as_measurements, nonneg
 
 __all__ = ["birth_from_measurements", "births_for_rows", "compact_births"]
 
@@ -25,11 +25,15 @@ def birth_from_measurements(
     unexplained: np.ndarray,
     *,
     empty: np.ndarray | None = None,
+    threshold: float | None = None,
 ) -> GaussianMixture:
     """Measurement-driven birth components for the next scan (Ristic et al. 2012, adapted).
 
     One component per measurement slot: weight ``u(z) min(1, nu_b / sum_z' u(z'))`` (0 for
     masked slots), mean ``H^+ z`` and covariance ``H^+ R H^{+T} + sigma_u^2 (I - H^+ H)``.
+    With ``threshold`` only the components of weight ``> threshold`` are made, packed as
+    :func:`compact_births` packs them (the same bits as ``compact_births(birth_from_measurements(
+    ...), threshold)``, without the means of the dropped slots).
 
     Parameters
     ----------
@@ -43,11 +47,14 @@ def birth_from_measurements(
     empty : bool array, shape (B,), optional
         Filters without any estimate yet (first scan, or a new observer): every measurement
         may be a new target, weight ``u(z)`` itself (``nu_b -> inf``).
+    threshold : float, optional
+        ``>= 0``: keep the births of weight ``> threshold`` only (see above).
 
     Returns
     -------
-    GaussianMixture, batch shape (B,), M components (at the time of ``measurements``; pass
-    through :func:`predict_newborn` before the next update).
+    GaussianMixture, batch shape (B,), M components (with ``threshold``: as many as the row
+    with the most kept; at the time of ``measurements``, pass through :func:`predict_newborn`
+    before the next update).
     """
     Z = np.asarray(measurements, dtype=np.float64)
     if Z.ndim != 3:
@@ -71,9 +78,46 @@ def birth_from_measurements(
             raise ValueError(f"empty must be a bool array of shape ({Z.shape[0]},), got {e.shape}")
         if np.any(e):
             weights = np.where(e[:, None] & mk, u, weights)
+    if threshold is not None:
+        thr = nonneg("threshold", threshold)
+        rows, cols, slot, width = _packing(weights > thr)
+        return _packed(
+            weights.shape[0], width, rows, slot,
+            (weights[rows, cols], Z[rows, cols] @ model._birth_map.T, model._birth_cov),
+        )  # fmt: skip
     means = Z @ model._birth_map.T
     covs = np.broadcast_to(model._birth_cov, Z.shape[:2] + model._birth_cov.shape)
     return GaussianMixture(weights, means, covs, validate=False)
+
+
+def _packing(keep: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """``rows, cols`` of the kept slots of ``keep (B, M)`` (row-major), their ``slot`` in the
+    packed rows and the packed width (the largest count of a row)."""
+    counts = keep.sum(axis=1)
+    rows, cols = np.nonzero(keep)
+    slot = np.arange(rows.size) - (np.cumsum(counts) - counts)[rows]
+    return rows, cols, slot, int(counts.max(initial=0))
+
+
+def _packed(
+    b: int,
+    width: int,
+    rows: np.ndarray,
+    slot: np.ndarray,
+    values: tuple[np.ndarray, np.ndarray, np.ndarray],
+) -> GaussianMixture:
+    """The mixture ``(b, width)`` holding ``values = (w (K,), means (K, d), covs)`` at
+    ``[rows, slot]`` (``covs``: ``(K, d, d)`` or one ``(d, d)`` for all); zero weight, zero
+    mean and identity covariance elsewhere."""
+    weights, means, covs = values
+    d = means.shape[-1]
+    w = np.zeros((b, width))
+    m = np.zeros((b, width, d))
+    P = np.broadcast_to(np.eye(d), (b, width, d, d)).copy()
+    w[rows, slot] = weights
+    m[rows, slot] = means
+    P[rows, slot] = covs
+    return GaussianMixture(w, m, P, validate=False)
 
 
 def compact_births(births: GaussianMixture, threshold: float) -> GaussianMixture:
@@ -85,20 +129,11 @@ def compact_births(births: GaussianMixture, threshold: float) -> GaussianMixture
     """
     if births.weights.ndim != 2:
         raise ValueError(f"births must have batch shape (B,), got {births.batch_shape}")
-    keep = births.weights > threshold
-    counts = keep.sum(axis=1)
-    width = int(counts.max(initial=0))
-    b, _ = births.weights.shape
-    d = births.dim
-    w = np.zeros((b, width))
-    m = np.zeros((b, width, d))
-    P = np.broadcast_to(np.eye(d), (b, width, d, d)).copy()
-    rows, cols = np.nonzero(keep)
-    slot = np.arange(rows.size) - (np.cumsum(counts) - counts)[rows]
-    w[rows, slot] = births.weights[rows, cols]
-    m[rows, slot] = births.means[rows, cols]
-    P[rows, slot] = births.covs[rows, cols]
-    return GaussianMixture(w, m, P, validate=False)
+    rows, cols, slot, width = _packing(births.weights > threshold)
+    return _packed(
+        births.weights.shape[0], width, rows, slot,
+        (births.weights[rows, cols], births.means[rows, cols], births.covs[rows, cols]),
+    )  # fmt: skip
 
 
 def births_for_rows(births: GaussianMixture, rows: np.ndarray, ids: np.ndarray) -> GaussianMixture:

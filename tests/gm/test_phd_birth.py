@@ -81,3 +81,32 @@ def test_births_do_not_depend_on_the_padding_of_the_batch():
     # the scale is nu_b / sum u (the rate is below the total), in the sequential order
     want = u[0] * min(1.0, 0.05 / sum(u[0].tolist()))
     np.testing.assert_array_equal(alone.weights[0], want)
+
+
+@pytest.mark.parametrize("threshold", [0.0, 0.02, 0.5, 2.0])
+def test_births_made_above_a_threshold_equal_the_compacted_births(threshold):
+    # the births of weight > threshold only (PHDFilter.step): the bits of compact_births of
+    # the full births, a model with a general H^+ included (nothing kept: width 0)
+    rng = np.random.default_rng(8)
+    for model in (
+        vo_ma_model(adaptive_birth=True, adaptive_birth_rate=0.7),
+        phd.PHDModel(
+            F=np.eye(3), Q=0.1 * np.eye(3), H=rng.normal(size=(2, 3)), R=0.3 * np.eye(2),
+            survival_prob=0.9, detection_prob=0.8, clutter_intensity=1e-3,
+            birth=GaussianMixture.empty(3), adaptive_birth=True,
+        ),
+    ):  # fmt: skip
+        B, M = 6, 9
+        Z = rng.uniform(-50, 50, size=(B, M, 2))
+        mask = rng.random((B, M)) < 0.7
+        u = rng.uniform(0.0, 1.0, size=(B, M))
+        empty = rng.random(B) < 0.3
+        full = phd.birth_from_measurements(model, Z, mask, u, empty=empty)
+        want = phd.compact_births(full, threshold)
+        got = phd.birth_from_measurements(model, Z, mask, u, empty=empty, threshold=threshold)
+        for key in ("weights", "means", "covs"):
+            a, b = getattr(got, key), getattr(want, key)
+            assert a.shape == b.shape
+            np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="threshold"):
+        phd.birth_from_measurements(model, Z, mask, u, threshold=-1.0)
