@@ -53,93 +53,101 @@ def _pair_scratch(d):
     return np.empty((d, d)), np.empty((d, d)), np.empty(d), np.empty(d), np.empty(d), np.empty(d)
 
 
-def _pair_log_overlap(a, A, b, B, out_log, out_sol, want_sol):
-    """Fill ``out_log[n, i, j] = l_ij`` and, if ``want_sol``, ``out_sol[n, i, j] = s_ij``.
+@njit(inline="always", **_NJIT)
+def _overlap_row(a, A, b, B, n, i, out_log, out_sol, want_sol, C, L, inv, diff, y, x):
+    """Row ``(n, i)`` of :func:`pair_rows` without ``reduce``: ``out_log[n, i, j] = l_ij`` and,
+    if ``want_sol``, ``out_sol[n, i, j] = s_ij`` for every ``j`` (``-inf`` and ``0`` for a pair
+    covariance that is not positive definite); returns ``False`` if there was one."""
+    ok = True
+    for j in range(b.shape[1]):
+        good, l_ij = _pair(A, B, a, b, n, i, j, C, L, inv, diff, y, x)
+        if not good:
+            ok = False
+            l_ij = -np.inf
+            x[:] = 0.0
+        out_log[n, i, j] = l_ij
+        if want_sol:
+            for r in range(a.shape[2]):
+                out_sol[n, i, j, r] = x[r]
+    return ok
 
-    Shapes: ``a (n, I, d)``, ``A (n, I, d, d)``, ``b (n, J, d)``, ``B (n, J, d, d)``,
-    ``out_log (n, I, J)``, ``out_sol (n, I, J, d)``. Returns ``False`` if some pair covariance
-    was not positive definite (its entries are then ``-inf`` and ``0``).
+
+@njit(inline="always", **_NJIT)
+def _stats_row(
+    a, A, b, B, n, i, log_v, lse, gbar, qsum, hsum, want_grad, want_quad, C, L, inv, diff, y, x,
+):  # fmt: skip
+    """Row ``(n, i)`` of :func:`pair_rows` with ``reduce`` (see :func:`row_stats_flat`): the
+    online log-sum-exp over ``j`` and the sums it weights; returns ``False`` if a pair
+    covariance was not positive definite (that pair is skipped)."""
+    d = a.shape[2]
+    ok = True
+    g_acc = np.zeros(d)
+    h_acc = np.zeros(d)
+    run_max = -np.inf
+    run_sum = 0.0
+    q_acc = 0.0
+    for j in range(b.shape[1]):
+        lv = log_v[n, j]
+        if lv == -np.inf:
+            continue
+        good, l_ij = _pair(A, B, a, b, n, i, j, C, L, inv, diff, y, x)
+        if not good:
+            ok = False
+            continue
+        e = l_ij + lv
+        if e > run_max:
+            scale = math.exp(run_max - e)
+            run_sum = run_sum * scale + 1.0
+            if want_grad:
+                for r in range(d):
+                    g_acc[r] = g_acc[r] * scale + x[r]
+            run_max = e
+        else:
+            wgt = math.exp(e - run_max)
+            run_sum += wgt
+            if want_grad:
+                for r in range(d):
+                    g_acc[r] += wgt * x[r]
+        if want_quad:
+            v = math.exp(lv)
+            q_acc += v * l_ij
+            for r in range(d):
+                h_acc[r] += v * x[r]
+    lse[n, i] = run_max + math.log(run_sum) if run_sum > 0.0 else -np.inf
+    for r in range(d):
+        gbar[n, i, r] = g_acc[r] / run_sum if (want_grad and run_sum > 0.0) else 0.0
+        hsum[n, i, r] = h_acc[r]
+    qsum[n, i] = q_acc
+    return ok
+
+
+def _pair_rows(
+    a, A, b, B, out_log, out_sol, log_v, lse, gbar, qsum, hsum, reduce, want_a, want_b,
+):  # fmt: skip
+    """Every row ``(n, i)`` against every ``j``, in the generic layout (any ``d``).
+
+    ``reduce`` false: :func:`log_overlap_flat` (``want_a`` = ``want_sol``; ``log_v`` to
+    ``hsum`` unused); ``reduce``: :func:`row_stats_flat` (``want_a, want_b`` = ``want_grad,
+    want_quad``; ``out_log``, ``out_sol`` unused). Shapes: ``a (n, I, d)``, ``A (n, I, d, d)``,
+    ``b (n, J, d)``, ``B (n, J, d, d)``, the outputs as in those functions. Returns ``False``
+    if some pair covariance was not positive definite.
     """
     n_batch, n_i, d = a.shape
-    n_j = b.shape[1]
     total = n_batch * n_i
     ok = np.ones(total, dtype=np.bool_)
     for flat in prange(total):
         n = flat // n_i
         i = flat % n_i
         C, L, inv, diff, y, x = _pair_scratch(d)
-        for j in range(n_j):
-            good, l_ij = _pair(A, B, a, b, n, i, j, C, L, inv, diff, y, x)
-            if not good:
-                ok[flat] = False
-                out_log[n, i, j] = -np.inf
-                l_ij = -np.inf
-                x[:] = 0.0
-            out_log[n, i, j] = l_ij
-            if want_sol:
-                for r in range(d):
-                    out_sol[n, i, j, r] = x[r]
-    return ok.all()
-
-
-def _pair_row_stats(a, A, b, B, log_v, lse, gbar, qsum, hsum, want_grad, want_quad):
-    """Row reductions over pairs, without materialising any ``(I, J)`` array.
-
-    With the weights ``v_j = exp(log_v[n, j])`` (pairs with ``v_j = 0`` are skipped), fills
-
-    * ``lse[n, i]  = ln sum_j v_j exp(l_ij)``                       (online log-sum-exp)
-    * ``gbar[n, i] = sum_j r_ij s_ij``, ``r_ij = v_j exp(l_ij - lse_i)``   (if ``want_grad``)
-    * ``qsum[n, i] = sum_j v_j l_ij``, ``hsum[n, i] = sum_j v_j s_ij``     (if ``want_quad``)
-
-    Shapes: ``a (n, I, d)``, ``A (n, I, d, d)``, ``b (n, J, d)``, ``B (n, J, d, d)``,
-    ``log_v (n, J)``, ``lse, qsum (n, I)``, ``gbar, hsum (n, I, d)``. Returns ``False`` if a
-    pair covariance was not positive definite.
-    """
-    n_batch, n_i, d = a.shape
-    n_j = b.shape[1]
-    total = n_batch * n_i
-    ok = np.ones(total, dtype=np.bool_)
-    for flat in prange(total):
-        n = flat // n_i
-        i = flat % n_i
-        C, L, inv, diff, y, x = _pair_scratch(d)
-        g_acc = np.zeros(d)
-        h_acc = np.zeros(d)
-        run_max = -np.inf
-        run_sum = 0.0
-        q_acc = 0.0
-        for j in range(n_j):
-            lv = log_v[n, j]
-            if lv == -np.inf:
-                continue
-            good, l_ij = _pair(A, B, a, b, n, i, j, C, L, inv, diff, y, x)
-            if not good:
-                ok[flat] = False
-                continue
-            e = l_ij + lv
-            if e > run_max:
-                scale = math.exp(run_max - e)
-                run_sum = run_sum * scale + 1.0
-                if want_grad:
-                    for r in range(d):
-                        g_acc[r] = g_acc[r] * scale + x[r]
-                run_max = e
-            else:
-                wgt = math.exp(e - run_max)
-                run_sum += wgt
-                if want_grad:
-                    for r in range(d):
-                        g_acc[r] += wgt * x[r]
-            if want_quad:
-                v = math.exp(lv)
-                q_acc += v * l_ij
-                for r in range(d):
-                    h_acc[r] += v * x[r]
-        lse[n, i] = run_max + math.log(run_sum) if run_sum > 0.0 else -np.inf
-        for r in range(d):
-            gbar[n, i, r] = g_acc[r] / run_sum if (want_grad and run_sum > 0.0) else 0.0
-            hsum[n, i, r] = h_acc[r]
-        qsum[n, i] = q_acc
+        if reduce:
+            ok[flat] = _stats_row(
+                a, A, b, B, n, i, log_v, lse, gbar, qsum, hsum, want_a, want_b, C, L, inv, diff,
+                y, x,
+            )  # fmt: skip
+        else:
+            ok[flat] = _overlap_row(
+                a, A, b, B, n, i, out_log, out_sol, want_a, C, L, inv, diff, y, x
+            )
     return ok.all()
 
 
@@ -239,78 +247,86 @@ def _row(a, A, bT, BT, n, i):
     return lb, pb, bad, xb
 
 
-def _soa_log_overlap(a, A, bT, BT, out_log, out_sol, want_sol):
-    """:func:`pair_log_overlap` for d in (2, 4) with the second set in SoA layout."""
-    n_batch, n_i, d = a.shape
-    n_j = bT.shape[2]
-    total = n_batch * n_i
-    bad_row = np.zeros(total)
-    for flat in prange(total):
-        n = flat // n_i
-        i = flat % n_i
-        lb, _, bad, xb = _row(a, A, bT, BT, n, i)
-        nb = 0.0
+@njit(inline="always", **_NJIT_VEC)
+def _soa_overlap_row(n, i, lb, bad, xb, out_log, out_sol, want_sol):
+    """:func:`_overlap_row` from the row terms of :func:`_row`; returns the row's count of
+    pairs that are not positive definite."""
+    nb = 0.0
+    for j in range(lb.shape[0]):
+        nb += bad[j]
+        out_log[n, i, j] = lb[j] if bad[j] == 0.0 else -np.inf
+    if want_sol:
+        for j in range(lb.shape[0]):
+            for r in range(xb.shape[0]):
+                out_sol[n, i, j, r] = xb[r, j] if bad[j] == 0.0 else 0.0
+    return nb
+
+
+@njit(inline="always", **_NJIT_VEC)
+def _soa_stats_row(n, i, lb, pb, bad, xb, log_v, lse, gbar, qsum, hsum, want_grad, want_quad):
+    """:func:`_stats_row` from the row terms of :func:`_row` (two passes over ``j``: the
+    maximum, then the weights); returns the row's count of pairs that are not positive
+    definite."""
+    n_j, d = lb.shape[0], xb.shape[0]
+    run_max = -np.inf
+    nb = 0.0
+    for j in range(n_j):
+        nb += bad[j]
+        e = lb[j] + log_v[n, j]
+        if e > run_max:
+            run_max = e
+    if want_quad:
+        q = 0.0
         for j in range(n_j):
-            nb += bad[j]
-            out_log[n, i, j] = lb[j] if bad[j] == 0.0 else -np.inf
-        if want_sol:
+            v = math.exp(log_v[n, j])
+            q += v * lb[j] if v > 0.0 else 0.0
+        qsum[n, i] = q
+        for r in range(d):
+            h = 0.0
             for j in range(n_j):
-                for r in range(d):
-                    out_sol[n, i, j, r] = xb[r, j] if bad[j] == 0.0 else 0.0
-        bad_row[flat] = nb
-    return bad_row.sum() == 0.0
+                h += math.exp(log_v[n, j]) * xb[r, j]
+            hsum[n, i, r] = h
+    if run_max == -np.inf:
+        lse[n, i] = -np.inf
+        for r in range(d):
+            gbar[n, i, r] = 0.0
+        return nb
+    total_w = 0.0
+    for j in range(n_j):
+        e = math.exp(lb[j] + log_v[n, j] - run_max)
+        pb[j] = e
+        total_w += e
+    lse[n, i] = run_max + math.log(total_w)
+    if want_grad:
+        inv_w = 1.0 / total_w
+        for r in range(d):
+            g = 0.0
+            for j in range(n_j):
+                g += pb[j] * xb[r, j]
+            gbar[n, i, r] = g * inv_w
+    else:
+        for r in range(d):
+            gbar[n, i, r] = 0.0
+    return nb
 
 
-def _soa_row_stats(a, A, bT, BT, log_v, lse, gbar, qsum, hsum, want_grad, want_quad):
-    """:func:`pair_row_stats` for d in (2, 4) with the second set in SoA layout."""
-    n_batch, n_i, d = a.shape
-    n_j = bT.shape[2]
-    total = n_batch * n_i
+def _soa_rows(
+    a, A, bT, BT, out_log, out_sol, log_v, lse, gbar, qsum, hsum, reduce, want_a, want_b,
+):  # fmt: skip
+    """:func:`_pair_rows` for d in (2, 4) with the second set in SoA layout."""
+    n_i = a.shape[1]
+    total = a.shape[0] * n_i
     bad_row = np.zeros(total)
     for flat in prange(total):
         n = flat // n_i
         i = flat % n_i
         lb, pb, bad, xb = _row(a, A, bT, BT, n, i)
-        run_max = -np.inf
-        nb = 0.0
-        for j in range(n_j):
-            nb += bad[j]
-            e = lb[j] + log_v[n, j]
-            if e > run_max:
-                run_max = e
-        bad_row[flat] = nb
-        if want_quad:
-            q = 0.0
-            for j in range(n_j):
-                v = math.exp(log_v[n, j])
-                q += v * lb[j] if v > 0.0 else 0.0
-            qsum[n, i] = q
-            for r in range(d):
-                h = 0.0
-                for j in range(n_j):
-                    h += math.exp(log_v[n, j]) * xb[r, j]
-                hsum[n, i, r] = h
-        if run_max == -np.inf:
-            lse[n, i] = -np.inf
-            for r in range(d):
-                gbar[n, i, r] = 0.0
-            continue
-        total_w = 0.0
-        for j in range(n_j):
-            e = math.exp(lb[j] + log_v[n, j] - run_max)
-            pb[j] = e
-            total_w += e
-        lse[n, i] = run_max + math.log(total_w)
-        if want_grad:
-            inv_w = 1.0 / total_w
-            for r in range(d):
-                g = 0.0
-                for j in range(n_j):
-                    g += pb[j] * xb[r, j]
-                gbar[n, i, r] = g * inv_w
+        if reduce:
+            bad_row[flat] = _soa_stats_row(
+                n, i, lb, pb, bad, xb, log_v, lse, gbar, qsum, hsum, want_a, want_b
+            )
         else:
-            for r in range(d):
-                gbar[n, i, r] = 0.0
+            bad_row[flat] = _soa_overlap_row(n, i, lb, bad, xb, out_log, out_sol, want_a)
     return bad_row.sum() == 0.0
 
 
@@ -322,16 +338,20 @@ _TRI = {
 
 # Each kernel in a threaded and a serial build; a call runs threaded when the package's thread
 # policy says so for its component pairs (work) and rows (tasks).
-pair_log_overlap = ParallelKernel(_pair_log_overlap, **_NJIT)
-pair_row_stats = ParallelKernel(_pair_row_stats, **_NJIT)
-soa_log_overlap = ParallelKernel(_soa_log_overlap, **_NJIT_VEC)
-soa_row_stats = ParallelKernel(_soa_row_stats, **_NJIT_VEC)
+pair_rows = ParallelKernel(_pair_rows, **_NJIT)
+soa_rows = ParallelKernel(_soa_rows, **_NJIT_VEC)
+_NONE2, _NONE3, _NONE4 = np.empty((0, 0)), np.empty((0, 0, 0)), np.empty((0, 0, 0, 0))  # unused
 
 
-def _size(a, b) -> dict[str, int]:
-    """The thread policy's ``work`` (pairs) and ``tasks`` (rows) of a call."""
+def _rows(a, A, b, B, outputs, reduce, want_a, want_b):
+    """:func:`soa_rows` for d in (2, 4) (the second set transposed by :func:`to_soa`), else
+    :func:`pair_rows`, with the thread policy's ``work`` (pairs) and ``tasks`` (rows)."""
     rows = a.shape[0] * a.shape[1]
-    return {"work": rows * b.shape[1], "tasks": rows}
+    size = {"work": rows * b.shape[1], "tasks": rows}
+    if a.shape[-1] in _TRI:
+        bT, BT = to_soa(b, B)
+        return soa_rows(a, A, bT, BT, *outputs, reduce, want_a, want_b, **size)
+    return pair_rows(a, A, b, B, *outputs, reduce, want_a, want_b, **size)
 
 
 def to_soa(means, covs):
@@ -345,20 +365,28 @@ def to_soa(means, covs):
 
 
 def log_overlap_flat(a, A, b, B, out_log, out_sol, want_sol):
-    """Dispatch to the SoA kernel for d in (2, 4), else the generic one; returns ok flag."""
-    size = _size(a, b)
-    if a.shape[-1] in _TRI:
-        bT, BT = to_soa(b, B)
-        return soa_log_overlap(a, A, bT, BT, out_log, out_sol, want_sol, **size)
-    return pair_log_overlap(a, A, b, B, out_log, out_sol, want_sol, **size)
+    """Fill ``out_log[n, i, j] = l_ij`` and, if ``want_sol``, ``out_sol[n, i, j] = s_ij``.
+
+    Shapes: ``a (n, I, d)``, ``A (n, I, d, d)``, ``b (n, J, d)``, ``B (n, J, d, d)``,
+    ``out_log (n, I, J)``, ``out_sol (n, I, J, d)``. Returns ``False`` if some pair covariance
+    was not positive definite (its entries are then ``-inf`` and ``0``).
+    """
+    outputs = (out_log, out_sol, _NONE2, _NONE2, _NONE3, _NONE2, _NONE3)
+    return _rows(a, A, b, B, outputs, False, want_sol, False)
 
 
 def row_stats_flat(a, A, b, B, log_v, lse, gbar, qsum, hsum, want_grad, want_quad):
-    """Dispatch to the SoA kernel for d in (2, 4), else the generic one; returns ok flag."""
-    size = _size(a, b)
-    if a.shape[-1] in _TRI:
-        bT, BT = to_soa(b, B)
-        return soa_row_stats(
-            a, A, bT, BT, log_v, lse, gbar, qsum, hsum, want_grad, want_quad, **size
-        )
-    return pair_row_stats(a, A, b, B, log_v, lse, gbar, qsum, hsum, want_grad, want_quad, **size)
+    """Row reductions over pairs, without materialising any ``(I, J)`` array.
+
+    With the weights ``v_j = exp(log_v[n, j])`` (pairs with ``v_j = 0`` are skipped), fills
+
+    * ``lse[n, i]  = ln sum_j v_j exp(l_ij)``                       (online log-sum-exp)
+    * ``gbar[n, i] = sum_j r_ij s_ij``, ``r_ij = v_j exp(l_ij - lse_i)``   (if ``want_grad``)
+    * ``qsum[n, i] = sum_j v_j l_ij``, ``hsum[n, i] = sum_j v_j s_ij``     (if ``want_quad``)
+
+    Shapes: ``a (n, I, d)``, ``A (n, I, d, d)``, ``b (n, J, d)``, ``B (n, J, d, d)``,
+    ``log_v (n, J)``, ``lse, qsum (n, I)``, ``gbar, hsum (n, I, d)``. Returns ``False`` if a
+    pair covariance was not positive definite.
+    """
+    outputs = (_NONE3, _NONE4, log_v, lse, gbar, qsum, hsum)
+    return _rows(a, A, b, B, outputs, True, want_grad, want_quad)
