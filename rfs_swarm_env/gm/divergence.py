@@ -249,6 +249,28 @@ def _embed(grad_means: np.ndarray, idx: np.ndarray | None, full_dim: int) -> np.
     return out
 
 
+#: ``(value (...), dD/dm (..., I, d) or None, dD/dw (..., I) or None)`` on the marginal.
+_Parts = tuple[np.ndarray, np.ndarray | None, np.ndarray | None]
+
+
+def _evaluate(
+    parts: Callable[[GaussianMixture, GaussianMixture, bool], _Parts],
+    f: GaussianMixture,
+    g: GaussianMixture,
+    dims: Sequence[int] | None,
+    return_grad: bool,
+) -> np.ndarray | tuple[np.ndarray, Gradient]:
+    """The one body of the public divergences: check ``f, g`` and take the marginal ``dims``
+    (:func:`_prepare`), evaluate ``parts(f, g, return_grad)`` there, and return the value (a
+    numpy scalar when unbatched) and, if ``return_grad``, the :class:`Gradient` with the mean
+    gradient embedded back into the full state (zero outside ``dims``)."""
+    f, g, idx, full = _prepare(f, g, dims)
+    value, gm, gw = parts(f, g, return_grad)
+    if not return_grad:
+        return _scalar(value)
+    return _scalar(value), Gradient(_embed(gm, idx, full), gw)
+
+
 # --------------------------------------------------------------------------- public API
 @_finite_result
 def inner_product(
@@ -267,19 +289,19 @@ def inner_product(
     respect to ``f`` (``g`` held fixed): ``d<f,g>/dm_i = -sum_j w_i v_j phi_ij C_ij^{-1} d_ij``,
     ``d<f,g>/dw_i = sum_j v_j phi_ij``.
     """
-    f, g, idx, full = _prepare(f, g, dims)
-    rows = _Rows.of(f, g, grad=return_grad)
-    value = _scalar(rows.inner(f.weights))
-    if not return_grad:
-        return value
+    return _evaluate(_inner_parts, f, g, dims, return_grad)
+
+
+def _inner_parts(f: GaussianMixture, g: GaussianMixture, want_grad: bool) -> _Parts:
+    rows = _Rows.of(f, g, grad=want_grad)
+    value = rows.inner(f.weights)
+    if not want_grad:
+        return value, None, None
     e = np.exp(rows.lse)
-    gm = -f.weights[..., None] * e[..., None] * rows.gbar
-    return value, Gradient(_embed(gm, idx, full), e)
+    return value, -f.weights[..., None] * e[..., None] * rows.gbar, e
 
 
-def _l2_parts(
-    f: GaussianMixture, g: GaussianMixture, want_grad: bool
-) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+def _l2_parts(f: GaussianMixture, g: GaussianMixture, want_grad: bool) -> _Parts:
     rff = _Rows.of(f, f, grad=want_grad)
     rfg = _Rows.of(f, g, grad=want_grad)
     rgg = _Rows.of(g, g, grad=False)
@@ -312,11 +334,7 @@ def l2(
     Gradient: ``dD/dm_i = -2 sum_k w_i w_k N(m_i; m_k, P_i+P_k)(P_i+P_k)^{-1}(m_i-m_k)
     + 2 sum_j w_i v_j phi_ij C_ij^{-1} d_ij``.
     """
-    f, g, idx, full = _prepare(f, g, dims)
-    value, gm, gw = _l2_parts(f, g, return_grad)
-    if not return_grad:
-        return _scalar(value)
-    return _scalar(value), Gradient(_embed(gm, idx, full), gw)
+    return _evaluate(_l2_parts, f, g, dims, return_grad)
 
 
 @_finite_result
@@ -344,18 +362,21 @@ def cauchy_schwarz(
     ValueError
         If ``f`` or ``g`` has zero total weight (the divergence is undefined).
     """
-    f, g, idx, full = _prepare(f, g, dims)
+    return _evaluate(_cauchy_schwarz_parts, f, g, dims, return_grad)
+
+
+def _cauchy_schwarz_parts(f: GaussianMixture, g: GaussianMixture, want_grad: bool) -> _Parts:
     if np.any(f.mass <= 0):
         raise ValueError("cauchy_schwarz is undefined for f with zero total weight")
     if np.any(g.mass <= 0):
         raise ValueError("cauchy_schwarz is undefined for g with zero total weight")
-    rff = _Rows.of(f, f, grad=return_grad)
-    rfg = _Rows.of(f, g, grad=return_grad)
+    rff = _Rows.of(f, f, grad=want_grad)
+    rfg = _Rows.of(f, g, grad=want_grad)
     lff, lfg = rff.log_inner(f.weights), rfg.log_inner(f.weights)
     lgg = _Rows.of(g, g, grad=False).log_inner(g.weights)
     value = np.maximum(0.5 * (lff + lgg) - lfg, 0.0)
-    if not return_grad:
-        return _scalar(value)
+    if not want_grad:
+        return value, None, None
     # d/dm_i [0.5 ln<f,f> - ln<f,g>] and d/dw_i of the same.
     with np.errstate(invalid="ignore", over="ignore"):  # raised by _finite_result
         aff = np.exp(rff.lse - lff[..., None])  # sum_k w_k phi_ik / <f,f>
@@ -364,8 +385,7 @@ def cauchy_schwarz(
     with np.errstate(invalid="ignore"):  # 0 * inf for a zero-weight slot: its term is 0
         gm = -w * aff[..., None] * rff.gbar + w * afg[..., None] * rfg.gbar
     gm = np.where(w > 0, gm, 0.0)  # a zero-weight component does not move anything
-    gw = aff - afg
-    return _scalar(value), Gradient(_embed(gm, idx, full), gw)
+    return value, gm, aff - afg
 
 
 @_finite_result
@@ -385,14 +405,15 @@ def quadratic_term(
     non-zero far from the targets, where L2 is flat, but it also pulls every component toward
     the weighted centroid of all targets (the paper's steady-state error).
     """
-    f, g, idx, full = _prepare(f, g, dims)
+    return _evaluate(_quadratic_parts, f, g, dims, return_grad)
+
+
+def _quadratic_parts(f: GaussianMixture, g: GaussianMixture, want_grad: bool) -> _Parts:
     r = _Rows.of(f, g, grad=False, quad=True)
     value = -(f.weights * r.qsum).sum(axis=-1)
-    if not return_grad:
-        return _scalar(value)
-    gm = f.weights[..., None] * r.hsum
-    gw = -r.qsum
-    return _scalar(value), Gradient(_embed(gm, idx, full), gw)
+    if not want_grad:
+        return value, None, None
+    return value, f.weights[..., None] * r.hsum, -r.qsum
 
 
 @_finite_result
@@ -417,16 +438,17 @@ def softmin_term(
     ValueError
         If ``g`` has zero total weight.
     """
-    f, g, idx, full = _prepare(f, g, dims)
+    return _evaluate(_softmin_parts, f, g, dims, return_grad)
+
+
+def _softmin_parts(f: GaussianMixture, g: GaussianMixture, want_grad: bool) -> _Parts:
     if np.any(g.mass <= 0):
         raise ValueError("softmin_term is undefined for g with zero total weight")
-    r = _Rows.of(f, g, grad=return_grad)
+    r = _Rows.of(f, g, grad=want_grad)
     value = -(f.weights * r.lse).sum(axis=-1)
-    if not return_grad:
-        return _scalar(value)
-    gm = f.weights[..., None] * r.gbar
-    lse = r.lse
-    return _scalar(value), Gradient(_embed(gm, idx, full), -lse)
+    if not want_grad:
+        return value, None, None
+    return value, f.weights[..., None] * r.gbar, -r.lse
 
 
 def _combine(
