@@ -134,3 +134,33 @@ def test_planar_pair_precisions_equal_the_cholesky_form() -> None:
     bad = Pb.copy()
     bad[1, 2] = -np.eye(2)  # C = Pa - I is not positive definite for some pair
     assert not pair_precisions_2d(Pa - 2.0 * np.eye(2), bad, *out[1])
+
+
+@pytest.mark.parametrize("name", sorted(REGISTRY))
+def test_shared_covariance_pair_data_equals_the_full_pair_data(name):
+    """Pair data on a size-1 axis (one covariance shared by every component, the MPC's case)
+    gives bit for bit the cost and gradient of the same data stored once per pair."""
+    rng = np.random.default_rng(8)
+    f, g = _mixture(rng, 4, 2, zero=1), _mixture(rng, 3, 2)
+    f = GaussianMixture(f.weights, f.means, np.broadcast_to(f.covs[0], f.covs.shape).copy())
+    spec = REGISTRY[name]
+    with np.errstate(divide="ignore"):  # the zero weight: log-weight -inf, an absent slot
+        logw, logv = np.log(f.weights), np.log(g.weights)
+    out = []
+    for n_a in (4, 1):  # full pair data, then the shared axis
+        Pa = f.covs[None, :n_a]
+        prec_ff, ln_ff = np.empty((1, n_a, n_a, 2, 2)), np.empty((1, n_a, n_a))
+        prec_fg, ln_fg = np.empty((1, n_a, 3, 2, 2)), np.empty((1, n_a, 3))
+        assert kd.pair_precisions(Pa, Pa, prec_ff, ln_ff)
+        assert kd.pair_precisions(Pa, g.covs[None], prec_fg, ln_fg)
+        grad = np.zeros((4, 2))
+        work = np.zeros((3, 4, 3))
+        cost = kd.step_terms(
+            kd.MODE_PRECISION, f.means, f.covs, logw, f.weights, g.means, g.covs, logv,
+            g.weights, prec_ff, ln_ff, prec_fg, ln_fg, 0, spec.kind, 1.0, 0.5, 0.1, True, grad,
+            np.empty(4), np.empty(4), work[0], work[1], work[2], np.empty(3), np.empty(3),
+            np.empty(2),
+        )  # fmt: skip
+        out.append((cost, grad))
+    assert out[0][0] == out[1][0]
+    np.testing.assert_array_equal(out[0][1], out[1][1])
