@@ -143,8 +143,8 @@ def cholesky_batch(P, out):
     return True
 
 
-@njit(inline="always", **_NJIT)
-def matmul(A, B, out):
+@njit(**_NJIT)  # a call, not inlined: inlined in a loop, numba's reference counting of the
+def matmul(A, B, out):  # three arrays costs more than the call
     """``out = A B`` for ``A (n, k)``, ``B (k, m)``, ``out (n, m)`` (not aliasing ``A`` or
     ``B``); each entry summed from 0 in the order of ``k``."""
     for a in range(A.shape[0]):
