@@ -3,7 +3,7 @@
 One call of :func:`horizon_objective` rolls the component means through the horizon, evaluates
 the divergence at every predicted step (:func:`~rfs_swarm_env._kernels.divergence.step_terms`)
 and, when asked, returns the exact gradient with respect to every control by one adjoint
-(backward) pass (:func:`~rfs_swarm_env._kernels.divergence.adjoint`, ``docs/MATH.md`` §4):
+(backward) pass (:func:`~rfs_swarm_env._kernels.adjoint.adjoint`, ``docs/MATH.md`` §4):
 
 .. math::  \\lambda_H = \\partial D_H/\\partial m_H, \\quad
            \\lambda_k = \\partial D_k/\\partial m_k + A^T \\lambda_{k+1}, \\quad
@@ -285,7 +285,7 @@ def steered_objective(
     Every pair covariance ``C = P_i + P_l`` or ``P_i + S_j`` (2 x 2) is inverted in closed form
     per evaluation. With ``d ln N(d; 0, C)/dd = -C^{-1} d`` and
     ``d ln N(d; 0, C)/dC = (C^{-1} d d^T C^{-1} - C^{-1}) / 2``, the backward pass
-    (:func:`~rfs_swarm_env._kernels.divergence.adjoint`) is
+    (:func:`~rfs_swarm_env._kernels.adjoint.adjoint`) is
 
     .. math::  \\lambda_k = \\partial D_k/\\partial m_k + A^T \\lambda_{k+1}, \\quad
                \\partial J/\\partial u_k = 2 r u_k + B^T \\lambda_{k+1},
