@@ -6,7 +6,7 @@ reduce`).
 :func:`merge`: the heaviest unassigned component leads (lowest index on ties), every unassigned
 component within squared Mahalanobis distance ``U`` (its own covariance) joins the cluster,
 the cluster is its moment match, and the ``jmax`` heaviest clusters are kept. A grid of cell
-lists (:func:`_merge_grid`) narrows the candidates of a leader to one cell.
+lists (:func:`_point_grid`) narrows the candidates of a leader to the 3 x 3 cells around it.
 """
 
 from __future__ import annotations
@@ -23,7 +23,6 @@ _NJIT = {"cache": True, "error_model": "numpy"}
 
 
 _SIGN = np.int64(-(2**63))
-_MAGNITUDE = np.int64(2**63 - 1)
 
 
 @njit(**_NJIT)
@@ -80,22 +79,6 @@ def _heaviest_first(ew, ne):
         if not w[e] > 0.0:  # zero, negative or NaN: no bit order
             return np.argsort(-ew[:ne], kind="mergesort")
     keys = -w.view(np.int64)
-    return _stable_order(keys, ne)
-
-
-@njit(**_NJIT)
-def _by_first(em, ne):
-    """An ascending order of the first coordinates ``em[:ne, 0]``: :func:`_stable_order` of
-    their bits (``-0`` before ``+0``, equal bits by index); ``np.argsort`` if one is NaN."""
-    keys = np.empty(ne, dtype=np.int64)
-    x = np.empty(ne)
-    for e in range(ne):
-        x[e] = em[e, 0]
-        if x[e] != x[e]:
-            return np.argsort(em[:ne, 0])
-    bits = x.view(np.int64)
-    for e in range(ne):
-        keys[e] = bits[e] if bits[e] >= 0 else bits[e] ^ _MAGNITUDE  # negatives reversed
     return _stable_order(keys, ne)
 
 
@@ -197,15 +180,16 @@ def _spd_inverses4(ctab, idx, n, inv, bad):
 
 
 @njit(**_NJIT)
-def _merge_grid(pos, ne, ec, r2, by_x):
-    """Cell lists for the greedy merge: entry ``e`` (position ``pos[e]``) is listed in every
-    cell of side ``h`` that its disc of radius ``sqrt(r2[ec[e]])`` (slightly widened against
-    rounding) touches; entries touching more than 64 cells go to one shared list. Every list
-    holds its entries in the order of ``by_x`` (increasing first coordinate).
+def _point_grid(pos, ne, ec, r2):
+    """Cell lists for the greedy merge: square cells of side ``h``, each entry listed once, in
+    the cell of its position (:func:`_cell`), or in one shared list when its disc radius
+    ``sqrt(r2[ec[e]])`` (slightly widened against rounding) exceeds ``h``. ``h`` is the largest
+    radius up to 1.5 mean radii (at least extent / sqrt(4 ne), at most ~4 ne cells), so the
+    disc of a listed entry never reaches past the 3 x 3 cells around its own.
 
-    Returns ``x0, y0, 1 / h, nx, ny, start (nx ny + 1), items, big, n_big``: the entries of
-    cell ``ix ny + iy`` (:func:`_cell`) are ``items[start[c]:start[c + 1]]``, the shared list
-    is ``big[:n_big]``.
+    Returns ``x0, y0, 1 / h, nx, ny, start (nx ny + 1), items, big, n_big, home``: the entries
+    of cell ``ix ny + iy`` are ``items[start[c]:start[c + 1]]`` (increasing index), the shared
+    list is ``big[:n_big]``, ``home[e]`` is the cell of entry ``e`` (-1: shared list).
     """
     C = r2.shape[0]
     rho_c = np.empty(C)
@@ -213,50 +197,71 @@ def _merge_grid(pos, ne, ec, r2, by_x):
         rho_c[c] = math.sqrt(max(r2[c], 0.0)) * (1.0 + 1e-9) + 1e-12
     rho = np.empty(ne)
     x0, y0, x1, y1 = np.inf, np.inf, -np.inf, -np.inf
+    total = 0.0
     for e in range(ne):
         rho[e] = rho_c[ec[e]]
+        total += rho[e]
         x0 = min(x0, pos[e, 0])
         x1 = max(x1, pos[e, 0])
         y0 = min(y0, pos[e, 1])
         y1 = max(y1, pos[e, 1])
     if ne == 0:
         x0, y0, x1, y1 = 0.0, 0.0, 0.0, 0.0
-    # cell side: 1.5 mean radii, at least extent / sqrt(4 ne) (at most ~4 ne cells); any side
-    # gives the same lists of candidates, only the work differs
-    h = 1.5 * np.mean(rho) if ne else 1.0
+    cap = 1.5 * total / max(ne, 1)
+    h = 0.0
+    for e in range(ne):
+        if rho[e] <= cap:
+            h = max(h, rho[e])
     h = max(h, max(x1 - x0, y1 - y0) / math.sqrt(4.0 * ne + 1.0), 1e-9)
     ih = 1.0 / h
     nx = int((x1 - x0) * ih) + 1
     ny = int((y1 - y0) * ih) + 1
+    home = np.empty(ne, dtype=np.int64)
     counts = np.zeros(nx * ny + 1, dtype=np.int64)
     big = np.empty(ne, dtype=np.int64)
     n_big = 0
-    box = np.empty((ne, 4), dtype=np.int64)  # lox, hix, loy, hiy
     for e in range(ne):
-        lox = _cell(pos[e, 0] - rho[e], x0, ih, nx)
-        hix = _cell(pos[e, 0] + rho[e], x0, ih, nx)
-        loy = _cell(pos[e, 1] - rho[e], y0, ih, ny)
-        hiy = _cell(pos[e, 1] + rho[e], y0, ih, ny)
-        if (hix - lox + 1) * (hiy - loy + 1) > 64:
-            lox, hix = 1, 0  # empty range: not listed in cells (big, in by_x order below)
-        box[e, 0], box[e, 1], box[e, 2], box[e, 3] = lox, hix, loy, hiy
-        for ix in range(lox, hix + 1):
-            for iy in range(loy, hiy + 1):
-                counts[ix * ny + iy + 1] += 1
+        if rho[e] <= h:
+            c = _cell(pos[e, 0], x0, ih, nx) * ny + _cell(pos[e, 1], y0, ih, ny)
+            counts[c + 1] += 1
+        else:
+            c = -1
+            big[n_big] = e
+            n_big += 1
+        home[e] = c
     start = np.cumsum(counts)
     fill = start[:-1].copy()
     items = np.empty(start[-1], dtype=np.int64)
-    for t in range(ne):
-        e = by_x[t]
-        if box[e, 1] < box[e, 0]:
-            big[n_big] = e
-            n_big += 1
-            continue
-        for ix in range(box[e, 0], box[e, 1] + 1):
-            for iy in range(box[e, 2], box[e, 3] + 1):
-                items[fill[ix * ny + iy]] = e
-                fill[ix * ny + iy] += 1
-    return x0, y0, ih, nx, ny, start, items, big, n_big
+    for e in range(ne):
+        c = home[e]
+        if c >= 0:
+            items[fill[c]] = e
+            fill[c] += 1
+    return x0, y0, ih, nx, ny, start, items, big, n_big, home
+
+
+@njit(**_NJIT)
+def _block_weights(ew, ne, home, nx, ny):
+    """``blk (nx ny,)``: the weight listed in the 3 x 3 cells around each cell, and the weight
+    of the shared list: a cluster whose leader lies in a cell weighs at most the sum of the two
+    (its members are listed around the leader's cell or in the shared list)."""
+    blk = np.zeros(nx * ny)
+    w_big = 0.0
+    for e in range(ne):
+        if home[e] < 0:
+            w_big += ew[e]
+        else:
+            _add_block(blk, home[e], ew[e], nx, ny)
+    return blk, w_big
+
+
+@njit(inline="always", **_NJIT)
+def _add_block(blk, c, w, nx, ny):
+    """Add ``w`` to ``blk`` of the 3 x 3 cells around cell ``c``."""
+    ix, iy = c // ny, c % ny
+    for jx in range(max(ix - 1, 0), min(ix + 2, nx)):
+        for jy in range(max(iy - 1, 0), min(iy + 2, ny)):
+            blk[jx * ny + jy] += w
 
 
 @njit(inline="always", **_NJIT)
@@ -286,6 +291,56 @@ def _gate(items, lo, hi, alive, pos, ec, r2, best, cand, n_cand):
         cand[n_cand] = e
         n_cand += live & near
     return out, n_cand
+
+
+@njit(**_NJIT)
+def _gather(grid, g_end, alive, pos, ec, r2, best, cand):
+    """The candidates of leader ``best`` into ``cand``: the entries of the 3 x 3 cells around
+    its cell and of the shared list within its position gate (:func:`_gate`, which drops the
+    assigned entries from the lists); returns their count and the new shared-list length."""
+    x0, y0, ih, nx, ny, start, items, big, n_big = grid
+    ix = _cell(pos[best, 0], x0, ih, nx)
+    iy = _cell(pos[best, 1], y0, ih, ny)
+    n_cand = 0
+    for jx in range(max(ix - 1, 0), min(ix + 2, nx)):
+        for jy in range(max(iy - 1, 0), min(iy + 2, ny)):
+            c = jx * ny + jy
+            g_end[c], n_cand = _gate(items, start[c], g_end[c], alive, pos, ec, r2, best, cand,
+                                     n_cand)  # fmt: skip
+    n_big, n_cand = _gate(big, 0, n_big, alive, pos, ec, r2, best, cand, n_cand)
+    return n_cand, n_big
+
+
+@njit(**_NJIT)
+def _order_members(members, n_mem, em, exact, ne):
+    """Sort ``members[:n_mem]`` into the order of ``np.argsort(em[:ne, 0])``: by increasing
+    first coordinate, equal ones as that sort orders them (``exact``, its ranks, computed the
+    first time a cluster has such a tie; returned)."""
+    tie = False
+    for t in range(1, n_mem):
+        e = members[t]
+        x = em[e, 0]
+        k = t
+        while k > 0 and em[members[k - 1], 0] > x:
+            members[k] = members[k - 1]
+            k -= 1
+        members[k] = e
+        tie |= k > 0 and em[members[k - 1], 0] == x
+    if not tie:
+        return exact
+    if exact.shape[0] == 0:
+        exact = np.empty(ne, dtype=np.int64)
+        order = np.argsort(em[:ne, 0])
+        for t in range(ne):
+            exact[order[t]] = t
+    for t in range(1, n_mem):
+        e = members[t]
+        k = t
+        while k > 0 and exact[members[k - 1]] > exact[e]:
+            members[k] = members[k - 1]
+            k -= 1
+        members[k] = e
+    return exact
 
 
 @njit(inline="always", **_NJIT)
@@ -350,41 +405,26 @@ def _merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P, d):
     table ``ctab (C, d, d)``. The heaviest unassigned component (lowest index on ties) leads;
     every unassigned ``e`` with ``(m_e - m_lead)^T P_e^{-1} (m_e - m_lead) <= U`` joins, the
     cluster becomes its moment match ``(sum w, sum w m / sum w, sum w (P + (m~ - m)(m~ - m)^T)
-    / sum w)``, its members summed in the order of ``np.argsort(em[:ne, 0])``.
+    / sum w)``, its members summed in the order of ``np.argsort(em[:ne, 0])``
+    (:func:`_order_members`).
 
     A candidate lies within ``sqrt(U lambda_max(P_pp))`` of the leader in the first two
     coordinates (``d^T P^{-1} d >= d_p^T P_pp^{-1} d_p >= |d_p|^2 / lambda_max(P_pp)``, a Schur
-    complement; :func:`_position_gate`), so each entry is listed in the grid cells its disc
-    touches (:func:`_merge_grid`, lists in increasing first coordinate) and a leader gates one
-    cell list and the shared list of large discs (:func:`_gate`, which drops the assigned
-    entries), merged in increasing first coordinate; equal first coordinates are then ordered
-    as ``np.argsort`` orders them (computed the first time a cluster has two such members).
-    The inverse covariances of the entries are computed before the loop (an error only once
-    one that is not positive definite is needed). Exact early stop: once ``jmax`` clusters
-    exist and the weight not yet merged is below the ``jmax``-th heaviest cluster, no later
+    complement; :func:`_position_gate`), so each entry is listed in the grid cell of its
+    position, or in a shared list if its disc is wider than a cell (:func:`_point_grid`), and
+    a leader gates the 3 x 3 cells around its own and the shared list (:func:`_gather`). The
+    inverse covariances of the entries are computed before the loop (an error only once one
+    that is not positive definite is needed). Exact early stop: once ``jmax`` clusters exist
+    and the weight not yet merged, or the largest weight still listed around one cell plus the
+    shared list's (the most a later cluster can gather, :func:`_block_weights`, looked at
+    every ``cells / 32`` clusters), is below the ``jmax``-th heaviest cluster, no later
     cluster can enter the output.
 
     Writes ``out_* (jmax, ...)`` sorted by decreasing weight (stable), zero padded (zero mean,
     identity covariance). Returns False if a needed covariance is not positive definite.
     """
+    inv, bad, used = _inverses(ctab, ec, ne, d)
     C = ctab.shape[0]
-    inv = np.empty((C, d, d))
-    bad = np.zeros(C, dtype=np.bool_)  # not positive definite (an error once it is needed)
-    used = np.zeros(C, dtype=np.bool_)
-    for e in range(ne):
-        used[ec[e]] = True
-    idx = np.empty(C, dtype=np.int64)  # the covariances that entries refer to
-    n_used = 0
-    for c in range(C):
-        idx[n_used] = c
-        n_used += used[c]
-    if d == 4:
-        _spd_inverses4(ctab, idx, n_used, inv, bad)
-    else:
-        L = np.zeros((d, d))
-        Li = np.zeros((d, d))
-        for i in range(n_used):
-            bad[idx[i]] = not spd_inverse(ctab[idx[i]], inv[idx[i]], L, Li)
     r2 = np.empty(C)  # the squared position gate of each covariance (_position_gate)
     for c in range(C):
         r2[c] = U * _position_gate(ctab[c], inv[c], bad[c] or not used[c], d)
@@ -395,52 +435,30 @@ def _merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P, d):
             pos[e, 0] = em[e, 0]
     alive = np.ones(ne, dtype=np.bool_)
     by_weight = _heaviest_first(ew, ne)
-    by_x = _by_first(em, ne)
-    rank = np.empty(ne, dtype=np.int64)
-    for t in range(ne):
-        rank[by_x[t]] = t
     exact = np.empty(0, dtype=np.int64)  # ranks of np.argsort(em[:ne, 0]), made on a tie
-    g_x0, g_y0, g_ih, g_nx, g_ny, g_start, g_items, g_big, n_big = _merge_grid(
-        pos, ne, ec, r2, by_x
-    )
-    g_end = g_start[1:].copy()  # end of the unassigned prefix of each cell list
+    x0, y0, ih, nx, ny, start, items, big, n_big, home = _point_grid(pos, ne, ec, r2)
+    g_end = start[1:].copy()  # end of the unassigned prefix of each cell list
+    blk, w_big = _block_weights(ew, ne, home, nx, ny)  # the cell bound (docstring)
+    every = max(1, nx * ny // 32)  # clusters between two looks at the bound (O(32) each)
     cand = np.empty(ne + 1, dtype=np.int64)
     cw = np.empty(ne)
     cm = np.empty((ne, d))
     cP = np.empty((ne, d, d))
     members = np.empty(ne, dtype=np.int64)
-    mu = np.zeros(d)
     diff = np.zeros(d)
     rem = 0.0
     for e in range(ne):
         rem += ew[e]
-    slack = 1e-9 * rem  # covers the rounding of the running difference
+    slack = 1e-9 * rem  # covers the rounding of the running differences
     top = np.full(jmax, -np.inf)  # the jmax heaviest cluster weights, ascending
     n_c = 0
     for r in range(ne):
         best = by_weight[r]
         if not alive[best]:
             continue
-        tw = 0.0
+        grid = (x0, y0, ih, nx, ny, start, items, big, n_big)
+        n_cand, n_big = _gather(grid, g_end, alive, pos, ec, r2, best, cand)
         n_mem = 0
-        for a in range(d):
-            mu[a] = 0.0
-        ix = _cell(pos[best, 0], g_x0, g_ih, g_nx)
-        iy = _cell(pos[best, 1], g_y0, g_ih, g_ny)
-        cell = ix * g_ny + iy
-        # candidates: the cell's entries, then the shared list's, each in increasing first
-        # coordinate (the assigned entries dropped from both lists on the way)
-        g_end[cell], n_cell = _gate(g_items, g_start[cell], g_end[cell], alive, pos, ec, r2, best,
-                                    cand, 0)  # fmt: skip
-        n_big, n_cand = _gate(g_big, 0, n_big, alive, pos, ec, r2, best, cand, n_cell)
-        if n_cell and n_cand > n_cell:  # interleave the two runs by rank
-            for t in range(n_cell, n_cand):
-                e = cand[t]
-                k = t
-                while k > 0 and rank[cand[k - 1]] > rank[e]:
-                    cand[k] = cand[k - 1]
-                    k -= 1
-                cand[k] = e
         for t in range(n_cand):
             e = cand[t]
             c = ec[e]
@@ -452,48 +470,14 @@ def _merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P, d):
             members[n_mem] = e
             n_mem += joined
             alive[e] = not joined
-        # members in the order of np.argsort(em[:ne, 0]): equal first coordinates are ordered
-        # as that sort orders them (computed once, the first time a cluster has such a tie)
-        tie = False
-        for t in range(1, n_mem):
-            if em[members[t], 0] == em[members[t - 1], 0]:
-                tie = True
-        if tie:
-            if exact.shape[0] == 0:
-                exact = np.empty(ne, dtype=np.int64)
-                order = np.argsort(em[:ne, 0])
-                for t in range(ne):
-                    exact[order[t]] = t
-            for t in range(1, n_mem):
-                e = members[t]
-                k = t
-                while k > 0 and exact[members[k - 1]] > exact[e]:
-                    members[k] = members[k - 1]
-                    k -= 1
-                members[k] = e
+        exact = _order_members(members, n_mem, em, exact, ne)
+        tw = _moments(members, n_mem, ew, em, ec, ctab, cm[n_c], cP[n_c], d)
         for t in range(n_mem):
             e = members[t]
-            tw += ew[e]
-            for a in range(d):
-                mu[a] += ew[e] * em[e, a]
-        for a in range(d):
-            mu[a] /= tw
-        for a in range(d):
-            for b in range(a + 1):
-                cP[n_c, a, b] = 0.0
-        for t in range(n_mem):
-            e = members[t]
-            c = ec[e]
-            for a in range(d):
-                da = mu[a] - em[e, a]
-                for b in range(a + 1):
-                    cP[n_c, a, b] += ew[e] * (ctab[c, a, b] + da * (mu[b] - em[e, b]))
-        for a in range(d):
-            for b in range(a + 1):
-                v = cP[n_c, a, b] / tw
-                cP[n_c, a, b] = v
-                cP[n_c, b, a] = v
-            cm[n_c, a] = mu[a]
+            if home[e] < 0:
+                w_big -= ew[e]
+            else:
+                _add_block(blk, home[e], -ew[e], nx, ny)
         cw[n_c] = tw
         n_c += 1
         rem -= tw
@@ -505,6 +489,73 @@ def _merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P, d):
             top[k] = tw
         if n_c >= jmax and rem + slack < top[0]:
             break
+        if n_c >= jmax and n_c % every == 0 and np.max(blk) + w_big + slack < top[0]:
+            break
+    _write_heaviest(cw, cm, cP, n_c, jmax, out_w, out_m, out_P, d)
+    return True
+
+
+@njit(**_NJIT)
+def _inverses(ctab, ec, ne, d):
+    """``inv (C, d, d)``, ``bad (C,)`` (not positive definite) and ``used (C,)`` for the
+    covariances that entries refer to (the others are not inverted)."""
+    C = ctab.shape[0]
+    inv = np.empty((C, d, d))
+    bad = np.zeros(C, dtype=np.bool_)
+    used = np.zeros(C, dtype=np.bool_)
+    for e in range(ne):
+        used[ec[e]] = True
+    idx = np.empty(C, dtype=np.int64)
+    n_used = 0
+    for c in range(C):
+        idx[n_used] = c
+        n_used += used[c]
+    if d == 4:
+        _spd_inverses4(ctab, idx, n_used, inv, bad)
+    else:
+        L = np.zeros((d, d))
+        Li = np.zeros((d, d))
+        for i in range(n_used):
+            bad[idx[i]] = not spd_inverse(ctab[idx[i]], inv[idx[i]], L, Li)
+    return inv, bad, used
+
+
+@njit(**_NJIT)
+def _moments(members, n_mem, ew, em, ec, ctab, mu, P, d):
+    """The moment match of ``members[:n_mem]`` (summed in that order): mean into ``mu (d,)``,
+    covariance into ``P (d, d)``; returns the total weight."""
+    tw = 0.0
+    for a in range(d):
+        mu[a] = 0.0
+    for t in range(n_mem):
+        e = members[t]
+        tw += ew[e]
+        for a in range(d):
+            mu[a] += ew[e] * em[e, a]
+    for a in range(d):
+        mu[a] /= tw
+    for a in range(d):
+        for b in range(a + 1):
+            P[a, b] = 0.0
+    for t in range(n_mem):
+        e = members[t]
+        c = ec[e]
+        for a in range(d):
+            da = mu[a] - em[e, a]
+            for b in range(a + 1):
+                P[a, b] += ew[e] * (ctab[c, a, b] + da * (mu[b] - em[e, b]))
+    for a in range(d):
+        for b in range(a + 1):
+            v = P[a, b] / tw
+            P[a, b] = v
+            P[b, a] = v
+    return tw
+
+
+@njit(**_NJIT)
+def _write_heaviest(cw, cm, cP, n_c, jmax, out_w, out_m, out_P, d):
+    """The ``jmax`` heaviest of the ``n_c`` clusters into ``out_*`` (decreasing weight, lowest
+    index on ties), zero weight, zero mean and identity covariance after them."""
     order = _heaviest_first(cw, n_c)
     keep = min(n_c, jmax)
     for r in range(jmax):
@@ -521,7 +572,6 @@ def _merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P, d):
                 out_m[r, a] = 0.0
                 for b in range(d):
                     out_P[r, a, b] = 1.0 if a == b else 0.0
-    return True
 
 
 @parallel_kernel(**_NJIT)

@@ -104,6 +104,11 @@ def test_merge_equals_the_python_loop_bit_for_bit(d, seed):
     rng = np.random.default_rng(100 * d + seed)
     ew, em, ec, ctab = _tied_mixture(rng, int(rng.integers(1, 90)), d, 12, 0.5)
     U, jmax = float(rng.choice([1.0, 4.0, 25.0])), int(rng.integers(1, 30))
+    _assert_as_loop(ew, em, ec, ctab, U, jmax)
+
+
+def _assert_as_loop(ew, em, ec, ctab, U, jmax):
+    d = em.shape[1]
     ok, (w, m, P) = _run_merge(ew, em, ec, ctab, U, jmax)
     ref = _loop_merge(ew, em, ec, ctab, U, jmax)
     assert ok and ref is not None
@@ -113,6 +118,25 @@ def test_merge_equals_the_python_loop_bit_for_bit(d, seed):
     np.testing.assert_array_equal(P[:n], np.array([t[2] for t in ref]).reshape(n, d, d))
     assert np.all(w[n:] == 0.0) and np.all(m[n:] == 0.0)
     assert np.all(P[n:] == np.eye(d))
+
+
+@pytest.mark.parametrize("jmax", [3, 40])
+def test_dense_scan_like_merge_equals_the_python_loop(jmax):
+    # the per-agent scan's shape: clumps of updated components around dense measurements,
+    # near-round position covariances of one size (the grid cells, the exact early stops on
+    # the merged weight and on the weight left around a cell), a few wide ones (shared list)
+    rng = np.random.default_rng(21)
+    z = rng.uniform(0.0, 4.0, (70, 2))
+    k = rng.integers(1, 9, z.shape[0])
+    em = np.zeros((int(k.sum()), 4))
+    em[:, :2] = np.repeat(z, k, axis=0) + rng.normal(0.0, 0.05, (k.sum(), 2))
+    em[:, 2:] = rng.normal(0.0, 0.5, (k.sum(), 2))
+    ew = 10.0 ** rng.uniform(-3.0, 0.0, k.sum())
+    C = 24
+    A = rng.normal(size=(C, 4, 4)) * np.array([0.05, 0.05, 0.7, 0.7])[:, None]
+    ctab = A @ np.swapaxes(A, 1, 2) + np.diag([4e-3, 4e-3, 0.2, 0.2])
+    ctab[:2] *= 50.0  # wide
+    _assert_as_loop(ew, em, rng.integers(0, C, k.sum()), ctab, 4.0, jmax)
 
 
 def test_tied_members_are_summed_in_the_order_of_numbas_argsort():
@@ -163,19 +187,24 @@ def test_heaviest_first_is_the_stable_order_of_decreasing_weight():
         np.testing.assert_array_equal(pm._heaviest_first(v, v.size), np.argsort(-v, kind="stable"))
 
 
-def test_by_first_sorts_the_first_coordinate_equal_bits_by_index():
+def test_members_are_ordered_as_numbas_argsort_of_the_first_coordinate():
+    # distinct first coordinates by value; ties (-0 and +0 included) as np.argsort orders them
     rng = np.random.default_rng(4)
     em = np.round(rng.normal(0.0, 3.0, (400, 2)))
     em[::7, 0] = -0.0
-    order = pm._by_first(em, em.shape[0])
-    x = em[order, 0]
-    assert np.all(np.diff(x) >= 0.0)
-    bits = x.view(np.int64)
-    same = bits[1:] == bits[:-1]
-    assert np.all(order[1:][same] > order[:-1][same])  # equal bits: by index
-    assert np.all(np.diff(np.signbit(x[x == 0.0]).astype(int)) <= 0)  # -0 before +0
-    em[5, 0] = np.nan  # NaN: numba's np.argsort
-    np.testing.assert_array_equal(pm._by_first(em, 400), _numba_argsort(em[:, 0].copy()))
+    rank = np.empty(400, dtype=np.int64)
+    rank[_numba_argsort(em[:, 0].copy())] = np.arange(400)
+    exact = np.empty(0, dtype=np.int64)
+    for n in (0, 1, 2, 5, 30, 400):
+        members = rng.permutation(400)[:n].astype(np.int64)
+        want = members[np.argsort(rank[members])]
+        got = members.copy()
+        exact = pm._order_members(got, n, em, exact, 400)
+        np.testing.assert_array_equal(got, want)
+    members = np.array([3, 1, 2], dtype=np.int64)  # no tie: no ranks needed
+    em2 = np.array([[0.5, 0.0], [2.0, 0.0], [-1.0, 0.0], [0.25, 0.0]])
+    assert pm._order_members(members, 3, em2, np.empty(0, dtype=np.int64), 4).size == 0
+    np.testing.assert_array_equal(members, [2, 3, 1])
 
 
 def test_batched_4x4_inverses_equal_spd_inverse_bit_for_bit():
