@@ -11,6 +11,8 @@ calls these (numba inlines them), so each formula has one home:
 - :func:`cholesky_inverse` / :func:`spd_inverse`: ``A^{-1} = L^{-T} L^{-1}`` (symmetric);
 - :func:`cholesky_batch`: the factors of a batch ``P (n, d, d)``;
 - :func:`matmul`: the dense product ``out = A B`` (a plain triple loop, no BLAS call);
+- :func:`sym_add_product`: ``out = A + X Y`` known to be symmetric (``F P F^T + Q``,
+  ``H P H^T + R``), the lower triangle computed and mirrored;
 - :func:`inverse2`: the closed-form inverse of a 2 x 2 SPD matrix (the measurement and
   position-marginal case), with its determinant;
 - :func:`lse_add`, :func:`log_sum_exp_sum`, :func:`lse_push`: log-sum-exp accumulation.
@@ -153,6 +155,20 @@ def matmul(A, B, out):  # three arrays costs more than the call
             for c in range(A.shape[1]):
                 acc += A[a, c] * B[c, b]
             out[a, b] = acc
+
+
+@njit(inline="always", **_NJIT)
+def sym_add_product(A, X, Y, out, n, k):
+    """``out = A + X Y`` for a result known to be symmetric: ``A (n, n)``, ``X (n, k)``,
+    ``Y (k, n)``; entry ``(r, c)``, ``c <= r``, is ``A[r, c]`` plus the products summed in
+    the order of ``k``, copied to ``(c, r)``."""
+    for r in range(n):
+        for c in range(r + 1):
+            s = A[r, c]
+            for q in range(k):
+                s += X[r, q] * Y[q, c]
+            out[r, c] = s
+            out[c, r] = s
 
 
 @njit(inline="always", **_NJIT)

@@ -26,8 +26,14 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from rfs_swarm_env._kernels.linalg import half_logdet, inverse2, lse_add, spd_inverse
-from rfs_swarm_env._kernels.phd_merge import _mahalanobis, _merge
+from rfs_swarm_env._kernels.linalg import (
+    half_logdet,
+    inverse2,
+    lse_add,
+    spd_inverse,
+    sym_add_product,
+)
+from rfs_swarm_env._kernels.phd_merge import _mahalanobis, _merge, _put
 from rfs_swarm_env._kernels.threads import parallel_kernel
 
 _LOG_2PI = math.log(2.0 * math.pi)
@@ -70,11 +76,7 @@ def _predict(w, m, P, kind, pd, n_src, F, Q, ps, d):
             continue
         k = kind[i]
         if k >= PREDICTED:
-            pw[n] = w[i]
-            for a in range(d):
-                pm[n, a] = m[i, a]
-                for b in range(d):
-                    pP[n, a, b] = P[i, a, b]
+            _put(pw, pm, pP, n, w[i], m[i], P[i], d)
         else:
             pw[n] = w[i] * (ps if k == SURVIVOR else 1.0)
             for a in range(d):
@@ -88,13 +90,7 @@ def _predict(w, m, P, kind, pd, n_src, F, Q, ps, d):
                     for c in range(d):
                         s += F[a, c] * P[i, c, b]
                     tmp[a, b] = s
-            for a in range(d):
-                for b in range(a + 1):
-                    s = Q[a, b]
-                    for c in range(d):
-                        s += tmp[a, c] * F[b, c]
-                    pP[n, a, b] = s
-                    pP[n, b, a] = s
+            sym_add_product(Q, tmp, F.T, pP[n], d, d)  # F P F^T + Q
         born[n] = k == NEWBORN or k == PREDICTED_NEWBORN
         ppd[n] = pd[i]
         n += 1
@@ -136,13 +132,7 @@ def _innovations(pw, pm, pP, ppd, n, H, R, sensor, rng2, d, md):
                 for q in range(d):
                     s += pP[j, r, q] * H[c, q]
                 PHt[r, c] = s
-        for r in range(md):
-            for c in range(r + 1):
-                s = R[r, c]
-                for q in range(d):
-                    s += H[r, q] * PHt[q, c]
-                S[r, c] = s
-                S[c, r] = s
+        sym_add_product(R, H, PHt, S, md, d)  # H P H^T + R
         if md == 2:
             ok, det, i00, i01, i11 = inverse2(S[0, 0], S[1, 0], S[1, 1], False)
             if not ok:

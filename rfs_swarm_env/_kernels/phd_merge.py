@@ -83,103 +83,6 @@ def _heaviest_first(ew, ne):
 
 
 @njit(**_NJIT)
-def _spd_inverses4(ctab, idx, n, inv, bad):
-    """``inv[c] = ctab[c]^{-1}`` and ``bad[c]`` (not positive definite; ``inv[c]`` is then not
-    used) for the ``4 x 4`` covariances ``c = idx[:n]``: the operations of
-    :func:`~rfs_swarm_env._kernels.linalg.spd_inverse` (Cholesky with division by the pivots,
-    then ``L^{-T} L^{-1}``) in the same order, written out for ``d = 4`` over the lower
-    triangles side by side, so that independent covariances share the divider (bit for bit
-    the same inverses, tested)."""
-    A = np.empty((10, n))  # lower triangles, row-major: 00 10 11 20 21 22 30 31 32 33
-    for i in range(n):
-        k = 0
-        for r in range(4):
-            for q in range(r + 1):
-                A[k, i] = ctab[idx[i], r, q]
-                k += 1
-    O = np.empty((10, n))
-    ok = np.empty(n, dtype=np.bool_)
-    for i in range(n):
-        s = A[0, i]
-        g = s > 0.0
-        l00 = math.sqrt(s)
-        l10 = A[1, i] / l00
-        s = A[2, i]
-        s -= l10 * l10
-        g &= s > 0.0
-        l11 = math.sqrt(s)
-        l20 = A[3, i] / l00
-        s = A[4, i]
-        s -= l20 * l10
-        l21 = s / l11
-        s = A[5, i]
-        s -= l20 * l20
-        s -= l21 * l21
-        g &= s > 0.0
-        l22 = math.sqrt(s)
-        l30 = A[6, i] / l00
-        s = A[7, i]
-        s -= l30 * l10
-        l31 = s / l11
-        s = A[8, i]
-        s -= l30 * l20
-        s -= l31 * l21
-        l32 = s / l22
-        s = A[9, i]
-        s -= l30 * l30
-        s -= l31 * l31
-        s -= l32 * l32
-        g &= s > 0.0
-        l33 = math.sqrt(s)
-        m00 = 1.0 / l00  # L^{-1}, column by column
-        s = 0.0
-        s -= l10 * m00
-        m10 = s / l11
-        s = 0.0
-        s -= l20 * m00
-        s -= l21 * m10
-        m20 = s / l22
-        s = 0.0
-        s -= l30 * m00
-        s -= l31 * m10
-        s -= l32 * m20
-        m30 = s / l33
-        m11 = 1.0 / l11
-        s = 0.0
-        s -= l21 * m11
-        m21 = s / l22
-        s = 0.0
-        s -= l31 * m11
-        s -= l32 * m21
-        m31 = s / l33
-        m22 = 1.0 / l22
-        s = 0.0
-        s -= l32 * m22
-        m32 = s / l33
-        m33 = 1.0 / l33
-        O[0, i] = 0.0 + m00 * m00 + m10 * m10 + m20 * m20 + m30 * m30  # (L^{-T} L^{-1})_00
-        O[1, i] = 0.0 + m10 * m11 + m20 * m21 + m30 * m31
-        O[2, i] = 0.0 + m11 * m11 + m21 * m21 + m31 * m31
-        O[3, i] = 0.0 + m20 * m22 + m30 * m32
-        O[4, i] = 0.0 + m21 * m22 + m31 * m32
-        O[5, i] = 0.0 + m22 * m22 + m32 * m32
-        O[6, i] = 0.0 + m30 * m33
-        O[7, i] = 0.0 + m31 * m33
-        O[8, i] = 0.0 + m32 * m33
-        O[9, i] = 0.0 + m33 * m33
-        ok[i] = g
-    for i in range(n):
-        c = idx[i]
-        bad[c] = not ok[i]
-        k = 0
-        for r in range(4):
-            for q in range(r + 1):
-                inv[c, r, q] = O[k, i]
-                inv[c, q, r] = O[k, i]
-                k += 1
-
-
-@njit(**_NJIT)
 def _point_grid(pos, ne, ec, r2):
     """Cell lists for the greedy merge: square cells of side ``h``, each entry listed once, in
     the cell of its position (:func:`_cell`), or in one shared list when its disc radius
@@ -505,18 +408,11 @@ def _inverses(ctab, ec, ne, d):
     used = np.zeros(C, dtype=np.bool_)
     for e in range(ne):
         used[ec[e]] = True
-    idx = np.empty(C, dtype=np.int64)
-    n_used = 0
+    L = np.zeros((d, d))
+    Li = np.zeros((d, d))
     for c in range(C):
-        idx[n_used] = c
-        n_used += used[c]
-    if d == 4:
-        _spd_inverses4(ctab, idx, n_used, inv, bad)
-    else:
-        L = np.zeros((d, d))
-        Li = np.zeros((d, d))
-        for i in range(n_used):
-            bad[idx[i]] = not spd_inverse(ctab[idx[i]], inv[idx[i]], L, Li)
+        if used[c]:
+            bad[c] = not spd_inverse(ctab[c], inv[c], L, Li)
     return inv, bad, used
 
 
@@ -552,6 +448,16 @@ def _moments(members, n_mem, ew, em, ec, ctab, mu, P, d):
     return tw
 
 
+@njit(inline="always", **_NJIT)
+def _put(out_w, out_m, out_P, r, w, m, P, d):
+    """Component ``r`` of ``out_* (n, ...)`` = ``(w, m (d,), P (d, d))``, copied."""
+    out_w[r] = w
+    for a in range(d):
+        out_m[r, a] = m[a]
+        for b in range(d):
+            out_P[r, a, b] = P[a, b]
+
+
 @njit(**_NJIT)
 def _write_heaviest(cw, cm, cP, n_c, jmax, out_w, out_m, out_P, d):
     """The ``jmax`` heaviest of the ``n_c`` clusters into ``out_*`` (decreasing weight, lowest
@@ -561,11 +467,7 @@ def _write_heaviest(cw, cm, cP, n_c, jmax, out_w, out_m, out_P, d):
     for r in range(jmax):
         if r < keep:
             k = order[r]
-            out_w[r] = cw[k]
-            for a in range(d):
-                out_m[r, a] = cm[k, a]
-                for b in range(d):
-                    out_P[r, a, b] = cP[k, a, b]
+            _put(out_w, out_m, out_P, r, cw[k], cm[k], cP[k], d)
         else:
             out_w[r] = 0.0
             for a in range(d):

@@ -148,12 +148,15 @@ def births_for_rows(births: GaussianMixture, rows: np.ndarray, ids: np.ndarray) 
 
     Returns
     -------
-    GaussianMixture, batch (len(ids),), the components of ``births``
+    GaussianMixture, batch (len(ids),), the components of ``births`` (``births`` itself when
+    ``ids`` equals ``rows``)
     """
     rows = np.asarray(rows)
     ids = np.asarray(ids)
     if births.weights.shape[0] != rows.shape[0]:
         raise ValueError(f"births has {births.weights.shape[0]} rows, rows {rows.shape[0]}")
+    if rows.shape == ids.shape and np.array_equal(rows, ids):
+        return births
     if rows.size == 0:
         d = births.dim
         J = births.n_components

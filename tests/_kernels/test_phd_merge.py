@@ -207,7 +207,7 @@ def test_members_are_ordered_as_numbas_argsort_of_the_first_coordinate():
     np.testing.assert_array_equal(members, [2, 3, 1])
 
 
-def test_batched_4x4_inverses_equal_spd_inverse_bit_for_bit():
+def test_inverses_of_the_used_covariances_flag_the_indefinite():
     rng = np.random.default_rng(11)
     A = rng.normal(size=(60, 4, 4)) * rng.uniform(1e-3, 1e3, (60, 1, 1))
     ctab = A @ np.swapaxes(A, 1, 2) + 1e-9 * np.eye(4)
@@ -215,13 +215,12 @@ def test_batched_4x4_inverses_equal_spd_inverse_bit_for_bit():
         ctab[c, pivot, pivot] = -abs(ctab[c, pivot, pivot])
     ctab[30] = 0.0
     others = rng.permutation(np.setdiff1d(np.arange(60), [3, 10, 17, 24, 30]))[:40]
-    idx = np.concatenate([[30, 3, 10, 17, 24], others]).astype(np.int64)
-    inv = np.full((60, 4, 4), 7.0)
-    bad = np.zeros(60, dtype=bool)
-    pm._spd_inverses4(ctab, idx, idx.size, inv, bad)
+    ec = np.concatenate([[30, 3, 10, 17, 24], others, others[:7]]).astype(np.int64)
+    inv, bad, used = pm._inverses(ctab, ec, ec.size, 4)
     for c in range(60):
-        if c not in idx:
-            assert np.all(inv[c] == 7.0) and not bad[c]
+        assert used[c] == (c in ec)
+        if not used[c]:
+            assert not bad[c]
             continue
         ok, ref = _inverse(ctab[c])
         assert bad[c] == (not ok) == (c in (3, 10, 17, 24, 30))

@@ -58,6 +58,7 @@ def test_births_for_rows_reindexes_and_zeroes_the_missing():
     np.testing.assert_array_equal(out.means[2], means[1])
     with pytest.raises(ValueError, match="rows"):
         phd.births_for_rows(births, np.array([2]), np.array([2]))
+    assert phd.births_for_rows(births, np.array([2, 5]), np.array([2, 5])) is births  # no copy
 
 
 def test_births_do_not_depend_on_the_padding_of_the_batch():
