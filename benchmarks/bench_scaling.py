@@ -5,8 +5,10 @@ range keep their default sizes while ``N`` grows, so the density and the neighbo
 grow with ``N`` (about 94 / 187 / 374 at N = 500 / 1000 / 2000). For each observer mode
 (``central``, ``per_agent``) and each N the script times the first ``env.step`` after
 ``reset`` and the mean of the following ``--steps`` steps (steady state), with random
-actions, and reports the time the ``info`` diagnostics took (``info["ospa"]`` and
-``info["ospa_agents"]``) as a share of the steady step. Numba kernels are loaded and compiled
+actions, in wall time and in process CPU time (``time.process_time``: all threads, less
+sensitive to other jobs on a shared machine), and reports the time the ``info`` diagnostics
+took (``info["ospa"]`` and ``info["ospa_agents"]``) as a share of the steady step and the
+1-minute load average after the row. Numba kernels are loaded and compiled
 by a small warm-up env before any timed row. A mode stops at the first N whose steady step
 exceeds ``--max-step`` seconds (the larger N are reported as skipped).
 
@@ -17,6 +19,7 @@ Usage: ``python benchmarks/bench_scaling.py [--sizes 1000 2000 4000 8000 10000]
 from __future__ import annotations
 
 import argparse
+import os
 import time
 import warnings
 
@@ -37,8 +40,9 @@ def make_env(n: int, mode: str) -> RFSSwarmEnv:
         return RFSSwarmEnv(config(n, mode))
 
 
-def time_row(n: int, mode: str, steps: int) -> tuple[float, float, float]:
-    """(first step s, mean steady step s, diagnostics share of the steady step)."""
+def time_row(n: int, mode: str, steps: int) -> tuple[float, float, float, float, float]:
+    """(first step s, mean steady step s, diagnostics share of the steady step, first step
+    CPU s, mean steady step CPU s)."""
     env = make_env(n, mode)
     sim = env.simulator
     spent = [0.0]
@@ -60,15 +64,16 @@ def time_row(n: int, mode: str, steps: int) -> tuple[float, float, float]:
     def act() -> np.ndarray:
         return rng.uniform(-1, 1, env.action_space.shape).astype(np.float32)
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     env.step(act())
-    first = time.perf_counter() - t0
+    first, first_cpu = time.perf_counter() - t0, time.process_time() - c0
     spent[0] = 0.0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(steps):
         env.step(act())
     steady = (time.perf_counter() - t0) / steps
-    return first, steady, spent[0] / steps / steady
+    steady_cpu = (time.process_time() - c0) / steps
+    return first, steady, spent[0] / steps / steady, first_cpu, steady_cpu
 
 
 def main() -> None:
@@ -90,19 +95,23 @@ def main() -> None:
         stop = False
         for n in args.sizes:
             if stop:
-                rows.append(f"| {n} | {mode} | skipped | skipped | | |")
+                rows.append(f"| {n} | {mode} | skipped | skipped | | | | | |")
                 print(rows[-1], flush=True)
                 continue
-            first, steady, share = time_row(n, mode, args.steps)
+            first, steady, share, first_cpu, steady_cpu = time_row(n, mode, args.steps)
             rows.append(
                 f"| {n} | {mode} | {first:.3f} | {steady:.3f} | {first / steady:.1f} "
-                f"| {100 * share:.1f} % |"
+                f"| {first_cpu:.3f} | {steady_cpu:.3f} | {100 * share:.1f} % "
+                f"| {os.getloadavg()[0]:.1f} |"
             )
             print(rows[-1], flush=True)
             stop = steady > args.max_step
     print()
-    print("| N | observer | first step (s) | steady step (s) | first / steady | diagnostics |")
-    print("| ---: | --- | ---: | ---: | ---: | ---: |")
+    print(
+        "| N | observer | first step (s) | steady step (s) | first / steady | first step CPU (s) "
+        "| steady step CPU (s) | diagnostics | load |"
+    )
+    print("| ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     print("\n".join(rows))
 
 

@@ -116,27 +116,9 @@ def agent_scans(
         The swarm and the id of each sensor (row).
     """
     x = np.asarray(states, dtype=np.float64)
-    live = np.asarray(alive, dtype=bool)
-    if live.ndim != 2 or x.shape[:2] != live.shape or x.ndim != 3 or x.shape[2] < 2:
-        raise ValueError(
-            f"states must have shape (B, C, >= 2) and alive (B, C), got {x.shape}, {live.shape}"
-        )
+    live = _scanning(x, np.asarray(alive, dtype=bool), streams, swarms)
+    _check_sensor(detection_prob, noise_std, sensing_range, clutter_rate)
     B = live.shape[0]
-    if streams.shape != (B, 4):
-        raise ValueError(f"streams must have shape ({B}, 4), got {streams.shape}")
-    if not 0.0 <= detection_prob <= 1.0:
-        raise ValueError(f"detection_prob must be in [0, 1], got {detection_prob}")
-    if not (np.isfinite(noise_std) and noise_std >= 0):
-        raise ValueError(f"noise_std must be finite and >= 0, got {noise_std}")
-    if not (np.isfinite(sensing_range) and sensing_range > 0):
-        raise ValueError(f"sensing_range must be finite and > 0, got {sensing_range}")
-    if not (np.isfinite(clutter_rate) and clutter_rate >= 0):
-        raise ValueError(f"clutter_rate must be finite and >= 0, got {clutter_rate}")
-    if swarms is not None:
-        rows = np.asarray(swarms)
-        if rows.dtype != np.bool_ or rows.shape != (B,):
-            raise ValueError(f"swarms must be a bool array of shape ({B},)")
-        live = live & rows[:, None]
     sb, si = np.nonzero(live)
     p = x[sb, si, :2]
     if not np.all(np.isfinite(p)):
@@ -150,22 +132,64 @@ def agent_scans(
     obs, tgt = obs[hit], tgt[hit]
     _, e = streams_rng.ragged(streams, np.bincount(sb[obs], minlength=B), 0, 2, packed=True)
     z_det = p[tgt] + noise_std * e
-    # clutter: one count per alive agent, two uniforms per false alarm
-    c_obs = np.zeros(0, dtype=np.int64)
-    z_clut = np.zeros((0, 2))
-    if clutter_rate > 0 and n:
-        n_live = np.bincount(sb, minlength=B)
-        k = streams_rng.poisson_ragged(streams, n_live, clutter_rate, packed=True)
-        c_obs = np.repeat(np.arange(n), k)
-        uc, _ = streams_rng.ragged(streams, np.bincount(sb[c_obs], minlength=B), 2, 0, packed=True)
-        rad = r * np.sqrt(uc[:, 0])
-        ang = 2.0 * np.pi * uc[:, 1]
-        z_clut = p[c_obs] + np.stack([rad * np.cos(ang), rad * np.sin(ang)], axis=-1)
+    c_obs, z_clut = _clutter(streams, p, sb, B, r, clutter_rate)
     sensor = np.concatenate([obs, c_obs])
     values = np.concatenate([z_det, z_clut])
     source = np.concatenate([si[tgt], np.full(c_obs.size, -1, dtype=np.int64)])
     meas, mask, src = pack(sensor, values, source, n)
     return Scan(meas, mask, src, clutter_rate / (np.pi * r * r)), sb, si
+
+
+def _scanning(
+    x: np.ndarray, live: np.ndarray, streams: np.ndarray, swarms: np.ndarray | None
+) -> np.ndarray:
+    """The agents that scan (``alive (B, C)`` within ``swarms``), after checking the shapes of
+    :func:`agent_scans`' arrays."""
+    if live.ndim != 2 or x.shape[:2] != live.shape or x.ndim != 3 or x.shape[2] < 2:
+        raise ValueError(
+            f"states must have shape (B, C, >= 2) and alive (B, C), got {x.shape}, {live.shape}"
+        )
+    B = live.shape[0]
+    if streams.shape != (B, 4):
+        raise ValueError(f"streams must have shape ({B}, 4), got {streams.shape}")
+    if swarms is None:
+        return live
+    rows = np.asarray(swarms)
+    if rows.dtype != np.bool_ or rows.shape != (B,):
+        raise ValueError(f"swarms must be a bool array of shape ({B},)")
+    return live & rows[:, None]
+
+
+def _check_sensor(
+    detection_prob: float, noise_std: float, sensing_range: float, clutter_rate: float
+) -> None:
+    """``ValueError`` for sensor parameters outside their ranges (:func:`agent_scans`)."""
+    if not 0.0 <= detection_prob <= 1.0:
+        raise ValueError(f"detection_prob must be in [0, 1], got {detection_prob}")
+    if not (np.isfinite(noise_std) and noise_std >= 0):
+        raise ValueError(f"noise_std must be finite and >= 0, got {noise_std}")
+    if not (np.isfinite(sensing_range) and sensing_range > 0):
+        raise ValueError(f"sensing_range must be finite and > 0, got {sensing_range}")
+    if not (np.isfinite(clutter_rate) and clutter_rate >= 0):
+        raise ValueError(f"clutter_rate must be finite and >= 0, got {clutter_rate}")
+
+
+def _clutter(
+    streams: np.ndarray, p: np.ndarray, sb: np.ndarray, B: int, r: float, clutter_rate: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The false alarms of the sensors at ``p (n, 2)`` (swarm ``sb (n,)``): one Poisson count
+    per sensor, two uniforms per false alarm from its swarm's stream (radius ``r sqrt(u_1)``,
+    angle ``2 pi u_2``). Returns their sensor rows ``(K,)`` and positions ``(K, 2)``."""
+    n = sb.size
+    if not (clutter_rate > 0 and n):
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 2))
+    n_live = np.bincount(sb, minlength=B)
+    k = streams_rng.poisson_ragged(streams, n_live, clutter_rate, packed=True)
+    c_obs = np.repeat(np.arange(n), k)
+    uc, _ = streams_rng.ragged(streams, np.bincount(sb[c_obs], minlength=B), 2, 0, packed=True)
+    rad = r * np.sqrt(uc[:, 0])
+    ang = 2.0 * np.pi * uc[:, 1]
+    return c_obs, p[c_obs] + np.stack([rad * np.cos(ang), rad * np.sin(ang)], axis=-1)
 
 
 class BatchAgentPHD:

@@ -284,3 +284,41 @@ def test_clear_forgets_the_pending_births_of_its_rows():
     filt.clear(np.arange(n))
     assert filt.births() is None and filt.pending_rows is None
     assert not np.any(filt.intensity.weights)
+
+
+@pytest.mark.parametrize("gate", [9.21, 13.8, 50.0])
+def test_gated_scan_differs_from_the_ungated_by_the_gated_out_terms(gate):
+    # Mahalanobis gating (scan(..., gate=g), the observers' scans): a pair with
+    # nu^T S^-1 nu > g is dropped from L(z) = kappa + sum_j p_D w_j N(z; H m_j, S_j), so
+    # 0 <= L(z) - L_g(z) <= sum_j p_D w_j exp(-g / 2) / sqrt(det 2 pi S_j), u_g(z) >= u(z), and
+    # without pruning or merging the posterior mass drops by exactly sum_z (u_g(z) - u(z))
+    model = phd.PHDModel.constant_velocity(
+        1.0, 2.0, 3.0, 0.99, 0.9, 1e-4, None,
+        prune_threshold=0.0, merge_threshold=0.0, max_components=2000,
+    )  # fmt: skip
+    rng = np.random.default_rng(12)
+    B, J, M = 3, 25, 20
+    m = rng.normal(0.0, 15.0, (B, J, 4))
+    A = rng.normal(size=(B, J, 4, 4))
+    prior = GaussianMixture(
+        rng.uniform(0.05, 1.0, (B, J)), m, A @ np.swapaxes(A, -1, -2) + 5.0 * np.eye(4)
+    )
+    Z = rng.normal(0.0, 15.0, (B, M, 2))
+    mask = rng.uniform(size=(B, M)) < 0.8
+    post, u = phd.scan(model, prior, Z, mask)
+    post_g, u_g = phd.scan(model, prior, Z, mask, gate=gate)
+    pred = phd.predict(model, prior)
+    S = model.H @ pred.covs @ model.H.T + model.R
+    bound = (model.detection_prob * pred.weights * np.exp(-gate / 2.0)).sum(axis=1) / np.sqrt(
+        np.linalg.det(2.0 * np.pi * S)
+    ).min(axis=1)  # (B,): every gated term is below its share of this
+    kappa = model.clutter_intensity
+    L, L_g = kappa / np.where(mask, u, 1.0), kappa / np.where(mask, u_g, 1.0)
+    assert np.all(L_g[mask] <= L[mask] * (1 + 1e-12))
+    assert np.all((L - L_g)[mask] <= np.broadcast_to(bound[:, None], mask.shape)[mask] + 1e-15)
+    assert np.any((u_g - u)[mask] > 0)  # something was gated out
+    np.testing.assert_array_equal(u[~mask], 0.0)
+    lost = post.weights.sum(axis=1) - post_g.weights.sum(axis=1)
+    np.testing.assert_allclose(
+        lost, np.where(mask, u_g - u, 0.0).sum(axis=1), rtol=1e-9, atol=1e-12
+    )
