@@ -367,12 +367,7 @@ class PHDFilter:
                 newborn=flags,
                 return_unexplained=True,
             )
-        if ids is None:
-            self.intensity = post
-        else:
-            self.intensity.weights[ids] = post.weights
-            self.intensity.means[ids] = post.means
-            self.intensity.covs[ids] = post.covs
+        self._store(ids, post)
         if self.model.adaptive_birth:
             empty = prev.weights.sum(axis=1) <= 0 if self.seed_empty else None
             new = birth_from_measurements(
@@ -383,6 +378,15 @@ class PHDFilter:
             else:
                 self.pending_birth, self.pending_rows = new, ids
         return post
+
+    def _store(self, ids: np.ndarray | None, post: GaussianMixture) -> None:
+        """Write the posteriors of the filters ``ids`` (all when None) into :attr:`intensity`."""
+        if ids is None:
+            self.intensity = post
+            return
+        self.intensity.weights[ids] = post.weights
+        self.intensity.means[ids] = post.means
+        self.intensity.covs[ids] = post.covs
 
     def _pending_ids(self) -> np.ndarray:
         """The filters of :attr:`pending_birth`'s rows (int array, increasing)."""
