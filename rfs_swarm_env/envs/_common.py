@@ -222,6 +222,15 @@ def scene(
     )
 
 
+def known_options(options: Mapping[str, Any] | None, known: Sequence[str]) -> dict[str, Any] | None:
+    """The entries of ``options`` that are ``known`` reset options (None without options),
+    after :func:`check_near_misses`: the multi-agent adapters' rule for PettingZoo's ``options``."""
+    if not options:
+        return None
+    check_near_misses(options, known)
+    return {k: v for k, v in options.items() if k in known}
+
+
 def check_near_misses(options: Mapping[str, Any], known: Sequence[str]) -> None:
     """Raise for a key of ``options`` that looks like a misspelt one of ``known``.
 

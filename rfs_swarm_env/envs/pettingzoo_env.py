@@ -13,7 +13,7 @@ from pettingzoo import ParallelEnv
 
 from rfs_swarm_env.envs._common import (
     MultiAgentStep,
-    check_near_misses,
+    known_options,
     n_targets,
     resolve_config,
     scene,
@@ -362,10 +362,7 @@ class RFSSwarmParallelEnv(SceneRendering, ParallelEnv):
             self._seed_spaces(seed)
         else:
             seed = int(self.np_random.integers(2**63))
-        core_options = None
-        if options:
-            check_near_misses(options, BATCH_RESET_OPTIONS)
-            core_options = {k: v for k, v in options.items() if k in BATCH_RESET_OPTIONS}
+        core_options = known_options(options, BATCH_RESET_OPTIONS)
         obs, info = self.core.reset(seed=[int(seed)], options=core_options)
         ids = np.flatnonzero(info["born"][0])
         self.agents = [self.possible_agents[i] for i in ids]

@@ -66,7 +66,7 @@ from ray.rllib.env.multi_agent_env import MultiAgentEnv  # noqa: E402
 from ray.rllib.env.multi_agent_env_runner import MultiAgentEnvRunner  # noqa: E402
 from ray.rllib.env.vector.vector_multi_agent_env import VectorMultiAgentEnv  # noqa: E402
 
-from rfs_swarm_env.envs._common import check_near_misses  # noqa: E402
+from rfs_swarm_env.envs._common import known_options  # noqa: E402
 from rfs_swarm_env.envs.multiagent_vector import RFSSwarmMultiAgentVectorEnv  # noqa: E402
 from rfs_swarm_env.envs.pettingzoo_env import (  # noqa: E402
     EXTRA_INFO,
@@ -256,10 +256,7 @@ class RFSSwarmVectorMultiAgentEnv(VectorMultiAgentEnv):
         rows = np.ones(self.num_envs, dtype=bool)
         seeds = self._seeds(seed, rows)
         self._first_reset = False
-        core_options = None
-        if options:  # as the PettingZoo env: its reset options, near-misses raise
-            check_near_misses(options, BATCH_RESET_OPTIONS)
-            core_options = {k: v for k, v in options.items() if k in BATCH_RESET_OPTIONS}
+        core_options = known_options(options, BATCH_RESET_OPTIONS)  # as the PettingZoo env
         obs, info = self.core.reset(seed=seeds, options=core_options)
         self._autoreset[:] = False
         born = info["born"]

@@ -15,6 +15,7 @@ from rfs_swarm_env.envs._common import (
     commander_command,
     commander_layout,
     commander_spaces,
+    known_options,
     n_targets,
     render_fps,
     resolve_config,
@@ -48,6 +49,11 @@ def test_option_checks() -> None:
     check_near_misses({"options": 1, 3: 4}, ("targets", "n_agents"))
     with pytest.raises(ValueError, match="did you mean 'targets'"):
         check_near_misses({"target": None}, ("targets", "n_agents"))
+    known = ("targets", "n_agents")
+    assert known_options(None, known) is None and known_options({}, known) is None
+    assert known_options({"options": 1, "n_agents": 5, 3: 4}, known) == {"n_agents": 5}
+    with pytest.raises(ValueError, match="did you mean 'n_agents'"):
+        known_options({"n_agent": 5}, known)
 
 
 def test_targets_option_and_layout() -> None:
