@@ -352,6 +352,9 @@ def test_gym_rejects_non_real_actions(env_id):
                 env.step(bad)
         with pytest.raises(ValueError, match="NaN"):  # None in an object array reads as NaN
             env.step(np.full(zero.shape, None, dtype=object))
+        # SB3's predict() returns (action, state): a ragged nesting, named, not numpy's message
+        with pytest.raises(ValueError, match="action must be a rectangular array"):
+            env.step((zero, None))
     # real dtypes are accepted: bool, int, float32, float64, objects holding numbers
     for ok in (zero, zero.astype(np.float32), np.zeros(zero.shape, int), zero.astype(object)):
         env.step(ok)

@@ -31,7 +31,10 @@ def real_array(name: str, value: object) -> np.ndarray:
     dates and arbitrary objects are not numbers: only bool, integer and real floating-point
     input (or sequences of Python numbers) is accepted.
     """
-    arr = np.asarray(value)
+    try:
+        arr = np.asarray(value)
+    except ValueError as err:  # ragged nesting, e.g. SB3's (action, state) tuple
+        raise ValueError(f"{name} must be a rectangular array of numbers ({err})") from None
     if arr.dtype.kind not in "biuf":
         if arr.dtype.kind == "O":
             try:
