@@ -11,9 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from rfs_swarm_env._kernels.linalg import matmul
-
-_NJIT = {"cache": True, "error_model": "numpy"}
+from rfs_swarm_env._kernels.linalg import _NJIT, matmul
 
 
 @njit(**_NJIT)

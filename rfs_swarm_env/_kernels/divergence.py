@@ -38,6 +38,8 @@ import numpy as np
 from numba import njit, prange
 
 from rfs_swarm_env._kernels.linalg import (
+    _LOG_2PI,
+    _NJIT,
     cholesky,
     cholesky_inverse,
     half_logdet,
@@ -47,8 +49,6 @@ from rfs_swarm_env._kernels.linalg import (
 )
 from rfs_swarm_env._kernels.threads import parallel_kernel
 
-_LOG_2PI = math.log(2.0 * math.pi)
-_NJIT = {"cache": True, "error_model": "numpy"}
 _NEGLIGIBLE = -41.5  # ln(1e-18): relative size below which a term is dropped
 
 # Divergence kinds (the ``kind`` argument of the kernels; the registry of

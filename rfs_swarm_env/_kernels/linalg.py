@@ -29,7 +29,10 @@ import math
 import numpy as np
 from numba import njit
 
+# the compile options of every kernel module: cached on disk, numpy's error model (a division
+# by zero gives inf or nan instead of raising)
 _NJIT = {"cache": True, "error_model": "numpy"}
+_LOG_2PI = math.log(2.0 * math.pi)  # of the Gaussian normalisers
 
 
 @njit(inline="always", **_NJIT)

@@ -43,10 +43,8 @@ from rfs_swarm_env._kernels.divergence import (  # noqa: F401 (re-exported for t
     rows_pass,
     step_terms,
 )
-from rfs_swarm_env._kernels.linalg import log_sum_exp_sum
+from rfs_swarm_env._kernels.linalg import _NJIT, log_sum_exp_sum
 from rfs_swarm_env._kernels.threads import compile_twice
-
-_NJIT = {"cache": True, "error_model": "numpy"}
 
 
 @njit(inline="always", **_NJIT)

@@ -17,18 +17,19 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from rfs_swarm_env._kernels.linalg import back_solve, cholesky, forward_solve, half_logdet
+from rfs_swarm_env._kernels.linalg import (
+    _LOG_2PI,
+    _NJIT,
+    back_solve,
+    cholesky,
+    forward_solve,
+    half_logdet,
+)
 from rfs_swarm_env._kernels.threads import ParallelKernel
 
-_LOG_2PI = math.log(2.0 * math.pi)
-_NJIT = {"cache": True, "error_model": "numpy"}
 # Reassociation lets LLVM vectorise the branch-free pair loops below; no "nnan"/"ninf": weights
 # of zero enter as log-weights of -inf and must stay exact.
-_NJIT_VEC = {
-    "cache": True,
-    "error_model": "numpy",
-    "fastmath": {"nsz", "arcp", "contract", "reassoc"},
-}
+_NJIT_VEC = {**_NJIT, "fastmath": {"nsz", "arcp", "contract", "reassoc"}}
 _TINY = 1e-300
 
 

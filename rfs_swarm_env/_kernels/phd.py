@@ -27,6 +27,8 @@ import numpy as np
 from numba import njit, prange
 
 from rfs_swarm_env._kernels.linalg import (
+    _LOG_2PI,
+    _NJIT,
     half_logdet,
     inverse2,
     lse_add,
@@ -35,9 +37,6 @@ from rfs_swarm_env._kernels.linalg import (
 )
 from rfs_swarm_env._kernels.phd_merge import _mahalanobis, _merge, _put
 from rfs_swarm_env._kernels.threads import parallel_kernel
-
-_LOG_2PI = math.log(2.0 * math.pi)
-_NJIT = {"cache": True, "error_model": "numpy"}
 
 SURVIVOR = 0
 """Source kind: posterior of the last scan, predicted with survival ``p_S`` (missed term)."""

@@ -16,11 +16,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from rfs_swarm_env._kernels.linalg import spd_inverse
+from rfs_swarm_env._kernels.linalg import _NJIT, spd_inverse
 from rfs_swarm_env._kernels.threads import parallel_kernel
-
-_NJIT = {"cache": True, "error_model": "numpy"}
-
 
 _SIGN = np.int64(-(2**63))
 
