@@ -32,6 +32,7 @@ __all__ = [
     "check_render_mode",
     "commander_command",
     "commander_layout",
+    "commander_setup",
     "commander_spaces",
     "n_targets",
     "render_fps",
@@ -133,6 +134,31 @@ def commander_spaces(cfg: SwarmConfig) -> tuple[ObservationLayout, spaces.Box, s
     observation = spaces.Box(lay.low, lay.high, dtype=np.float32)
     action = spaces.Box(-1.0, 1.0, shape=(cfg.n_groups, command_width(cfg)), dtype=np.float32)
     return lay, observation, action
+
+
+def commander_setup(
+    env: Any,
+    config: SwarmConfig | Mapping[str, Any] | None,
+    preset: str | None,
+    overrides: Mapping[str, Any],
+    render_mode: str | None,
+    width: int,
+    height: int,
+    show_heatmap: bool,
+) -> tuple[SwarmConfig, ObservationLayout, spaces.Box, spaces.Box]:
+    """What a commander env (the Gymnasium env and its vector env) sets up from its keywords.
+
+    The config (:func:`resolve_config`), the render settings (:func:`set_render_options`),
+    ``env.config``, ``env.metadata["render_fps"]`` (:func:`render_fps`) and the rendered region
+    ``env._view`` (:func:`view_bounds`). Returns the config and :func:`commander_spaces` (the
+    layout, one env's observation space, one env's action space).
+    """
+    cfg = resolve_config(config, preset, overrides)
+    set_render_options(env, render_mode, width, height, show_heatmap)
+    env.config = cfg
+    env.metadata = {**env.metadata, "render_fps": render_fps(cfg)}
+    env._view = view_bounds(cfg)
+    return (cfg, *commander_spaces(cfg))
 
 
 def commander_command(

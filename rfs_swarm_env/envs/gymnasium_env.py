@@ -7,16 +7,7 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
-from rfs_swarm_env.envs._common import (
-    commander_command,
-    commander_spaces,
-    render_fps,
-    resolve_config,
-    scene,
-    set_render_options,
-    targets_option,
-    view_bounds,
-)
+from rfs_swarm_env.envs._common import commander_command, commander_setup, scene, targets_option
 from rfs_swarm_env.render.renderer import SceneRendering
 from rfs_swarm_env.swarm.config import SwarmConfig
 from rfs_swarm_env.swarm.simulator import SwarmSimulator
@@ -157,14 +148,11 @@ class RFSSwarmEnv(SceneRendering, gym.Env):
         show_heatmap: bool = False,
         **overrides: Any,
     ) -> None:
-        cfg = resolve_config(config, preset, overrides)
-        set_render_options(self, render_mode, render_width, render_height, show_heatmap)
-        self.config = cfg
+        cfg, self.observation_layout, self.observation_space, self.action_space = commander_setup(
+            self, config, preset, overrides, render_mode, render_width, render_height, show_heatmap
+        )
         self.simulator = SwarmSimulator(cfg)
-        self.observation_layout, self.observation_space, self.action_space = commander_spaces(cfg)
         self._last_divergence: float | None = None
-        self.metadata = {**self.metadata, "render_fps": render_fps(cfg)}
-        self._view = view_bounds(cfg)
 
     # ------------------------------------------------------------------ gymnasium API
     def reset(

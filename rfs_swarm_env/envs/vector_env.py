@@ -13,13 +13,9 @@ from gymnasium.vector.utils import batch_space
 from rfs_swarm_env.envs._common import (
     as_step_count,
     commander_command,
-    commander_spaces,
-    render_fps,
-    resolve_config,
+    commander_setup,
     scene,
-    set_render_options,
     targets_option,
-    view_bounds,
 )
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.swarm.batch import BatchSimulator
@@ -106,18 +102,15 @@ class RFSSwarmVectorEnv(gym.vector.VectorEnv):
         **overrides: Any,
     ) -> None:
         self._renderer: Any = None  # first: close() must work if construction fails
-        cfg = resolve_config(config, preset, overrides)
-        set_render_options(self, render_mode, render_width, render_height, show_heatmap)
-        self.config = cfg
+        cfg, lay, self.single_observation_space, self.single_action_space = commander_setup(
+            self, config, preset, overrides, render_mode, render_width, render_height, show_heatmap
+        )
+        self.observation_layout = lay
         self.sim = BatchSimulator(cfg, num_envs)
         self.num_envs = self.sim.n_swarms
         self._render_envs = _indices(render_envs, self.num_envs)
-        self._view = view_bounds(cfg)
-        lay, self.single_observation_space, self.single_action_space = commander_spaces(cfg)
-        self.observation_layout = lay
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self.metadata = {**self.metadata, "render_fps": render_fps(cfg)}
         self.max_episode_steps = cfg.max_steps
         if max_episode_steps is not None:  # gym.make's TimeLimit: it can only end earlier
             limit = as_step_count(max_episode_steps, "max_episode_steps")

@@ -14,6 +14,7 @@ from rfs_swarm_env.envs._common import (
     check_render_mode,
     commander_command,
     commander_layout,
+    commander_setup,
     commander_spaces,
     known_options,
     n_targets,
@@ -22,6 +23,7 @@ from rfs_swarm_env.envs._common import (
     scene,
     set_render_options,
     targets_option,
+    view_bounds,
 )
 from rfs_swarm_env.envs.observation import state_bounds
 from rfs_swarm_env.envs.vector_env import seed_list
@@ -117,6 +119,18 @@ def test_render_options_and_fps() -> None:
     assert render_fps(SwarmConfig()) == 10
     assert render_fps(SwarmConfig().replace(dt=0.001)) == 30
     assert render_fps(SwarmConfig().replace(dt=5.0)) == 1
+
+
+def test_commander_setup() -> None:
+    env = types.SimpleNamespace(metadata={"render_modes": ["rgb_array"], "render_fps": 30})
+    cfg, lay, obs_space, act_space = commander_setup(
+        env, None, "paper_case2", {"n_agents": 7}, "rgb_array", 320, 200, False
+    )
+    assert cfg == make_config("paper_case2", n_agents=7) and env.config is cfg
+    spaces = commander_spaces(cfg)
+    assert lay == spaces[0] and obs_space == spaces[1] and act_space == spaces[2]
+    assert env.metadata == {"render_modes": ["rgb_array"], "render_fps": render_fps(cfg)}
+    assert env._view == view_bounds(cfg) and env._render_size == (320, 200)
 
 
 def test_step_counts_seeds_and_state_bounds() -> None:
