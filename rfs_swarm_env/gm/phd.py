@@ -198,7 +198,10 @@ class PHDFilter:
     seed_empty : bool
         A filter whose intensity is empty before a scan (first scan, a new observer) gives
         every measurement of it birth weight ``u(z)`` (``nu_b -> inf``, see
-        :func:`birth_from_measurements`).
+        :func:`birth_from_measurements`); when more than ``model.max_components`` of them
+        are kept, they are reduced (:func:`reduce`) to that many, as the posterior is, so
+        that the next scan costs what a regular one does and not one component per
+        measurement.
 
     Attributes
     ----------
@@ -373,11 +376,40 @@ class PHDFilter:
             new = birth_from_measurements(
                 self.model, measurements, mask, u, empty=empty, threshold=self.birth_threshold
             )
+            if empty is not None and np.any(empty):
+                new = self._reduce_seeded(new, empty)
             if keep_other_pending and ids is not None:
                 self._merge_pending(new, ids)
             else:
                 self.pending_birth, self.pending_rows = new, ids
         return post
+
+    def _reduce_seeded(self, births: GaussianMixture, empty: np.ndarray) -> GaussianMixture:
+        """The births of the ``empty`` filters that have more than ``model.max_components``
+        of them, reduced (:func:`reduce`: prune, merge, cap) to that many.
+
+        An empty filter's births are its whole first intensity, one component per measurement
+        (``nu_b -> inf``), so their number grows with the measurements (the neighbours within
+        sensing range), while every other filter's births weigh ``nu_b`` in all and are at
+        most ``nu_b / birth_threshold``. Reduced like an intensity, they keep the next scan's
+        update as large as a filter's regular one: ``J_max + births`` predicted components
+        instead of one per measurement.
+        """
+        m = self.model
+        over = empty & ((births.weights > 0.0).sum(axis=1) > m.max_components)
+        if not over.any():
+            return births
+        red = reduce(
+            births[over],
+            prune_threshold=m.prune_threshold,
+            merge_threshold=m.merge_threshold,
+            max_components=m.max_components,
+        )
+        w, mu, P = births.weights.copy(), births.means.copy(), births.covs.copy()
+        J = red.n_components
+        w[over], mu[over], P[over] = 0.0, 0.0, np.eye(m.dim)
+        w[over, :J], mu[over, :J], P[over, :J] = red.weights, red.means, red.covs
+        return compact_births(GaussianMixture(w, mu, P, validate=False), self.birth_threshold)
 
     def _store(self, ids: np.ndarray | None, post: GaussianMixture) -> None:
         """Write the posteriors of the filters ``ids`` (all when None) into :attr:`intensity`."""

@@ -183,6 +183,56 @@ def test_filter_rows_run_a_subset_with_their_pending_births():
         filt.step(Z, rows=np.array([1]), sensors=np.zeros((1, 2)), detection_prob=0.5)
 
 
+def test_empty_filter_births_beyond_the_cap_are_reduced_like_an_intensity():
+    """An empty filter seeds one birth of weight 1 per measurement; beyond max_components they
+    are merged (weight, mean and covariance with the spread of the means, computed here from
+    the measurements) and capped; an empty filter with fewer births and a filter with an
+    estimate keep theirs as they are."""
+    model = vo_ma_model(adaptive_birth=True, adaptive_birth_rate=0.2, max_components=5)
+    rng = np.random.default_rng(7)
+    centres = np.array([[-300.0, 0.0], [0.0, 250.0], [300.0, -100.0]])
+    clustered = np.repeat(centres, 4, axis=0) + rng.uniform(-2.0, 2.0, (12, 2))
+    spread = np.linspace(-400.0, 400.0, 12)
+    apart = np.stack([spread, -spread], axis=1)  # 73 m apart: nothing merges
+    Z = np.stack([clustered, apart, apart + 1000.0])  # row 2: far from its estimate
+    mask = np.ones((3, 12), dtype=bool)
+    mask[1, 3:] = False  # three births: within the cap
+    initial = GaussianMixture(
+        np.array([[0.0], [0.0], [2.0]]),
+        np.zeros((3, 1, 4)),
+        np.broadcast_to(100.0 * np.eye(4), (3, 1, 4, 4)),
+    )
+    filt = phd.PHDFilter(model, 3, initial, birth_threshold=1e-4, seed_empty=True)
+    filt.step(Z, mask)
+    b = filt.births()
+    kept = b.weights > 0
+    np.testing.assert_array_equal(kept.sum(axis=1), [3, 3, 12])
+    # row 0: the three clusters of four, merged
+    order = np.argsort(b.means[0, kept[0], 0])
+    w0, m0, P0 = b.weights[0, kept[0]][order], b.means[0, kept[0]][order], b.covs[0, kept[0]][order]
+    np.testing.assert_allclose(w0, 4.0)
+    for c in range(3):
+        pts = clustered[4 * c : 4 * c + 4]
+        np.testing.assert_allclose(m0[c, :2], pts.mean(axis=0), rtol=0, atol=1e-9)
+        np.testing.assert_allclose(m0[c, 2:], 0.0, atol=1e-12)
+        spread_cov = np.cov(pts.T, bias=True)
+        np.testing.assert_allclose(P0[c, :2, :2], model._birth_cov[:2, :2] + spread_cov, atol=1e-9)
+        np.testing.assert_allclose(P0[c, 2:, 2:], model._birth_cov[2:, 2:], atol=1e-9)
+    # row 1: three births of weight 1, unmerged; row 2: nu_b in all over all 12 measurements
+    np.testing.assert_array_equal(b.weights[1, kept[1]], [1.0, 1.0, 1.0])
+    np.testing.assert_allclose(b.means[1, kept[1], :2], apart[:3])
+    assert b.weights[2].sum() == pytest.approx(0.2, rel=1e-6)
+    # twelve births that do not merge: the cap keeps five (the first five, weights tied)
+    lone = phd.PHDFilter(model, 1, birth_threshold=1e-4, seed_empty=True)
+    lone.step(apart[None])
+    np.testing.assert_array_equal(lone.births().weights, [[1.0] * 5])
+    np.testing.assert_array_equal(lone.births().means[0, :, :2], apart[:5])
+    # the next scan predicts the posterior's components plus the five capped births
+    pred, newborn = lone.predicted()
+    assert newborn.sum() == 5
+    assert pred.n_components == phd.predict(model, lone.intensity).n_components + 5
+
+
 def test_same_inputs_same_outputs_bit_for_bit():
     model, _, scans = simulate_vo_ma(10, 5)
     runs = []

@@ -92,6 +92,28 @@ def test_neighbours_warning() -> None:
         SwarmSimulator(big)
 
 
+def test_seeded_births_are_capped_at_the_filter_size() -> None:
+    """At reset every per-agent filter is empty and seeds one birth per measurement; with more
+    measurements than ``per_agent_max_components`` they are reduced to that many, so the first
+    step updates as many components as a later one and not one per neighbour."""
+    cap = 5
+    cfg = SwarmConfig().replace(observer={"mode": "per_agent", "per_agent_max_components": cap})
+    with pytest.warns(UserWarning, match="per_agent_max_components"):
+        sim = SwarmSimulator(cfg)
+    sim.reset(np.random.default_rng(0))
+    obs = sim.observers["per_agent"]
+    ids = sim.alive_ids()
+    seen = obs.last_scan.mask.sum(axis=1)
+    births = obs.filter.births(ids).weights
+    live = (births > 0).sum(axis=1)
+    assert seen.max() > cap  # the reduction is exercised
+    np.testing.assert_array_equal(live, np.minimum(live, cap))
+    assert np.all(live == np.where(seen > cap, live, seen))  # fewer: one each, weight 1
+    assert np.all(births.sum(axis=1) <= seen + 1e-9)  # merging keeps mass, the cap drops some
+    sim.step(group_accel=np.zeros((sim.n_groups, 2)))
+    assert np.all((obs.intensity.weights[sim.alive_ids()] > 0).sum(axis=1) <= cap)
+
+
 # --------------------------------------------------------------------------- the registry
 @pytest.mark.parametrize(
     ("mode", "names"),
