@@ -9,9 +9,11 @@ calls these (numba inlines them), so each formula has one home:
   Mahalanobis form ``b^T A^{-1} b``) and ``x = L^{-T} y``;
 - :func:`half_logdet`: ``sum_r ln L[r, r] = ln det(A) / 2``;
 - :func:`cholesky_inverse` / :func:`spd_inverse`: ``A^{-1} = L^{-T} L^{-1}`` (symmetric);
+  :func:`spd_inverses4` is its batched ``4 x 4`` variant (the same operations written out,
+  bit for bit the same inverses, tested), which the merge's many small inverses run faster;
 - :func:`cholesky_batch`: the factors of a batch ``P (n, d, d)``;
 - :func:`matmul`: the dense product ``out = A B`` (a plain triple loop, no BLAS call);
-- :func:`sym_add_product`: ``out = A + X Y`` known to be symmetric (``F P F^T + Q``,
+- :func:`sym_add_product`: ``out[o] = A + X Y`` known to be symmetric (``F P F^T + Q``,
   ``H P H^T + R``), the lower triangle computed and mirrored;
 - :func:`inverse2`: the closed-form inverse of a 2 x 2 SPD matrix (the measurement and
   position-marginal case), with its determinant;
@@ -160,18 +162,116 @@ def matmul(A, B, out):  # three arrays costs more than the call
             out[a, b] = acc
 
 
+@njit(**_NJIT)
+def spd_inverses4(ctab, idx, n, inv, bad):
+    """``inv[c] = ctab[c]^{-1}`` and ``bad[c]`` (not positive definite; ``inv[c]`` is then not
+    used) for the ``4 x 4`` covariances ``c = idx[:n]``: the operations of
+    :func:`spd_inverse` (Cholesky with division by the pivots,
+    then ``L^{-T} L^{-1}``) in the same order, written out for ``d = 4`` over the lower
+    triangles side by side, so that independent covariances share the divider (bit for bit
+    the same inverses, tested)."""
+    A = np.empty((10, n))  # lower triangles, row-major: 00 10 11 20 21 22 30 31 32 33
+    for i in range(n):
+        k = 0
+        for r in range(4):
+            for q in range(r + 1):
+                A[k, i] = ctab[idx[i], r, q]
+                k += 1
+    O = np.empty((10, n))
+    ok = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        s = A[0, i]
+        g = s > 0.0
+        l00 = math.sqrt(s)
+        l10 = A[1, i] / l00
+        s = A[2, i]
+        s -= l10 * l10
+        g &= s > 0.0
+        l11 = math.sqrt(s)
+        l20 = A[3, i] / l00
+        s = A[4, i]
+        s -= l20 * l10
+        l21 = s / l11
+        s = A[5, i]
+        s -= l20 * l20
+        s -= l21 * l21
+        g &= s > 0.0
+        l22 = math.sqrt(s)
+        l30 = A[6, i] / l00
+        s = A[7, i]
+        s -= l30 * l10
+        l31 = s / l11
+        s = A[8, i]
+        s -= l30 * l20
+        s -= l31 * l21
+        l32 = s / l22
+        s = A[9, i]
+        s -= l30 * l30
+        s -= l31 * l31
+        s -= l32 * l32
+        g &= s > 0.0
+        l33 = math.sqrt(s)
+        m00 = 1.0 / l00  # L^{-1}, column by column
+        s = 0.0
+        s -= l10 * m00
+        m10 = s / l11
+        s = 0.0
+        s -= l20 * m00
+        s -= l21 * m10
+        m20 = s / l22
+        s = 0.0
+        s -= l30 * m00
+        s -= l31 * m10
+        s -= l32 * m20
+        m30 = s / l33
+        m11 = 1.0 / l11
+        s = 0.0
+        s -= l21 * m11
+        m21 = s / l22
+        s = 0.0
+        s -= l31 * m11
+        s -= l32 * m21
+        m31 = s / l33
+        m22 = 1.0 / l22
+        s = 0.0
+        s -= l32 * m22
+        m32 = s / l33
+        m33 = 1.0 / l33
+        O[0, i] = 0.0 + m00 * m00 + m10 * m10 + m20 * m20 + m30 * m30  # (L^{-T} L^{-1})_00
+        O[1, i] = 0.0 + m10 * m11 + m20 * m21 + m30 * m31
+        O[2, i] = 0.0 + m11 * m11 + m21 * m21 + m31 * m31
+        O[3, i] = 0.0 + m20 * m22 + m30 * m32
+        O[4, i] = 0.0 + m21 * m22 + m31 * m32
+        O[5, i] = 0.0 + m22 * m22 + m32 * m32
+        O[6, i] = 0.0 + m30 * m33
+        O[7, i] = 0.0 + m31 * m33
+        O[8, i] = 0.0 + m32 * m33
+        O[9, i] = 0.0 + m33 * m33
+        ok[i] = g
+    for i in range(n):
+        c = idx[i]
+        bad[c] = not ok[i]
+        k = 0
+        for r in range(4):
+            for q in range(r + 1):
+                inv[c, r, q] = O[k, i]
+                inv[c, q, r] = O[k, i]
+                k += 1
+
+
 @njit(inline="always", **_NJIT)
-def sym_add_product(A, X, Y, out, n, k):
-    """``out = A + X Y`` for a result known to be symmetric: ``A (n, n)``, ``X (n, k)``,
-    ``Y (k, n)``; entry ``(r, c)``, ``c <= r``, is ``A[r, c]`` plus the products summed in
-    the order of ``k``, copied to ``(c, r)``."""
+def sym_add_product(A, X, Y, out, o, n, k):
+    """``out[o] = A + X Y`` for a result known to be symmetric: ``A (n, n)``, ``X (n, k)``,
+    ``Y (k, n)``, ``out (>= o + 1, n, n)`` (indexed, no view of the row); entry ``(r, c)``,
+    ``c <= r``, is ``A[r, c]`` plus the products summed in the order of ``k``, copied to
+    ``(c, r)``."""
     for r in range(n):
         for c in range(r + 1):
             s = A[r, c]
             for q in range(k):
                 s += X[r, q] * Y[q, c]
-            out[r, c] = s
-            out[c, r] = s
+            out[o, r, c] = s
+            out[o, c, r] = s
 
 
 @njit(inline="always", **_NJIT)

@@ -69,13 +69,14 @@ def _predict(w, m, P, kind, pd, n_src, F, Q, ps, d):
     born = np.zeros(n_src, dtype=np.bool_)
     ppd = np.zeros(n_src)
     tmp = np.zeros((d, d))
+    Ft = np.ascontiguousarray(F.T)
     n = 0
     for i in range(n_src):
         if not w[i] > 0.0:
             continue
         k = kind[i]
         if k >= PREDICTED:
-            _put(pw, pm, pP, n, w[i], m[i], P[i], d)
+            _put(pw, pm, pP, n, w, m, P, i, d)
         else:
             pw[n] = w[i] * (ps if k == SURVIVOR else 1.0)
             for a in range(d):
@@ -89,7 +90,7 @@ def _predict(w, m, P, kind, pd, n_src, F, Q, ps, d):
                     for c in range(d):
                         s += F[a, c] * P[i, c, b]
                     tmp[a, b] = s
-            sym_add_product(Q, tmp, F.T, pP[n], d, d)  # F P F^T + Q
+            sym_add_product(Q, tmp, Ft, pP, n, d, d)  # F P F^T + Q
         born[n] = k == NEWBORN or k == PREDICTED_NEWBORN
         ppd[n] = pd[i]
         n += 1
@@ -110,7 +111,7 @@ def _innovations(pw, pm, pP, ppd, n, H, R, sensor, rng2, d, md):
     K = np.zeros((n, d, md))
     ctab = np.zeros((2 * n, d, d))
     PHt = np.zeros((d, md))
-    S = np.zeros((md, md))
+    S = np.zeros((1, md, md))
     L = np.zeros((md, md))
     Li = np.zeros((md, md))
     for j in range(n):
@@ -131,15 +132,15 @@ def _innovations(pw, pm, pP, ppd, n, H, R, sensor, rng2, d, md):
                 for q in range(d):
                     s += pP[j, r, q] * H[c, q]
                 PHt[r, c] = s
-        sym_add_product(R, H, PHt, S, md, d)  # H P H^T + R
+        sym_add_product(R, H, PHt, S, 0, md, d)  # H P H^T + R
         if md == 2:
-            ok, det, i00, i01, i11 = inverse2(S[0, 0], S[1, 0], S[1, 1], False)
+            ok, det, i00, i01, i11 = inverse2(S[0, 0, 0], S[0, 1, 0], S[0, 1, 1], False)
             if not ok:
                 return eta, pdj, lpw, Sinv, lnorm, K, ctab, False
             Sinv[j, 0, 0], Sinv[j, 0, 1], Sinv[j, 1, 0], Sinv[j, 1, 1] = i00, i01, i01, i11
             logdet = math.log(det)
         else:
-            if not spd_inverse(S, Sinv[j], L, Li):
+            if not spd_inverse(S[0], Sinv[j], L, Li):
                 return eta, pdj, lpw, Sinv, lnorm, K, ctab, False
             logdet = 2.0 * half_logdet(L)
         lnorm[j] = -0.5 * logdet - 0.5 * md * _LOG_2PI

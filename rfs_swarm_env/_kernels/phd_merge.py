@@ -16,7 +16,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from rfs_swarm_env._kernels.linalg import _NJIT, spd_inverse
+from rfs_swarm_env._kernels.linalg import _NJIT, spd_inverse, spd_inverses4
 from rfs_swarm_env._kernels.threads import parallel_kernel
 
 _SIGN = np.int64(-(2**63))
@@ -141,13 +141,16 @@ def _point_grid(pos, ne, ec, r2):
 
 
 @njit(**_NJIT)
-def _block_weights(ew, ne, home, nx, ny):
-    """``blk (nx ny,)``: the weight listed in the 3 x 3 cells around each cell, and the weight
-    of the shared list: a cluster whose leader lies in a cell weighs at most the sum of the two
-    (its members are listed around the leader's cell or in the shared list)."""
-    blk = np.zeros(nx * ny)
+def _block_weights(ew, ne, home, alive, nx, ny):
+    """``blk (nx ny,)``: the weight of the unassigned (``alive``) entries listed in the 3 x 3
+    cells around each cell, and that of the shared list: a cluster whose leader lies in a cell
+    weighs at most the sum of the two (its members are listed around the leader's cell or in
+    the shared list). Made at the first look at the bound, then kept up to date."""
+    blk = np.zeros(max(nx * ny, 1))
     w_big = 0.0
     for e in range(ne):
+        if not alive[e]:
+            continue
         if home[e] < 0:
             w_big += ew[e]
         else:
@@ -338,7 +341,7 @@ def _merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P, d):
     exact = np.empty(0, dtype=np.int64)  # ranks of np.argsort(em[:ne, 0]), made on a tie
     x0, y0, ih, nx, ny, start, items, big, n_big, home = _point_grid(pos, ne, ec, r2)
     g_end = start[1:].copy()  # end of the unassigned prefix of each cell list
-    blk, w_big = _block_weights(ew, ne, home, nx, ny)  # the cell bound (docstring)
+    blk, w_big = np.zeros(0), 0.0  # the cell bound (docstring), made at its first look
     every = max(1, nx * ny // 32)  # clusters between two looks at the bound (O(32) each)
     cand = np.empty(ne + 1, dtype=np.int64)
     cw = np.empty(ne)
@@ -372,12 +375,13 @@ def _merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P, d):
             alive[e] = not joined
         exact = _order_members(members, n_mem, em, exact, ne)
         tw = _moments(members, n_mem, ew, em, ec, ctab, cm[n_c], cP[n_c], d)
-        for t in range(n_mem):
-            e = members[t]
-            if home[e] < 0:
-                w_big -= ew[e]
-            else:
-                _add_block(blk, home[e], -ew[e], nx, ny)
+        if blk.shape[0]:
+            for t in range(n_mem):
+                e = members[t]
+                if home[e] < 0:
+                    w_big -= ew[e]
+                else:
+                    _add_block(blk, home[e], -ew[e], nx, ny)
         cw[n_c] = tw
         n_c += 1
         rem -= tw
@@ -389,8 +393,11 @@ def _merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P, d):
             top[k] = tw
         if n_c >= jmax and rem + slack < top[0]:
             break
-        if n_c >= jmax and n_c % every == 0 and np.max(blk) + w_big + slack < top[0]:
-            break
+        if n_c >= jmax and n_c % every == 0:
+            if not blk.shape[0]:
+                blk, w_big = _block_weights(ew, ne, home, alive, nx, ny)
+            if np.max(blk) + w_big + slack < top[0]:
+                break
     _write_heaviest(cw, cm, cP, n_c, jmax, out_w, out_m, out_P, d)
     return True
 
@@ -405,11 +412,18 @@ def _inverses(ctab, ec, ne, d):
     used = np.zeros(C, dtype=np.bool_)
     for e in range(ne):
         used[ec[e]] = True
-    L = np.zeros((d, d))
-    Li = np.zeros((d, d))
+    idx = np.empty(C, dtype=np.int64)
+    n_used = 0
     for c in range(C):
-        if used[c]:
-            bad[c] = not spd_inverse(ctab[c], inv[c], L, Li)
+        idx[n_used] = c
+        n_used += used[c]
+    if d == 4:
+        spd_inverses4(ctab, idx, n_used, inv, bad)
+    else:
+        L = np.zeros((d, d))
+        Li = np.zeros((d, d))
+        for i in range(n_used):
+            bad[idx[i]] = not spd_inverse(ctab[idx[i]], inv[idx[i]], L, Li)
     return inv, bad, used
 
 
@@ -446,13 +460,14 @@ def _moments(members, n_mem, ew, em, ec, ctab, mu, P, d):
 
 
 @njit(inline="always", **_NJIT)
-def _put(out_w, out_m, out_P, r, w, m, P, d):
-    """Component ``r`` of ``out_* (n, ...)`` = ``(w, m (d,), P (d, d))``, copied."""
-    out_w[r] = w
+def _put(out_w, out_m, out_P, r, w, m, P, i, d):
+    """Component ``r`` of ``out_* (n, ...)`` = component ``i`` of ``w (n,), m (n, d),
+    P (n, d, d)``, copied (indexed, not through views of rows)."""
+    out_w[r] = w[i]
     for a in range(d):
-        out_m[r, a] = m[a]
+        out_m[r, a] = m[i, a]
         for b in range(d):
-            out_P[r, a, b] = P[a, b]
+            out_P[r, a, b] = P[i, a, b]
 
 
 @njit(**_NJIT)
@@ -464,7 +479,7 @@ def _write_heaviest(cw, cm, cP, n_c, jmax, out_w, out_m, out_P, d):
     for r in range(jmax):
         if r < keep:
             k = order[r]
-            _put(out_w, out_m, out_P, r, cw[k], cm[k], cP[k], d)
+            _put(out_w, out_m, out_P, r, cw, cm, cP, k, d)
         else:
             out_w[r] = 0.0
             for a in range(d):
