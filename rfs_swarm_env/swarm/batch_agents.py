@@ -42,7 +42,7 @@ from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.gm.phd import PHDFilter
 from rfs_swarm_env.swarm.config import SwarmConfig
 from rfs_swarm_env.swarm.observers import SCAN_GATE, agent_model
-from rfs_swarm_env.swarm.sensing import Scan, pack
+from rfs_swarm_env.swarm.sensing import Scan, check_sensor, disc_points, pack
 
 if TYPE_CHECKING:
     from rfs_swarm_env.swarm.batch import BatchSimulator
@@ -117,7 +117,7 @@ def agent_scans(
     """
     x = np.asarray(states, dtype=np.float64)
     live = _scanning(x, np.asarray(alive, dtype=bool), streams, swarms)
-    _check_sensor(detection_prob, noise_std, sensing_range, clutter_rate)
+    check_sensor(detection_prob, noise_std, clutter_rate, sensing_range)
     B = live.shape[0]
     sb, si = np.nonzero(live)
     p = x[sb, si, :2]
@@ -160,26 +160,13 @@ def _scanning(
     return live & rows[:, None]
 
 
-def _check_sensor(
-    detection_prob: float, noise_std: float, sensing_range: float, clutter_rate: float
-) -> None:
-    """``ValueError`` for sensor parameters outside their ranges (:func:`agent_scans`)."""
-    if not 0.0 <= detection_prob <= 1.0:
-        raise ValueError(f"detection_prob must be in [0, 1], got {detection_prob}")
-    if not (np.isfinite(noise_std) and noise_std >= 0):
-        raise ValueError(f"noise_std must be finite and >= 0, got {noise_std}")
-    if not (np.isfinite(sensing_range) and sensing_range > 0):
-        raise ValueError(f"sensing_range must be finite and > 0, got {sensing_range}")
-    if not (np.isfinite(clutter_rate) and clutter_rate >= 0):
-        raise ValueError(f"clutter_rate must be finite and >= 0, got {clutter_rate}")
-
-
 def _clutter(
     streams: np.ndarray, p: np.ndarray, sb: np.ndarray, B: int, r: float, clutter_rate: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """The false alarms of the sensors at ``p (n, 2)`` (swarm ``sb (n,)``): one Poisson count
-    per sensor, two uniforms per false alarm from its swarm's stream (radius ``r sqrt(u_1)``,
-    angle ``2 pi u_2``). Returns their sensor rows ``(K,)`` and positions ``(K, 2)``."""
+    per sensor, two uniforms per false alarm from its swarm's stream
+    (:func:`~rfs_swarm_env.swarm.sensing.disc_points`). Returns their sensor rows ``(K,)``
+    and positions ``(K, 2)``."""
     n = sb.size
     if not (clutter_rate > 0 and n):
         return np.zeros(0, dtype=np.int64), np.zeros((0, 2))
@@ -187,9 +174,7 @@ def _clutter(
     k = streams_rng.poisson_ragged(streams, n_live, clutter_rate, packed=True)
     c_obs = np.repeat(np.arange(n), k)
     uc, _ = streams_rng.ragged(streams, np.bincount(sb[c_obs], minlength=B), 2, 0, packed=True)
-    rad = r * np.sqrt(uc[:, 0])
-    ang = 2.0 * np.pi * uc[:, 1]
-    return c_obs, p[c_obs] + np.stack([rad * np.cos(ang), rad * np.sin(ang)], axis=-1)
+    return c_obs, disc_points(p[c_obs], r, uc[:, 0], uc[:, 1])
 
 
 class BatchAgentPHD:

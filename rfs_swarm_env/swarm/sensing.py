@@ -111,17 +111,44 @@ def neighbour_pairs(positions: np.ndarray, radius: float) -> tuple[np.ndarray, n
     return i.astype(np.int64), j.astype(np.int64)
 
 
-def _check(positions: np.ndarray, detection_prob: float, noise_std: float, clutter: float) -> None:
+def _check(
+    positions: np.ndarray,
+    detection_prob: float,
+    noise_std: float,
+    clutter: float,
+    sensing_range: float = 1.0,
+) -> None:
     if positions.ndim != 2 or positions.shape[1] != 2:
         raise ValueError(f"positions must have shape (N, 2), got {positions.shape}")
     if not np.all(np.isfinite(positions)):
         raise ValueError("positions must be finite")
+    check_sensor(detection_prob, noise_std, clutter, sensing_range)
+
+
+def check_sensor(
+    detection_prob: float, noise_std: float, clutter_rate: float, sensing_range: float = 1.0
+) -> None:
+    """``ValueError`` for sensor parameters outside their ranges: ``p_D`` in [0, 1], noise std
+    and clutter rate finite and >= 0, sensing range finite and > 0."""
     if not 0.0 <= detection_prob <= 1.0:
         raise ValueError(f"detection_prob must be in [0, 1], got {detection_prob}")
     if not noise_std >= 0 or not np.isfinite(noise_std):
         raise ValueError(f"noise_std must be finite and >= 0, got {noise_std}")
-    if not clutter >= 0 or not np.isfinite(clutter):
-        raise ValueError(f"clutter_rate must be finite and >= 0, got {clutter}")
+    if not clutter_rate >= 0 or not np.isfinite(clutter_rate):
+        raise ValueError(f"clutter_rate must be finite and >= 0, got {clutter_rate}")
+    if not (np.isfinite(sensing_range) and sensing_range > 0):
+        raise ValueError(f"sensing_range must be finite and > 0, got {sensing_range}")
+
+
+def disc_points(
+    centres: np.ndarray, radius: float, u_radius: np.ndarray, u_angle: np.ndarray
+) -> np.ndarray:
+    """Points uniform on the discs of ``radius`` around ``centres (K, 2)`` from two uniforms
+    each, ``u_radius, u_angle (K,)``: ``c + radius sqrt(u_r) (cos 2 pi u_a, sin 2 pi u_a)``
+    (the false alarms of a sensor)."""
+    rad = radius * np.sqrt(u_radius)
+    ang = 2.0 * np.pi * u_angle
+    return centres + np.stack([rad * np.cos(ang), rad * np.sin(ang)], axis=-1)
 
 
 def agent_scan(
@@ -157,9 +184,7 @@ def agent_scan(
     Scan with B = N; ``clutter_intensity = lambda_c / (pi r^2)``.
     """
     p = np.asarray(positions, dtype=np.float64)
-    _check(p, detection_prob, noise_std, clutter_rate)
-    if not sensing_range > 0:
-        raise ValueError(f"sensing_range must be > 0, got {sensing_range}")
+    _check(p, detection_prob, noise_std, clutter_rate, sensing_range)
     n = p.shape[0]
     obs, tgt = neighbour_pairs(p, sensing_range)
     hit = rng.random(obs.size) < detection_prob
@@ -167,9 +192,8 @@ def agent_scan(
     z_det = p[tgt] + noise_std * rng.standard_normal((tgt.size, 2))
     n_clutter = rng.poisson(clutter_rate, size=n) if clutter_rate > 0 else np.zeros(n, int)
     c_obs = np.repeat(np.arange(n), n_clutter)
-    rad = sensing_range * np.sqrt(rng.random(c_obs.size))
-    ang = 2.0 * np.pi * rng.random(c_obs.size)
-    z_clut = p[c_obs] + np.stack([rad * np.cos(ang), rad * np.sin(ang)], axis=-1)
+    u_radius = rng.random(c_obs.size)
+    z_clut = disc_points(p[c_obs], sensing_range, u_radius, rng.random(c_obs.size))
     sensor = np.concatenate([obs, c_obs])
     values = np.concatenate([z_det, z_clut])
     source = np.concatenate([tgt, np.full(c_obs.size, -1, dtype=np.int64)])

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rfs_swarm_env.swarm.sensing import agent_scan, global_scan, neighbour_pairs, pack
+from rfs_swarm_env.swarm.sensing import agent_scan, disc_points, global_scan, neighbour_pairs, pack
 
 
 def _brute_pairs(p: np.ndarray, r: float) -> set[tuple[int, int]]:
@@ -122,6 +122,7 @@ def test_empty_swarm() -> None:
         (agent_scan, np.zeros((3, 3)), {}, "positions"),
         (agent_scan, np.full((2, 2), np.nan), {}, "finite"),
         (agent_scan, np.zeros((2, 2)), {"sensing_range": 0.0}, "sensing_range"),
+        (agent_scan, np.zeros((2, 2)), {"sensing_range": np.inf}, "sensing_range"),
         (global_scan, np.zeros((2, 2)), {"clutter_rate": -1.0}, "clutter_rate"),
     ],
 )
@@ -129,3 +130,21 @@ def test_bad_inputs_name_the_parameter(scan, positions, bad, match) -> None:
     kwargs = {**(_AGENT if scan is agent_scan else _GLOBAL), **bad}
     with pytest.raises(ValueError, match=match):
         scan(positions, np.random.default_rng(4), **kwargs)
+
+
+def test_disc_points_are_uniform_on_the_disc() -> None:
+    """Monte Carlo: inside the disc, a quarter of the points within half the radius (area
+    ratio), mean at the centre, E|x - c|^2 = r^2 / 2, angles uniform over the quadrants."""
+    rng = np.random.default_rng(8)
+    n, r = 200_000, 2.5
+    centre = np.array([[1.0, -3.0]])
+    x = disc_points(np.repeat(centre, n, axis=0), r, rng.random(n), rng.random(n))
+    d = x - centre
+    d2 = np.sum(d * d, axis=1)
+    se = 1.0 / np.sqrt(n)
+    assert d2.max() <= r * r
+    assert abs(np.mean(d2 <= (r / 2) ** 2) - 0.25) < 5 * 0.433 * se
+    assert abs(d2.mean() - r * r / 2) < 5 * (r * r / np.sqrt(12)) * se
+    np.testing.assert_allclose(d.mean(axis=0), 0.0, atol=5 * (r / 2) * se)
+    quadrant = (d[:, 0] > 0).astype(int) * 2 + (d[:, 1] > 0)
+    np.testing.assert_allclose(np.bincount(quadrant) / n, 0.25, atol=5 * 0.433 * se)
