@@ -146,7 +146,7 @@ def _block_weights(ew, ne, home, alive, nx, ny):
     cells around each cell, and that of the shared list: a cluster whose leader lies in a cell
     weighs at most the sum of the two (its members are listed around the leader's cell or in
     the shared list). Made at the first look at the bound, then kept up to date."""
-    blk = np.zeros(max(nx * ny, 1))
+    blk = np.zeros(nx * ny)
     w_big = 0.0
     for e in range(ne):
         if not alive[e]:
@@ -341,7 +341,8 @@ def _merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P, d):
     exact = np.empty(0, dtype=np.int64)  # ranks of np.argsort(em[:ne, 0]), made on a tie
     x0, y0, ih, nx, ny, start, items, big, n_big, home = _point_grid(pos, ne, ec, r2)
     g_end = start[1:].copy()  # end of the unassigned prefix of each cell list
-    blk, w_big = np.zeros(0), 0.0  # the cell bound (docstring), made at its first look
+    blk, w_big, have_blk = np.zeros(0), 0.0, False  # the cell bound (docstring), made at its
+    # first look and kept up to date from then on
     every = max(1, nx * ny // 32)  # clusters between two looks at the bound (O(32) each)
     cand = np.empty(ne + 1, dtype=np.int64)
     cw = np.empty(ne)
@@ -375,7 +376,7 @@ def _merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P, d):
             alive[e] = not joined
         exact = _order_members(members, n_mem, em, exact, ne)
         tw = _moments(members, n_mem, ew, em, ec, ctab, cm[n_c], cP[n_c], d)
-        if blk.shape[0]:
+        if have_blk:
             for t in range(n_mem):
                 e = members[t]
                 if home[e] < 0:
@@ -394,8 +395,9 @@ def _merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P, d):
         if n_c >= jmax and rem + slack < top[0]:
             break
         if n_c >= jmax and n_c % every == 0:
-            if not blk.shape[0]:
+            if not have_blk:
                 blk, w_big = _block_weights(ew, ne, home, alive, nx, ny)
+                have_blk = True
             if np.max(blk) + w_big + slack < top[0]:
                 break
     _write_heaviest(cw, cm, cP, n_c, jmax, out_w, out_m, out_P, d)

@@ -404,11 +404,9 @@ class PHDFilter:
             prune_threshold=m.prune_threshold,
             merge_threshold=m.merge_threshold,
             max_components=m.max_components,
-        )
+        ).pad(births.n_components)
         w, mu, P = births.weights.copy(), births.means.copy(), births.covs.copy()
-        J = red.n_components
-        w[over], mu[over], P[over] = 0.0, 0.0, np.eye(m.dim)
-        w[over, :J], mu[over, :J], P[over, :J] = red.weights, red.means, red.covs
+        w[over], mu[over], P[over] = red.weights, red.means, red.covs
         return compact_births(GaussianMixture(w, mu, P, validate=False), self.birth_threshold)
 
     def _store(self, ids: np.ndarray | None, post: GaussianMixture) -> None:
