@@ -18,7 +18,7 @@ import numpy as np
 from rfs_swarm_env.control.mpc import RFSMPC, MPCConfig, MPCResult
 from rfs_swarm_env.gm.divergence import REGISTRY
 from rfs_swarm_env.swarm.reward import cost_mixtures
-from rfs_swarm_env.swarm.steering import command_bounds, to_action
+from rfs_swarm_env.swarm.steering import command_bounds, command_width, to_action, zero_action
 
 __all__ = [
     "STEERING_HORIZON",
@@ -176,9 +176,16 @@ class RFSMPCPolicy:
     ``predict(observation)`` decodes the flat observation with the environment's
     ``observation_layout.decode`` (group statistics ``(K, 4)`` with agent counts as weights,
     desired formation, time), solves :class:`RFSMPC` and returns the first control scaled to
-    the action box: ``clip(u_0 / max_accel, -1, 1)``, shape ``(K, 2)``, float32. Batched
-    observations ``(n_envs, obs_dim)`` give actions ``(n_envs, K, 2)``, with one controller
-    (and warm start) per environment.
+    the action box: ``clip(u_0 / max_accel, -1, 1)``, shape ``(K, w)``, float32, ``w`` the
+    env's command width (2 for the mean-only command, 4 under covariance steering, where the
+    gains ``k_p``, ``k_v`` are mapped to their action entries too). Batched observations
+    ``(n_envs, obs_dim)`` give actions ``(n_envs, K, w)``, with one controller (and warm
+    start) per environment.
+
+    ``steer_covariance=False`` on a covariance-steering env is the **mean-only RFS-MPC** on
+    that env: the MPC is set up as on the mean-only command (:func:`env_defaults` with
+    ``steering=False``), plans the group accelerations only, and the gain entries of its
+    action are those of ``k_p = k_v = 0`` (:func:`~rfs_swarm_env.swarm.steering.zero_action`).
 
     Parameters
     ----------
@@ -219,7 +226,7 @@ class RFSMPCPolicy:
             np.isfinite(self.component_var) and self.component_var > 0
         ):
             raise ValueError(f"component_var must be finite and > 0, got {self.component_var!r}")
-        options = env_defaults(config)
+        options = env_defaults(config, steering=mpc_options.get("steer_covariance") is not False)
         options.update(mpc_options)
         if options.get("max_accel") is None:
             raise ValueError(
@@ -239,6 +246,9 @@ class RFSMPCPolicy:
             if cfg.steer_covariance
             else command_bounds(self.max_accel)
         )  # the env's action map (steering.command_from_action)
+        self._gains: np.ndarray | None = None  # (K, 2) action entries of k_p = k_v = 0
+        if config is not None and command_width(config) == 4 and not cfg.steer_covariance:
+            self._gains = zero_action(config)[:, 2:]  # the mean-only MPC on a steering env
         self._controllers: list[RFSMPC] = []
         self.last_results: list[MPCResult] = []
 
@@ -253,7 +263,7 @@ class RFSMPCPolicy:
         return self._controllers[index]
 
     def action_for(self, observation: np.ndarray, index: int = 0) -> np.ndarray:
-        """Action ``(K, 2)`` float32 in ``[-1, 1]`` for one flat observation."""
+        """Action ``(K, w)`` float32 in ``[-1, 1]`` for one flat observation."""
         decoded = self.layout.decode(observation)
         f, g = cost_mixtures(
             decoded.groups,
@@ -266,6 +276,8 @@ class RFSMPCPolicy:
             self.last_results.append(res)
         self.last_results[index] = res
         act = to_action(res.action, *self._bounds)  # the env's affine command map, inverted
+        if self._gains is not None:
+            act = np.concatenate([act, self._gains], axis=-1)
         return np.nan_to_num(act, nan=0.0).astype(np.float32)  # res.action is always finite
 
     def predict(

@@ -131,3 +131,33 @@ def test_mean_only_policy_on_rfsswarm_env_decreases_divergence():
     pol = next(iter(policies.values()))
     assert pol.config.dt == pytest.approx(0.1) and pol.config.max_accel == pytest.approx(2.0)
     assert pol.config.divergence == "l2_softmin"
+
+
+def test_mean_only_mpc_on_a_steering_env_plans_accelerations_with_zero_gains():
+    """``steer_covariance=False`` on a covariance-steering env: the accelerations of the MPC set
+    up for the mean-only command (same observations), and the gain entries of k_p = k_v = 0."""
+    import gymnasium as gym
+
+    from rfs_swarm_env.swarm.steering import command_from_action
+
+    env = gym.make("RFSSwarmGroundTruth-v0")
+    mean_env = gym.make("RFSSwarmGroundTruth-v0", steering={"mode": "mean"})
+    mean_only = RFSMPCPolicy(env, steer_covariance=False)
+    reference = RFSMPCPolicy(mean_env)
+    steering = RFSMPCPolicy(env)
+    assert not mean_only.config.steer_covariance and steering.config.steer_covariance
+    assert mean_only.config.horizon == reference.config.horizon != steering.config.horizon
+    obs, _ = env.reset(seed=3)
+    cfg = env.unwrapped.config
+    for _ in range(4):
+        a, _ = mean_only.predict(obs)
+        b, _ = reference.predict(obs)
+        assert a.shape == env.action_space.shape == (cfg.n_groups, 4) and a.dtype == np.float32
+        assert env.action_space.contains(a)
+        np.testing.assert_array_equal(a[:, :2], b)
+        command = command_from_action(a, cfg)
+        np.testing.assert_allclose(command[:, 2:], 0.0, atol=1e-6)  # k_p = k_v = 0
+        assert np.any(np.abs(a[:, :2]) > 0.05)  # it does steer the means
+        obs, *_ = env.step(a)
+    env.close()
+    mean_env.close()
