@@ -796,6 +796,102 @@ def load_learning_curve(run: Path) -> dict[str, np.ndarray]:
     return out
 
 
+def budget_to_reach(
+    timesteps: np.ndarray, returns: np.ndarray, target: float, *, tail: float = 0.5
+) -> dict[str, float]:
+    """Extrapolate a learning curve to the budget at which it would reach ``target``.
+
+    Fits ``R(t) = a + b ln t`` by least squares to the mean evaluation return of the last
+    ``tail`` fraction of the evaluations (at least 3 points) and solves ``R(t*) = target``:
+    ``t* = exp((target - a) / b)``. The log-linear form is optimistic for a curve that
+    flattens (it never saturates), so ``t*`` is a lower bound of what the trend asks for;
+    ``t*_range`` uses the slope ``b +- 1`` standard error.
+
+    Parameters
+    ----------
+    timesteps : (E,) evaluation times, in the run's unit; returns : (E,) or (E, n) their returns
+    target : the return to reach (e.g. the reference controller's mean return)
+
+    Returns
+    -------
+    dict with ``slope`` (return per e-fold of budget), ``slope_se``, ``last_t``, ``last_r``
+    (the fit's value at the last evaluation), ``t_star`` and ``t_star_range`` (``inf`` where
+    the fitted slope is not positive, 0 where the target is already reached).
+    """
+    t = np.asarray(timesteps, dtype=np.float64)
+    r = np.asarray(returns, dtype=np.float64)
+    r = r.mean(axis=1) if r.ndim == 2 else r
+    if t.shape != r.shape or t.size < 3 or np.any(t <= 0):
+        raise ValueError("need >= 3 evaluations at positive timesteps, one return (row) each")
+    n = max(3, int(np.ceil(tail * t.size)))
+    x, y = np.log(t[-n:]), r[-n:]
+    A = np.stack([np.ones_like(x), x], axis=1)
+    (a, b), *_ = np.linalg.lstsq(A, y, rcond=None)
+    resid = y - A @ np.array([a, b])
+    dof = max(n - 2, 1)
+    se = float(np.sqrt(resid @ resid / dof / np.sum((x - x.mean()) ** 2)))
+    last = float(a + b * x[-1])
+
+    def solve(slope: float) -> float:
+        if last >= target:
+            return 0.0
+        if slope <= 0:
+            return float("inf")
+        return float(t[-1] * np.exp((target - last) / slope))
+
+    return {
+        "slope": float(b),
+        "slope_se": se,
+        "last_t": float(t[-1]),
+        "last_r": last,
+        "target": float(target),
+        "t_star": solve(float(b)),
+        "t_star_range": [solve(float(b) + se), solve(float(b) - se)],
+    }
+
+
+def extrapolation(
+    results: dict[str, dict[str, list[dict[str, Any]]]], runs: dict[str, Path], label: str
+) -> dict[str, Any]:
+    """:func:`budget_to_reach` of every run's evaluation curve to the mean return of policy
+    ``label`` on the first task that has it (``ValueError`` if none does)."""
+    tasks = [t for t, d in results.items() if label in d]
+    if not tasks:
+        raise ValueError(f"--extrapolate-to {label!r}: no task was evaluated with that policy")
+    target = float(np.mean([e["return"] for e in results[tasks[0]][label]]))
+    out: dict[str, Any] = {"reference": label, "task": tasks[0], "runs": {}}
+    for name, run in runs.items():
+        c = load_learning_curve(run)
+        if "eval_t" in c and c["eval_t"].size >= 3:
+            out["runs"][name] = budget_to_reach(c["eval_t"], c["eval_r"], target)
+    return out
+
+
+def extrapolation_markdown(ex: dict[str, Any]) -> str:
+    """The :func:`extrapolation` as a Markdown table."""
+    lines = [
+        f"Budget at which each learning curve would reach {ex['reference']}'s mean return on "
+        f"{ex['task']}: ``R = a + b ln t`` fitted to the last half of its evaluations "
+        "(``budget_to_reach``; optimistic for a flattening curve).",
+        "",
+        "| run | last evaluation at | fitted return there | target return | slope per e-fold "
+        "(± s.e.) | budget to reach it [slope ± s.e.] |",
+        "| --- | ---: | ---: | ---: | ---: | ---: |",
+    ]
+
+    def budget(t: float) -> str:
+        return "never (no rising trend)" if np.isinf(t) else _fmt(t)
+
+    for name, b in ex["runs"].items():
+        lo, hi = b["t_star_range"]
+        lines.append(
+            f"| {name} | {_fmt(b['last_t'])} | {_fmt(b['last_r'])} | {_fmt(b['target'])} | "
+            f"{_fmt(b['slope'])} ± {_fmt(b['slope_se'])} | {budget(b['t_star'])} "
+            f"[{budget(lo)}, {budget(hi)}] |"
+        )
+    return "\n".join(lines) + "\n"
+
+
 CURVE_X_LABEL = "training timesteps (single agent: decisions; multi-agent: each run's unit)"
 
 
@@ -937,6 +1033,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", type=Path, default=Path("eval_out"))
     p.add_argument("--runs", nargs="*", default=None, help="run folders for the learning curve")
+    p.add_argument(
+        "--extrapolate-to",
+        default=None,
+        metavar="LABEL",
+        help="fit each learning curve's tail (return vs ln budget, budget_to_reach) and report "
+        "the budget at which it would reach LABEL's mean return on the first task",
+    )
     p.add_argument("--no-video", action="store_true", help="skip the videos")
     p.add_argument(
         "--no-plots", action="store_true", help="skip the divergence and learning-curve plots"
@@ -1066,6 +1169,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                 runs[spec.label] = p.parent if p.suffix == ".zip" else p
     if runs and not args.no_plots:
         plot_learning_curves(runs, out / f"{args.name}_learning_curve.png")
+    if args.extrapolate_to is not None:
+        summary["extrapolation"] = extrapolation(results, runs, args.extrapolate_to)
+        (out / f"{args.name}.json").write_text(json.dumps(summary, indent=1, default=float))
+        with (out / f"{args.name}.md").open("a") as f:
+            f.write("\n" + extrapolation_markdown(summary["extrapolation"]))
     if not args.no_video:
         # one video per policy: on the first task of its setting
         firsts = {t.setting: t for t in reversed(tasks)}

@@ -300,3 +300,37 @@ def test_paired_comparison(evaluate):
     assert row["integrated_divergence"]["mean_diff"] == pytest.approx(-2.0 * gain.mean())
     text = evaluate.paired_markdown({"task": [row]})
     assert "| task | a − b | 8 |" in text and "100%" in text
+
+
+def test_budget_to_reach_extrapolates_the_log_linear_trend(evaluate, tmp_path):
+    t = np.array([1e5, 2e5, 4e5, 8e5, 1.6e6, 3.2e6])
+    r = -1000.0 + 100.0 * np.log(t)  # exactly log-linear
+    b = evaluate.budget_to_reach(t, np.stack([r - 5.0, r + 5.0], axis=1), target=r[-1] + 100.0)
+    assert b["slope"] == pytest.approx(100.0) and b["slope_se"] == pytest.approx(0.0, abs=1e-9)
+    assert b["t_star"] == pytest.approx(3.2e6 * math.e)  # one more e-fold of budget
+    assert b["t_star_range"] == pytest.approx([3.2e6 * math.e] * 2)
+    # only the tail is fitted: an early jump does not move the fit
+    r2 = r.copy()
+    r2[:2] -= 500.0
+    assert evaluate.budget_to_reach(t, r2, r[-1] + 100.0)["slope"] == pytest.approx(100.0)
+    # reached already -> 0; a flat or falling trend never reaches it
+    assert evaluate.budget_to_reach(t, r, r[-1] - 1.0)["t_star"] == 0.0
+    flat = evaluate.budget_to_reach(t, 5.0 - 1e-3 * np.log(t), 10.0)
+    assert flat["t_star"] == math.inf and flat["t_star_range"][1] == math.inf
+    # noisy tail: the range brackets the point estimate
+    rng = np.random.default_rng(0)
+    noisy = evaluate.budget_to_reach(t, r + rng.normal(0, 20, t.size), r[-1] + 300.0)
+    lo, hi = noisy["t_star_range"]
+    assert lo <= noisy["t_star"] <= hi and noisy["slope_se"] > 0
+    with pytest.raises(ValueError, match=">= 3 evaluations"):
+        evaluate.budget_to_reach(t[:2], r[:2], 0.0)
+    # extrapolation(): every run's evaluation curve against a policy's mean return
+    run = tmp_path / "run"
+    (run / "eval").mkdir(parents=True)
+    np.savez(run / "eval" / "evaluations.npz", timesteps=t, results=r[:, None])
+    results = {"task": {"ref": [{"return": r[-1] + 100.0}, {"return": r[-1] + 100.0}]}}
+    ex = evaluate.extrapolation(results, {"run": run}, "ref")
+    assert ex["runs"]["run"]["t_star"] == pytest.approx(3.2e6 * math.e)
+    assert "| run |" in evaluate.extrapolation_markdown(ex)
+    with pytest.raises(ValueError, match="no task"):
+        evaluate.extrapolation(results, {"run": run}, "other")
