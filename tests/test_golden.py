@@ -13,23 +13,13 @@ from golden_rollouts import GOLDEN_DIR, rollouts
 
 ROLLOUTS = rollouts()
 
-# H1b: the reward's divergence is the one divergence kernel's (_kernels/divergence.py, the MPC's):
-# <f,f> over unordered pairs after a Cauchy-Schwarz shift instead of a pairwise log-sum-exp, Q
-# summed by rows; only reward and info.divergence* move (<= 5e-15), every trajectory is exact.
-_ONE_DIV_KERNEL = (
-    "gym_RFSSwarm-v0", "gym_RFSSwarmGroundTruth-v0", "gym_RFSSwarmLarge-v0",
-    "gym_RFSSwarmMeanOnly-v0", "gym_RFSSwarmNoBirthDeath-v0", "gym_RFSSwarmPerAgent-v0",
-    "gym_RFSSwarmRing-v0", "gym_RFSSwarmRotating-v0", "gym_RFSSwarmPaperCase1-v0",
-    "gym_RFSSwarmPaperCase1Close-v0", "gym_RFSSwarmPaperCase2-v0", "gym_RFSSwarmPaperCase3-v0",
-    "gym_RFSSwarmPaperCase4-v0", "mpc_RFSSwarm-v0", "mpc_RFSSwarmMeanOnly-v0",
-    "mpc_RFSSwarmPaperCase2-v0",
-)  # fmt: skip
-# (pettingzoo_*: re-recorded, bit for bit, when the PettingZoo env became the batch of one of
-# the batched multi-agent env: its random streams are the batched simulator's)
+# (gym_* and mpc_*: re-recorded, bit for bit, when the Gymnasium env became the batch of one
+# of the batched simulator (issue 12); pettingzoo_*: when the PettingZoo env became the batch of
+# one of the batched multi-agent env: their random streams are the batched simulator's. Before,
+# the reward's one divergence kernel (H1b) had moved their rewards by <= 5e-15.)
 
 # {fixture name: (rtol, reason)}; empty: every fixture bit for bit
 RTOL: dict[str, tuple[float, str]] = {
-    **{n: (1e-12, "reward: one divergence kernel, summation order") for n in _ONE_DIV_KERNEL},
     # H1a: phd.update_and_reduce now runs the simulator's GM-PHD scan (one kernel): its
     # denominator log-sum-exp and merge moments in the simulator's order; states and controls
     # move <= 4e-14 relative, one agent position of -3e-4 m by 1.1e-15 m (3.6e-12 of itself,

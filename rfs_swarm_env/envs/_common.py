@@ -32,6 +32,7 @@ __all__ = [
     "check_render_mode",
     "commander_command",
     "commander_layout",
+    "commander_observations",
     "commander_setup",
     "commander_spaces",
     "n_targets",
@@ -181,6 +182,14 @@ def commander_command(
         raise ValueError(f"{name} {'contain' if name.endswith('s') else 'contains'} NaN or inf")
     command = command_from_action(a, cfg)  # clips to [-1, 1] first
     return {"group_command" if shape[-1] == 4 else "group_accel": command}
+
+
+def commander_observations(layout: ObservationLayout, sim: Any) -> np.ndarray:
+    """The commander's observation of every swarm of a
+    :class:`~rfs_swarm_env.swarm.batch.BatchSimulator` ``sim``, ``(B, size)`` float32: its
+    group statistics, the reward-weighted targets and the time, encoded by ``layout`` (the
+    Gymnasium env's row 0 of its batch of one, the vector env's every row)."""
+    return layout.encode(sim.group_estimate, sim.reward_targets(), sim.time)
 
 
 def render_fps(cfg: SwarmConfig) -> int:

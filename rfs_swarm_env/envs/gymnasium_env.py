@@ -7,10 +7,17 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
-from rfs_swarm_env.envs._common import commander_command, commander_setup, scene, targets_option
+from rfs_swarm_env.envs._common import (
+    commander_command,
+    commander_observations,
+    commander_setup,
+    scene,
+    targets_option,
+)
 from rfs_swarm_env.render.renderer import SceneRendering
+from rfs_swarm_env.swarm.batch import BATCH_INFO_KEYS, BatchSimulator
+from rfs_swarm_env.swarm.batch_view import SwarmView
 from rfs_swarm_env.swarm.config import SwarmConfig
-from rfs_swarm_env.swarm.simulator import SwarmSimulator
 from rfs_swarm_env.swarm.steering import zero_action
 
 __all__ = ["RFSSwarmEnv"]
@@ -28,8 +35,15 @@ class RFSSwarmEnv(SceneRendering, gym.Env):
     formation. Agents are born (Poisson, from a Gaussian-mixture birth intensity) and die
     (survival probability ``p_s`` per step); the commander does not see the agents but the group
     statistics estimated by a GM-PHD filter on a noisy global sensor (missed detections,
-    position noise, Poisson clutter). The simulation core is
-    :class:`rfs_swarm_env.SwarmSimulator` (shared with the PettingZoo env).
+    position noise, Poisson clutter). The env is the ``B = 1`` view of the batched commander
+    task: it steps a :class:`~rfs_swarm_env.swarm.batch.BatchSimulator` of one swarm
+    (``env.core``; the simulator of :class:`~rfs_swarm_env.envs.vector_env.RFSSwarmVectorEnv`),
+    whose step computes the reward and the info, and reads row 0 of its arrays; so the env
+    equals env ``b`` of a vector env reset with the same seed, bit for bit.
+    ``env.simulator`` (:class:`~rfs_swarm_env.swarm.batch_view.SwarmView`) shows the swarm with
+    the read-only attributes of a :class:`~rfs_swarm_env.SwarmSimulator` (``states (C, 4)``,
+    ``alive``, ``groups``, ``alive_ids()``, ``group_truth``, ``group_estimate``,
+    ``central_intensity``, ...), for controllers and baselines.
 
     The default ``RFSSwarm-v0`` (``SwarmConfig()``): 100 agents in 4 groups starting around
     ``(+-6, +-6)`` m (std 1 m) in a ``[-10, 10]^2`` m arena with reflecting walls; ``dt = 0.1`` s,
@@ -98,7 +112,8 @@ class RFSSwarmEnv(SceneRendering, gym.Env):
     P_i + S_j)``), with ``<f,g> = sum_ij w_i v_j N(m_i; n_j, P_i + S_j)``; ``c_D =
     reward.scale``, ``R = reward.control_cost``, ``u_j`` in m/s^2. ``info`` carries
     ``divergence_truth``, ``divergence_estimate``, ``n_alive``, ``births``, ``deaths``,
-    ``born_ids``, ``dead_ids``, ``births_dropped``, ``expected_count``, ``ospa`` (observer vs
+    ``born_ids``, ``dead_ids`` (tuples of ints), ``births_dropped``, ``expected_count``,
+    ``control_cost``, ``ospa`` (observer vs
     truth, cut-off ``observer.ospa_cutoff`` m, order ``observer.ospa_order``; computed every
     ``observer.diagnostics_every`` steps on at most ``observer.ospa_max_points`` points, see
     :class:`~rfs_swarm_env.swarm.config.ObserverConfig`), ``ospa_agents``, ``ospa_step`` (the step
@@ -119,6 +134,14 @@ class RFSSwarmEnv(SceneRendering, gym.Env):
     sizes the observed time and the agent capacity). The env truncates itself, so the
     registered ids have no ``TimeLimit`` (``spec.max_episode_steps`` is ``None``); passing
     ``max_episode_steps`` to ``gym.make`` adds one, which can only end episodes earlier.
+
+    ## Seeding
+
+    ``reset(seed=s)`` seeds the swarm's own random stream (the batched simulator's
+    xoshiro256**, as env ``b`` of ``RFSSwarmVectorEnv.reset(seed=[..., s, ...])``, or env 0 of
+    ``reset(seed=s)``): equal seeds give bit-identical rollouts. ``reset()`` without a seed
+    draws the stream's seed from ``np_random`` (seeded by the last ``reset(seed)``), so the
+    unseeded resets that follow a seeded one are reproducible too.
 
     ## Arguments
 
@@ -151,19 +174,22 @@ class RFSSwarmEnv(SceneRendering, gym.Env):
         cfg, self.observation_layout, self.observation_space, self.action_space = commander_setup(
             self, config, preset, overrides, render_mode, render_width, render_height, show_heatmap
         )
-        self.simulator = SwarmSimulator(cfg)
+        self.core = BatchSimulator(cfg, 1)
+        self.simulator = SwarmView(self.core)
         self._last_divergence: float | None = None
 
     # ------------------------------------------------------------------ gymnasium API
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        """Reset; ``seed`` gives bit-identical trajectories; ``options`` see the class doc."""
+        """Reset; ``seed`` gives bit-identical trajectories (the seed of the swarm's stream;
+        without one it is drawn from :attr:`np_random`); ``options`` see the class doc."""
         super().reset(seed=seed)
+        if seed is None:
+            seed = int(self.np_random.integers(2**63))
         options = targets_option(options, self.config, self.observation_layout.n_targets)
-        info = self.simulator.reset(self.np_random, options)
-        self._last_divergence = info["divergence"]
-        return self._observation(), _public_info(info)
+        info = self.core.reset([seed], None, options)
+        return self._observation(), self._info(info)
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Apply one group command ``action (K, w)`` in ``[-1, 1]`` (``w`` = 4 or 2).
@@ -172,21 +198,33 @@ class RFSSwarmEnv(SceneRendering, gym.Env):
         NaN / inf raises ``ValueError``, a non-real dtype (e.g. complex) ``TypeError``.
         """
         command = commander_command(action, self.config, self.action_space.shape, "action")
-        result = self.simulator.step(**command)
-        self._last_divergence = result.info["divergence"]
-        obs = self._observation()
+        reward, terminated, info = self.core.step(**{k: v[None] for k, v in command.items()})
+        obs, info = self._observation(), self._info(info)
         if self.render_mode == "human":
             self.render()
-        truncated = not result.terminated and self.simulator.step_count >= self.config.max_steps
-        return obs, result.reward, result.terminated, truncated, _public_info(result.info)
+        term = bool(terminated[0])
+        truncated = not term and self.simulator.step_count >= self.config.max_steps
+        return obs, float(reward[0]), term, truncated, info
 
     def zero_action(self) -> np.ndarray:
         """The action of zero control (no acceleration, zero gains): ``action_space.shape``."""
         return zero_action(self.config)
 
     def _observation(self) -> np.ndarray:
-        groups, targets, time = self.simulator.commander_view()
-        return self.observation_layout.encode(groups, targets, time)
+        return commander_observations(self.observation_layout, self.core)[0]
+
+    def _info(self, info: dict[str, np.ndarray]) -> dict[str, Any]:
+        """The batch of one's ``info`` (:data:`~rfs_swarm_env.swarm.batch.BATCH_INFO_KEYS`,
+        ``(1,)`` arrays) as Python scalars, with the step's ``born_ids`` and ``dead_ids`` as
+        tuples of ints (vector envs stack infos)."""
+        out: dict[str, Any] = {}
+        for key in BATCH_INFO_KEYS:
+            out[key] = info[key][0].item()
+            if key == "deaths":  # the ids next to the counts
+                out["born_ids"] = tuple(np.flatnonzero(self.core.born_mask()[0]).tolist())
+                out["dead_ids"] = tuple(np.flatnonzero(self.core.dead_mask()[0]).tolist())
+        self._last_divergence = out["divergence"]
+        return out
 
     # ------------------------------------------------------------------ rendering
     def scene(self) -> Any:
@@ -213,11 +251,3 @@ class RFSSwarmEnv(SceneRendering, gym.Env):
             return None
         self.simulator.require_reset("render()")
         return self._draw()
-
-
-def _public_info(info: dict[str, Any]) -> dict[str, Any]:
-    """Info for gymnasium: variable-length id arrays become tuples (vector envs stack infos)."""
-    out = dict(info)
-    out["born_ids"] = tuple(int(i) for i in info["born_ids"])
-    out["dead_ids"] = tuple(int(i) for i in info["dead_ids"])
-    return out

@@ -13,6 +13,7 @@ from gymnasium.vector.utils import batch_space
 from rfs_swarm_env.envs._common import (
     as_step_count,
     commander_command,
+    commander_observations,
     commander_setup,
     scene,
     targets_option,
@@ -165,8 +166,7 @@ class RFSSwarmVectorEnv(gym.vector.VectorEnv):
         return np.broadcast_to(zero_action(self.config), self.action_space.shape).copy()
 
     def _observation(self) -> np.ndarray:
-        sim = self.sim
-        return self.observation_layout.encode(sim.group_estimate, sim.reward_targets(), sim.time)
+        return commander_observations(self.observation_layout, self.sim)
 
     # ------------------------------------------------------------------ rendering
     def render(self) -> tuple[np.ndarray, ...] | None:

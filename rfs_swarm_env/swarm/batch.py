@@ -53,7 +53,7 @@ from rfs_swarm_env.swarm.batch_reset import (
     start_groups,
 )
 from rfs_swarm_env.swarm.config import SwarmConfig
-from rfs_swarm_env.swarm.diagnostics import agent_ospa
+from rfs_swarm_env.swarm.diagnostics import agent_ospa, central_ospa
 from rfs_swarm_env.swarm.dynamics import DoubleIntegrator
 from rfs_swarm_env.swarm.footprint import estimate_memory
 from rfs_swarm_env.swarm.formation import make_formation
@@ -77,16 +77,21 @@ BATCH_INFO_KEYS = (
     "deaths",
     "births_dropped",
     "expected_count",
+    "ospa",
     "ospa_agents",
+    "ospa_step",
     "time",
     "step",
 )
 """The keys of :meth:`BatchSimulator.step`'s ``info`` (arrays of shape (B,)): the single
-simulator's, without the id lists, the central filter's ``ospa`` and ``ospa_step``.
-``ospa_agents`` is the single simulator's per-agent diagnostic
-(:func:`rfs_swarm_env.swarm.diagnostics.agent_ospa`, 0 without per-agent filters), computed for
-a swarm at its reset and at its steps ``1, 1 + k, ...`` (``k = observer.diagnostics_every``;
-the steps in between repeat its last value; ``0``: off, always 0)."""
+simulator's without the id lists (:meth:`BatchSimulator.born_mask` and
+:meth:`BatchSimulator.dead_mask` give them). ``ospa`` and ``ospa_agents`` are the single
+simulator's diagnostics (:func:`rfs_swarm_env.swarm.diagnostics.central_ospa`, 0 without the
+central filter; :func:`~rfs_swarm_env.swarm.diagnostics.agent_ospa`, 0 without per-agent
+filters), computed for a swarm at its reset and at its steps ``1, 1 + k, ...``
+(``k = observer.diagnostics_every``; the steps in between repeat its last values, and
+``ospa_step`` is the step they were computed at; ``k = 0``: off, both 0 and ``ospa_step``
+-1)."""
 
 BATCH_RESET_OPTIONS = RESET_OPTIONS
 """Reset options (the single simulator's, :data:`.population.RESET_OPTIONS`; each applies to
@@ -189,7 +194,9 @@ class BatchSimulator:
 
             self.central = BatchCentralPHD(config, B)
         self._is_reset = np.zeros(B, dtype=bool)
+        self._ospa = np.zeros(B)
         self._ospa_agents = np.zeros(B)
+        self._ospa_step = np.full(B, -1, dtype=np.int64)
 
     # ------------------------------------------------------------------ queries
     @property
@@ -217,6 +224,17 @@ class BatchSimulator:
         """``RuntimeError`` unless every swarm has been reset."""
         if not np.all(self._is_reset):
             raise RuntimeError(f"call reset() before {what}")
+
+    def born_mask(self) -> np.ndarray:
+        """The ids born in each swarm's last step, bool (B, C) (none after a reset): the single
+        simulator's ``info["born_ids"]`` of swarm ``b`` is ``flatnonzero(born_mask()[b])``."""
+        step = self.step_count[:, None]
+        return (self.born_step == step) & (step > 0)
+
+    def dead_mask(self) -> np.ndarray:
+        """The ids that died in each swarm's last step, bool (B, C) (none after a reset): the
+        single simulator's ``info["dead_ids"]``."""
+        return self.death_step == self.step_count[:, None]
 
     def target_mass(self) -> np.ndarray:
         """The formation's total weight in ``"counts"`` mode per swarm, shape (B,)
@@ -394,7 +412,8 @@ class BatchSimulator:
         info : dict of arrays, shape (B,)
             ``divergence``, ``divergence_truth``, ``divergence_estimate``, ``control_cost``,
             ``n_alive``, ``births``, ``deaths``, ``births_dropped``, ``expected_count``,
-            ``time``, ``step`` (as the single simulator's ``info``; no ids, no OSPA).
+            ``ospa``, ``ospa_agents``, ``ospa_step``, ``time``, ``step``
+            (:data:`BATCH_INFO_KEYS`: the single simulator's ``info`` without the id lists).
         """
         self.require_reset("step()")
         cfg = self.config
@@ -434,6 +453,7 @@ class BatchSimulator:
         n_alive = self.n_alive
         central = self.central
         B = self.n_swarms
+        ospa, ospa_agents, ospa_step = self._diagnostics(rows)
         return {
             "divergence": d_truth if self.config.reward.source == "truth" else d_est,
             "divergence_truth": d_truth,
@@ -448,26 +468,38 @@ class BatchSimulator:
                 if central is not None
                 else n_alive.astype(np.float64)
             ),
-            "ospa_agents": self._agent_diagnostics(rows),
+            "ospa": ospa,
+            "ospa_agents": ospa_agents,
+            "ospa_step": ospa_step,
             "time": self.time,
             "step": self.step_count.copy(),
         }
 
-    def _agent_diagnostics(self, rows: np.ndarray | None) -> np.ndarray:
-        """``info["ospa_agents"]`` (B,): recomputed for the swarms due (at their reset, at
-        steps ``1, 1 + k, ...``; with ``rows`` only those swarms, the reset ones), otherwise
-        their last values; zeros without per-agent filters or with ``diagnostics_every = 0``
-        (:func:`~rfs_swarm_env.swarm.diagnostics.agent_ospa`, as the single simulator's)."""
+    def _diagnostics(self, rows: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``info["ospa"]``, ``info["ospa_agents"]`` and ``info["ospa_step"]`` (B,) each:
+        recomputed for the swarms due (at their reset, at steps ``1, 1 + k, ...``; with ``rows``
+        only those swarms, the reset ones), otherwise their last values; an OSPA is 0 without
+        its filters, both are 0 and ``ospa_step`` -1 with ``diagnostics_every = 0``
+        (:func:`~rfs_swarm_env.swarm.diagnostics.central_ospa` and
+        :func:`~rfs_swarm_env.swarm.diagnostics.agent_ospa`, as the single simulator's)."""
         every = self.config.observer.diagnostics_every
-        if self.agents is None or every == 0:
-            return np.zeros(self.n_swarms)
+        B = self.n_swarms
+        if every == 0:
+            return np.zeros(B), np.zeros(B), np.full(B, -1, dtype=np.int64)
         t = self.step_count
         due = (t == 0) | ((t - 1) % every == 0)
         if rows is not None:
             due &= rows
         if due.any():
-            new = agent_ospa(
-                self.states, self.alive, self.agents.intensity, self.config, swarms=due
-            )
-            self._ospa_agents = np.where(due, new, self._ospa_agents)
-        return self._ospa_agents.copy()
+            if self.central is not None:
+                new = central_ospa(
+                    self.states, self.alive, self.central.intensity, t, self.config, swarms=due
+                )
+                self._ospa = np.where(due, new, self._ospa)
+            if self.agents is not None:
+                new = agent_ospa(
+                    self.states, self.alive, self.agents.intensity, self.config, swarms=due
+                )
+                self._ospa_agents = np.where(due, new, self._ospa_agents)
+            self._ospa_step = np.where(due, t, self._ospa_step)
+        return self._ospa.copy(), self._ospa_agents.copy(), self._ospa_step.copy()

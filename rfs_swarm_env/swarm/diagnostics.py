@@ -1,6 +1,7 @@
-"""The observers' OSPA diagnostics: the per-agent filters' ``info["ospa_agents"]``
-(:func:`agent_ospa`) and the OSPA on a disc that both observers' diagnostics use
-(:func:`disc_ospa`), read by :class:`~rfs_swarm_env.swarm.observers.CentralPHDObserver`,
+"""The observers' OSPA diagnostics: the central filter's ``info["ospa"]``
+(:func:`central_ospa`), the per-agent filters' ``info["ospa_agents"]`` (:func:`agent_ospa`)
+and the OSPA on a disc that both use (:func:`disc_ospa`), read by
+:class:`~rfs_swarm_env.swarm.observers.CentralPHDObserver`,
 :class:`~rfs_swarm_env.swarm.observers.AgentPHDObservers` and the batched simulator.
 """
 
@@ -13,7 +14,59 @@ from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.gm.phd import extract
 from rfs_swarm_env.swarm.config import SwarmConfig
 
-__all__ = ["agent_ospa", "disc_ospa"]
+__all__ = ["agent_ospa", "central_ospa", "disc_ospa"]
+
+
+def central_ospa(
+    states: np.ndarray,
+    alive: np.ndarray,
+    intensity: GaussianMixture,
+    step_count: np.ndarray,
+    config: SwarmConfig,
+    swarms: np.ndarray | None = None,
+) -> np.ndarray:
+    """``info["ospa"]`` of each swarm: the OSPA of the central filter's estimate vs the true
+    positions of its alive agents.
+
+    The estimate (:func:`rfs_swarm_env.gm.phd.extract` of the intensity, positions) and the
+    alive agents' positions are compared by :func:`disc_ospa` without a range
+    (``observer.ospa_cutoff``, ``ospa_order``); when either set holds more than
+    ``ospa_max_points`` points, on the disc around alive agent ``(7919 k) mod n`` of the
+    swarm's ``n`` (``k = ceil(step / diagnostics_every)``: another agent at each evaluation).
+    One extraction for every evaluated swarm; the OSPAs (an optimal assignment each) are
+    computed one by one.
+
+    Parameters
+    ----------
+    states : array, shape (B, C, >= 2)
+        Agent states by swarm and id (the first two entries the position, m).
+    alive : bool array, shape (B, C)
+    intensity : GaussianMixture, batch (B,)
+        The central filters' posteriors.
+    step_count : int array, shape (B,)
+        Each swarm's step.
+    config : SwarmConfig
+    swarms : bool array, shape (B,), optional
+        The swarms evaluated (default all); the others get 0.
+
+    Returns
+    -------
+    array, shape (B,)
+    """
+    obs = config.observer
+    B = alive.shape[0]
+    rows = np.arange(B) if swarms is None else np.flatnonzero(swarms)
+    out = np.zeros(B)
+    if rows.size == 0:
+        return out
+    est, mask = extract(intensity[rows], obs.extract_threshold)
+    every = max(obs.diagnostics_every, 1)
+    k = (np.asarray(step_count)[rows] + obs.diagnostics_every - 1) // every
+    for r, b in enumerate(rows.tolist()):  # one assignment per evaluated swarm
+        truth = states[b][alive[b], :2]
+        centre = truth[(7919 * int(k[r])) % truth.shape[0]] if truth.shape[0] else np.zeros(2)
+        out[b] = disc_ospa(truth, est[r][mask[r]][:, :2], centre, np.inf, obs)
+    return out
 
 
 def agent_ospa(

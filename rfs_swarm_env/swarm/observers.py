@@ -24,10 +24,10 @@ import numpy as np
 
 from rfs_swarm_env._kernels.groups import core_membership
 from rfs_swarm_env.gm.mixture import GaussianMixture
-from rfs_swarm_env.gm.phd import PHDFilter, PHDModel, extract
+from rfs_swarm_env.gm.phd import PHDFilter, PHDModel
 from rfs_swarm_env.gm.phd import scan as phd_scan
 from rfs_swarm_env.swarm.config import SwarmConfig
-from rfs_swarm_env.swarm.diagnostics import agent_ospa, disc_ospa
+from rfs_swarm_env.swarm.diagnostics import agent_ospa, central_ospa, disc_ospa
 from rfs_swarm_env.swarm.footprint import expected_neighbours
 from rfs_swarm_env.swarm.groups import assign_by_likelihood, moment_match, present
 from rfs_swarm_env.swarm.population import birth_intensity
@@ -194,16 +194,13 @@ class CentralPHDObserver(Observer):
         return groups
 
     def diagnostics(self, sim: SwarmSimulator) -> dict[str, float]:
-        """``{"ospa": ...}``: OSPA of the extracted estimate vs the true positions."""
-        obs = self.config.observer
-        est, mask = extract(self.intensity, obs.extract_threshold)
-        truth = sim.positions()
-        centre = np.zeros(2)
-        if truth.shape[0]:
-            # the disc's centre when the sets exceed ospa_max_points: another agent each time
-            k = (sim.step_count + obs.diagnostics_every - 1) // max(obs.diagnostics_every, 1)
-            centre = truth[(7919 * k) % truth.shape[0]]
-        return {"ospa": disc_ospa(truth, est[mask][:, :2], centre, np.inf, obs)}
+        """``{"ospa": ...}``: OSPA of the extracted estimate vs the true positions
+        (:func:`.diagnostics.central_ospa`)."""
+        one = self.intensity
+        batch = GaussianMixture(one.weights[None], one.means[None], one.covs[None], validate=False)
+        step = np.array([sim.step_count])
+        value = central_ospa(sim.states[None], sim.alive[None], batch, step, self.config)
+        return {"ospa": float(value[0])}
 
 
 class AgentPHDObservers(Observer):

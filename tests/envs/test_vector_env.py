@@ -408,6 +408,67 @@ def test_divergence_trajectories_match_single_envs(kwargs: dict, action: np.ndar
     assert not np.allclose(batch[-1], batch[0])  # the policy moves the divergence
 
 
+# --------------------------------------------------------------------------- the B = 1 view
+RANDOM = {
+    "n_agents": 25,
+    "max_steps": 30,
+    "birth": {"rate": 1.0},
+    "survival": {"survival_prob": 0.97},
+    "observer": {"diagnostics_every": 4, "ospa_max_points": 10},  # OSPA on discs, step 1, 5, ..
+}
+
+
+@pytest.mark.parametrize(
+    ("mode", "extra"),
+    [("central", {}), ("both", {"n_agents": 15}), ("central", {"preset": "mean_only"})],
+    ids=["central-steering", "both", "mean-only"],
+)
+def test_single_env_is_env_b_of_a_vector_env_bit_for_bit(mode: str, extra: dict) -> None:
+    """The Gymnasium env (a batch of one) reset with seed s1 is env 1 of a vector env reset
+    with seeds [s0, s1, s2], through births, deaths, the OSPA diagnostics and the time limit,
+    under the same actions: observation, reward, flags and every info key (the ids from the
+    batch's own masks); and env 0 of ``reset(seed=s)`` is the env reset with ``seed=s``."""
+    kw = {**RANDOM, **extra, "observer": {**RANDOM["observer"], "mode": mode}}
+    vec = _vec(3, **kw)
+    single = gym.make("RFSSwarm-v0", **kw).unwrapped
+    seeds = [5, 17, 29]
+    obs_v, info_v = vec.reset(seed=seeds)
+    obs_s, info_s = single.reset(seed=seeds[1])
+    np.testing.assert_array_equal(obs_v[1], obs_s)
+    for key in INFO_KEYS:
+        assert info_s[key] == info_v[key][1], key
+    births = deaths = 0
+    for t, a in enumerate(_actions(vec, kw["max_steps"], seed=3)):
+        obs_v, rew_v, term_v, trunc_v, info_v = vec.step(a)
+        obs_s, rew_s, term_s, trunc_s, info_s = single.step(a[1])
+        np.testing.assert_array_equal(obs_v[1], obs_s)
+        assert (rew_s, term_s, trunc_s) == (rew_v[1], term_v[1], trunc_v[1])
+        assert trunc_s == (t == kw["max_steps"] - 1)
+        for key in INFO_KEYS:
+            assert info_s[key] == info_v[key][1] and type(info_s[key]) in (int, float), key
+        assert info_s["born_ids"] == tuple(np.flatnonzero(vec.sim.born_mask()[1]))
+        assert info_s["dead_ids"] == tuple(np.flatnonzero(vec.sim.dead_mask()[1]))
+        assert len(info_s["born_ids"]) == info_s["births"]
+        assert len(info_s["dead_ids"]) == info_s["deaths"]
+        np.testing.assert_array_equal(single.simulator.states, vec.sim.states[1])
+        births += info_s["births"]
+        deaths += info_s["deaths"]
+    assert births > 3 and deaths > 3  # the comparison went through births and deaths
+    assert single.simulator.n_ids == kw["n_agents"] + births
+    # env 0 of an int seed, and the unseeded resets after a seeded one
+    vec.reset(seed=41)
+    single.reset(seed=41)
+    np.testing.assert_array_equal(vec.sim.states[0], single.simulator.states)
+    first = single.simulator.states.copy()
+    again = gym.make("RFSSwarm-v0", **kw).unwrapped
+    again.reset(seed=41)
+    for _ in range(2):
+        single.reset()
+        again.reset()
+        np.testing.assert_array_equal(single.simulator.states, again.simulator.states)
+        assert not np.array_equal(single.simulator.states, first)
+
+
 # --------------------------------------------------------------------------- bad inputs
 def test_bad_actions_raise_value_errors() -> None:
     env = _vec(2, **FAST)
