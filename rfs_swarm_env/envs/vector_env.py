@@ -18,8 +18,8 @@ from rfs_swarm_env.envs._common import (
     scene,
     targets_option,
 )
-from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.swarm.batch import BatchSimulator
+from rfs_swarm_env.swarm.batch_view import SwarmView
 from rfs_swarm_env.swarm.config import SwarmConfig
 from rfs_swarm_env.swarm.steering import zero_action
 
@@ -39,8 +39,9 @@ class RFSSwarmVectorEnv(gym.vector.VectorEnv):
 
     Each env follows the single env's dynamics, observation, reward and episode end; its
     random numbers come from its own stream (xoshiro256**, seeded by ``reset(seed=...)``), so
-    an env's trajectory depends only on its seed and its actions, but is not the same bits as
-    the single env's ``numpy`` generator (the tests compare the two statistically).
+    an env's trajectory depends only on its seed and its actions. The single env is this
+    simulator's batch of one: env ``b`` reset with seed ``s`` is, bit for bit, the single env
+    reset with ``seed=s`` under the same actions (until the vector env's autoreset).
 
     ## Spaces
 
@@ -64,8 +65,11 @@ class RFSSwarmVectorEnv(gym.vector.VectorEnv):
     Gymnasium's vector convention: for each key an array of shape ``(B,)`` and a ``"_key"``
     bool mask (every env reports every key at every step): ``divergence``,
     ``divergence_truth``, ``divergence_estimate``, ``control_cost``, ``n_alive``,
-    ``births``, ``deaths``, ``births_dropped``, ``expected_count``, ``time``, ``step``. The
-    single env's ``born_ids`` / ``dead_ids`` and OSPA diagnostics are not computed here.
+    ``births``, ``deaths``, ``births_dropped``, ``expected_count``, ``ospa``,
+    ``ospa_agents``, ``ospa_step``, ``time``, ``step``
+    (:data:`~rfs_swarm_env.swarm.batch.BATCH_INFO_KEYS`): the single env's info without its
+    variable-length ``born_ids`` / ``dead_ids`` (``env.sim.born_mask()`` and
+    ``env.sim.dead_mask()``, bool ``(B, C)``, give them).
 
     ## Arguments
 
@@ -189,13 +193,12 @@ class RFSSwarmVectorEnv(gym.vector.VectorEnv):
             self._renderer = SwarmRenderer(
                 "rgb_array", w, h, fps=self.metadata["render_fps"], show_heatmap=self._show_heatmap
             )
-        view = _SwarmView(self.sim, b)
-        central = self.sim.central
+        view = SwarmView(self.sim, b)
         frame = scene(
             view,
             bounds=self._view,
-            groups=self.sim.group_estimate[b],
-            estimate=None if central is None else central.intensity[b],
+            groups=view.group_estimate,
+            estimate=view.central_intensity,
             divergence=float(self._divergence[b]),
             caption=f"env {b} of {self.num_envs}, observer={self.config.observer.mode}",
         )
@@ -209,25 +212,6 @@ class RFSSwarmVectorEnv(gym.vector.VectorEnv):
 
 
 # --------------------------------------------------------------------------- helpers
-class _SwarmView:
-    """Swarm ``b`` of a batched simulator with the attributes :func:`.scene` reads."""
-
-    def __init__(self, sim: BatchSimulator, b: int) -> None:
-        self.states, self.groups = sim.states[b], sim.groups[b]
-        self.n_groups, self.time = sim.n_groups, float(sim.time[b])
-        self._alive = sim.alive[b]
-        self._targets: GaussianMixture = sim.reward_targets()[b]
-
-    def require_reset(self, what: str) -> None:
-        """Always reset (the vector env checks)."""
-
-    def alive_ids(self) -> np.ndarray:
-        return np.flatnonzero(self._alive)
-
-    def reward_targets(self) -> GaussianMixture:
-        return self._targets
-
-
 def _indices(values: Sequence[int] | None, n: int) -> list[int]:
     """Env indices in ``[0, n)`` (default all); ``ValueError`` / ``TypeError`` otherwise."""
     if values is None:
