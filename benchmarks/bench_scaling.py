@@ -44,20 +44,18 @@ def time_row(n: int, mode: str, steps: int) -> tuple[float, float, float, float,
     """(first step s, mean steady step s, diagnostics share of the steady step, first step
     CPU s, mean steady step CPU s)."""
     env = make_env(n, mode)
-    sim = env.simulator
+    sim = env.core  # the env's batch of one: its _diagnostics computes both OSPA values
     spent = [0.0]
-    for name in ("_central_ospa", "_agent_ospa"):
-        if hasattr(sim, name):
-            inner = getattr(sim, name)
+    inner = sim._diagnostics
 
-            def timed(*a, _inner=inner, **k):
-                t = time.perf_counter()
-                try:
-                    return _inner(*a, **k)
-                finally:
-                    spent[0] += time.perf_counter() - t
+    def timed(*a, **k):
+        t = time.perf_counter()
+        try:
+            return inner(*a, **k)
+        finally:
+            spent[0] += time.perf_counter() - t
 
-            setattr(sim, name, timed)
+    sim._diagnostics = timed
     rng = np.random.default_rng(0)
     env.reset(seed=0)
 

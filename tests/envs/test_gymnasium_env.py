@@ -200,6 +200,40 @@ def test_info_is_vector_friendly_and_make_vec_works() -> None:
     vec.close()
 
 
+INFO_TYPES = {
+    **dict.fromkeys(
+        ("divergence", "divergence_truth", "divergence_estimate", "control_cost"), float
+    ),
+    **dict.fromkeys(("n_alive", "births", "deaths", "births_dropped", "ospa_step", "step"), int),
+    **dict.fromkeys(("born_ids", "dead_ids"), tuple),
+    **dict.fromkeys(("expected_count", "ospa", "ospa_agents", "time"), float),
+}
+
+
+def test_info_keys_and_types_and_the_simulator_view() -> None:
+    from rfs_swarm_env.swarm.batch_view import SwarmView
+
+    env = RFSSwarmEnv(n_agents=20, birth={"rate": 1.0}, survival={"survival_prob": 0.95})
+    assert isinstance(env.simulator, SwarmView) and env.simulator.batch is env.core
+    assert env.core.n_swarms == 1
+    _, info = env.reset(seed=3)
+    seen = set()
+    for t in range(1, 12):
+        assert set(info) == set(INFO_TYPES)
+        for key, kind in INFO_TYPES.items():
+            assert type(info[key]) is kind, key
+        _, _, _, _, info = env.step(env.action_space.sample())
+        assert len(info["born_ids"]) == info["births"] and len(info["dead_ids"]) == info["deaths"]
+        assert all(type(i) is int for i in info["born_ids"] + info["dead_ids"])
+        assert not set(info["born_ids"]) & seen  # a newborn takes a fresh id
+        seen |= set(info["born_ids"])
+        assert set(info["dead_ids"]) <= set(range(env.simulator.n_ids)) - set(
+            env.simulator.alive_ids().tolist()
+        )
+        assert info["ospa_step"] == 1 + 20 * ((t - 1) // 20) and 0 < info["ospa"] <= 1.0
+        assert info["n_alive"] == env.simulator.n_alive and info["step"] == t
+
+
 def test_pickle_roundtrip_continues_identically() -> None:
     env = gym.make("RFSSwarm-v0", n_agents=30)
     env.reset(seed=2)

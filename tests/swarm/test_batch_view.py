@@ -1,5 +1,7 @@
 """Tests of swarm.batch_view.SwarmView (one swarm of a batch with a SwarmSimulator's read-only
-interface) and of the batch's per-agent OSPA diagnostic (``info["ospa_agents"]``)."""
+interface), of the batch's OSPA diagnostics (``info["ospa"]``, ``info["ospa_agents"]``,
+``info["ospa_step"]``) and of its born / dead id masks (the single env's ``born_ids`` /
+``dead_ids``)."""
 
 from __future__ import annotations
 
@@ -7,9 +9,10 @@ import numpy as np
 import pytest
 
 from rfs_swarm_env import BatchSimulator
+from rfs_swarm_env.gm.phd import extract
 from rfs_swarm_env.swarm.batch_view import SwarmView
 from rfs_swarm_env.swarm.config import make_config
-from rfs_swarm_env.swarm.diagnostics import agent_ospa
+from rfs_swarm_env.swarm.diagnostics import agent_ospa, disc_ospa
 
 SMALL = {
     "n_agents": 12,
@@ -119,3 +122,73 @@ def test_ospa_agents_off(mode, every):
     sim = _stepped(mode=mode, steps=2, diagnostics_every=every)
     _, _, info = sim.step(agent_accel=np.zeros(sim.states.shape[:2] + (2,)))
     np.testing.assert_array_equal(info["ospa_agents"], np.zeros(3))
+
+
+def _central_reference(sim: BatchSimulator, b: int) -> float:
+    """The single simulator's central OSPA (as CentralPHDObserver.diagnostics computed it
+    before the rule moved to diagnostics.central_ospa), for swarm ``b``."""
+    obs = sim.config.observer
+    est, mask = extract(sim.central.intensity[b], obs.extract_threshold)
+    truth = sim.states[b][sim.alive[b], :2]
+    k = (int(sim.step_count[b]) + obs.diagnostics_every - 1) // max(obs.diagnostics_every, 1)
+    centre = truth[(7919 * k) % truth.shape[0]] if truth.shape[0] else np.zeros(2)
+    return disc_ospa(truth, est[mask][:, :2], centre, np.inf, obs)
+
+
+@pytest.mark.parametrize("points", [256, 6])  # 6: the disc around one agent
+def test_ospa_is_the_single_simulators_diagnostic_on_its_schedule(points):
+    every = 3
+    observer = {"mode": "both", "diagnostics_every": every, "ospa_max_points": points}
+    cfg = make_config("default", observer=observer, **SMALL)
+    sim = BatchSimulator(cfg, 3)
+    info = sim.reset(seeds=[4, 5, 6])
+    rng = np.random.default_rng(2)
+    last = step = None
+    for t in range(9):
+        if t:
+            _, _, info = sim.step(group_command=rng.uniform(-1, 1, (3, sim.n_groups, 4)))
+        if t == 0 or (t - 1) % every == 0:
+            for b in range(3):
+                assert info["ospa"][b] == _central_reference(sim, b)
+            last, step = info["ospa"].copy(), t
+        else:  # between evaluations: the last values and the step they were computed at
+            np.testing.assert_array_equal(info["ospa"], last)
+        np.testing.assert_array_equal(info["ospa_step"], [step] * 3)
+    assert np.all((last > 0) & (last <= cfg.observer.ospa_cutoff))
+    # a masked reset evaluates the reset swarm only
+    before = info["ospa"].copy()
+    info = sim.reset(seeds=[None, 9, None], mask=np.array([False, True, False]))
+    np.testing.assert_array_equal(info["ospa"][[0, 2]], before[[0, 2]])
+    assert info["ospa"][1] == _central_reference(sim, 1)
+    assert info["ospa_step"].tolist() == [step, 0, step]
+
+
+@pytest.mark.parametrize(("mode", "every"), [("central", 0), ("none", 20), ("per_agent", 20)])
+def test_ospa_off(mode, every):
+    sim = _stepped(mode=mode, steps=2, diagnostics_every=every)
+    _, _, info = sim.step(agent_accel=np.zeros(sim.states.shape[:2] + (2,)))
+    np.testing.assert_array_equal(info["ospa"], np.zeros(3))
+    assert info["ospa_step"].tolist() == [-1 if every == 0 else 1] * 3
+
+
+def test_born_and_dead_masks_are_the_steps_ids():
+    cfg = make_config("default", observer={"mode": "none"}, **SMALL)
+    sim = BatchSimulator(cfg, 4)
+    sim.reset(seeds=[1, 2, 3, 4])
+    assert not sim.born_mask().any() and not sim.dead_mask().any()  # none after a reset
+    births = deaths = 0
+    for _ in range(12):
+        alive, n_ids = sim.alive.copy(), sim.n_ids.copy()
+        _, _, info = sim.step(group_accel=np.zeros((4, sim.n_groups, 2)))
+        born, dead = sim.born_mask(), sim.dead_mask()
+        assert born.shape == dead.shape == alive.shape
+        np.testing.assert_array_equal(born.sum(axis=1), info["births"])
+        np.testing.assert_array_equal(dead.sum(axis=1), info["deaths"])
+        assert np.all(alive[dead] & ~sim.alive[dead])  # a dead id was alive and is not now
+        ids = np.arange(sim.capacity)
+        np.testing.assert_array_equal(born, (ids >= n_ids[:, None]) & (ids < sim.n_ids[:, None]))
+        assert np.all(sim.alive[born])
+        births, deaths = births + born.sum(), deaths + dead.sum()
+    assert births > 3 and deaths > 3
+    sim.reset(seeds=[None, 7, None, None], mask=np.array([False, True, False, False]))
+    assert not sim.born_mask()[1].any() and not sim.dead_mask()[1].any()
