@@ -16,9 +16,11 @@ and divergences (:mod:`~rfs_swarm_env.swarm.reward`), the formation's rigid moti
 
 **Randomness.** Each swarm draws from its own stream (:mod:`rfs_swarm_env._kernels.random`,
 xoshiro256**), seeded by :meth:`reset`; swarm ``b``'s trajectory depends on its seed and its
-actions only, so resetting or reseeding one swarm never changes another's. The streams differ
-from the single simulator's ``numpy`` generator: a swarm here follows the same law as a single
-env, not the same bits (the tests compare the two statistically).
+actions only, so resetting or reseeding one swarm never changes another's. The Gymnasium and
+PettingZoo envs are batches of one, so swarm ``b`` seeded ``s`` is, bit for bit, the single
+env reset with ``seed=s``. The streams differ from the single
+:class:`~rfs_swarm_env.swarm.simulator.SwarmSimulator`'s ``numpy`` generator: a swarm here
+follows its law, not its bits (the tests compare the two statistically).
 
 **Observers.** ``observer.mode`` ``"none"`` (the commander sees the true groups),
 ``"central"`` (one GM-PHD filter per swarm on the global sensor, all swarms in one batched

@@ -1,7 +1,7 @@
 """One swarm of a :class:`~rfs_swarm_env.swarm.batch.BatchSimulator` seen as a single simulator.
 
-:class:`SwarmView` exposes swarm ``b`` of a batch (the PettingZoo env's batch of one:
-``env.simulator``) with the attributes and queries of
+:class:`SwarmView` exposes swarm ``b`` of a batch (the Gymnasium and PettingZoo envs' batch of
+one: ``env.simulator``) with the attributes and queries of
 :class:`~rfs_swarm_env.swarm.simulator.SwarmSimulator` that controllers, baselines, benchmarks
 and the renderer read, with the same shapes and meaning: ``states (C, 4)``, ``alive (C,)``,
 ``groups (C,)``, ``alive_ids()``, ``n_alive``, ``time``, the unbatched mixtures

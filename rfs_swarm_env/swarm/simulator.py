@@ -1,8 +1,14 @@
-"""The swarm simulator: one core for the Gymnasium env, the PettingZoo env and vector envs.
+"""The single-swarm simulator: the unbatched statement of the world's rules.
 
-:class:`SwarmSimulator` knows nothing of gymnasium or pettingzoo. It holds the swarm in arrays of
-a fixed capacity (``config.max_agents`` agent ids per episode) with an alive mask; **an agent's id
-is its array slot and is never reused** within an episode (a newborn takes the next unused id).
+The envs run on the batched simulator (:class:`~rfs_swarm_env.swarm.batch.BatchSimulator`; the
+Gymnasium and PettingZoo envs are its batches of one), which calls the same ``swarm/`` rules
+with a swarm axis in front and its own random streams. :class:`SwarmSimulator` is the one-swarm
+reference the tests compare the batch with, and the truth of
+:func:`rfs_swarm_env.experiments.feedback.simulate_feedback` (whose marked scans draw from
+the simulator's generator). It knows nothing of gymnasium or pettingzoo. It holds the swarm in
+arrays of a fixed capacity (``config.max_agents`` agent ids per episode) with an alive mask;
+**an agent's id is its array slot and is never reused** within an episode (a newborn takes the
+next unused id).
 It orchestrates the world's parts, each in its own module:
 
 * :mod:`~rfs_swarm_env.swarm.dynamics` (motion), :mod:`~rfs_swarm_env.swarm.steering` (the
