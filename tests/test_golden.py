@@ -15,8 +15,11 @@ ROLLOUTS = rollouts()
 
 # (gym_* and mpc_*: re-recorded, bit for bit, when the Gymnasium env became the batch of one
 # of the batched simulator (issue 12); pettingzoo_*: when the PettingZoo env became the batch of
-# one of the batched multi-agent env: their random streams are the batched simulator's. Before,
-# the reward's one divergence kernel (H1b) had moved their rewards by <= 5e-15.)
+# one of the batched multi-agent env: their random streams are the batched simulator's. Same
+# law: RFS-MPC on RFSSwarm-v0, 90 seeds, time-mean divergence 318.4 +- 37.6 before, 312.5 +-
+# 33.1 after (z = -1.1), D(20 s) 208 / 201 (z = -0.5); RFSSwarmGroundTruth-v0, 120 seeds,
+# 325.2 / 317.4 (z = -1.8), 231 / 226 (z = -0.5). Before, the reward's one divergence kernel
+# (H1b) had moved their rewards by <= 5e-15.)
 
 # {fixture name: (rtol, reason)}; empty: every fixture bit for bit
 RTOL: dict[str, tuple[float, str]] = {
