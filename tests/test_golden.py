@@ -21,14 +21,19 @@ ROLLOUTS = rollouts()
 # 325.2 / 317.4 (z = -1.8), 231 / 226 (z = -0.5). Before, the reward's one divergence kernel
 # (H1b) had moved their rewards by <= 5e-15.)
 
+# (paper_feedback: re-recorded, bit for bit, when simulate_feedback moved onto the batch of one:
+# its truth draws from the batched simulator's stream, its marked scans from their own
+# generator; before, H1a's one GM-PHD scan kernel had given it rtol 1e-12. Same law: the Case 2
+# disturbed swarm of docs/paper (400 agents, 50 steps), seeds 0-99, old SwarmSimulator path
+# (e7abc3d) vs the batch of one, mean +- std: GM-PHD feedback, final worst distance 0.115 +-
+# 0.063 -> 0.108 +- 0.049 m (z = -0.9), final mean 0.0616 +- 0.025 -> 0.0611 +- 0.021 (z =
+# -0.2), mean @0.17 s 0.0475 -> 0.0485 (z = +0.4), time-mean 0.5179 -> 0.5177 (z = -0.1),
+# final count error of the PHD 2.17 -> 2.09 agents per group (z = -0.7); open loop, final
+# worst 0.514 -> 0.492 (z = -1.5), final mean 0.345 -> 0.333 (z = -1.3), time-mean 0.6962 ->
+# 0.6965 (z = +0.1); alive at the end 400.1 -> 398.3 (z = -1.1).)
+
 # {fixture name: (rtol, reason)}; empty: every fixture bit for bit
-RTOL: dict[str, tuple[float, str]] = {
-    # H1a: phd.update_and_reduce now runs the simulator's GM-PHD scan (one kernel): its
-    # denominator log-sum-exp and merge moments in the simulator's order; states and controls
-    # move <= 4e-14 relative, one agent position of -3e-4 m by 1.1e-15 m (3.6e-12 of itself,
-    # 1e-15 of the array's scale: hence the tolerance is relative to the array's largest entry)
-    "paper_feedback": (1e-12, "GM-PHD: one scan kernel, summation order"),
-}
+RTOL: dict[str, tuple[float, str]] = {}
 
 
 def test_every_rollout_has_a_fixture():

@@ -2,8 +2,10 @@
 detections, actuation error, and GM-PHD feedback.
 
 :func:`simulate_feedback` runs a :class:`~rfs_swarm_env.experiments.paper.PaperSetup` on the
-real :class:`~rfs_swarm_env.SwarmSimulator` (the case's ``paper_case*`` preset with the
-disturbances of a :class:`FeedbackSetup`, :func:`feedback_config`); the commander either
+library's simulator, a :class:`~rfs_swarm_env.swarm.batch.BatchSimulator` of one swarm (the
+case's ``paper_case*`` preset with the disturbances of a :class:`FeedbackSetup`,
+:func:`feedback_config`), read through its
+:class:`~rfs_swarm_env.swarm.batch_view.SwarmView`; the commander either
 estimates its ``K`` groups with a bank of marked GM-PHD filters (:mod:`rfs_swarm_env.gm.phd`)
 or, like the paper, propagates its own model open loop.
 """
@@ -24,9 +26,10 @@ from rfs_swarm_env.experiments.paper import (
     initial_components,
 )
 from rfs_swarm_env.gm.mixture import GaussianMixture
+from rfs_swarm_env.swarm.batch import BatchSimulator
+from rfs_swarm_env.swarm.batch_view import SwarmView
 from rfs_swarm_env.swarm.config import SwarmConfig
 from rfs_swarm_env.swarm.sensing import global_scan
-from rfs_swarm_env.swarm.simulator import SwarmSimulator
 
 __all__ = ["FeedbackResult", "FeedbackSetup", "feedback_config", "simulate_feedback"]
 
@@ -108,7 +111,7 @@ class FeedbackResult(PaperResult):
 
 
 def feedback_config(setup: PaperSetup, fb: FeedbackSetup) -> SwarmConfig:
-    """The :class:`~rfs_swarm_env.SwarmSimulator` configuration (the truth) of a closed-loop run.
+    """The simulator's configuration (the truth) of a closed-loop run.
 
     The case's preset (:meth:`PaperSetup.swarm_config`) with ``fb``'s disturbances: deaths,
     births around the targets (where the groups are headed; a newborn joins the nearest group),
@@ -129,7 +132,7 @@ def feedback_config(setup: PaperSetup, fb: FeedbackSetup) -> SwarmConfig:
     )  # fmt: skip
 
 
-def _filter_bank(setup: PaperSetup, fb: FeedbackSetup, sim: SwarmSimulator) -> Any:
+def _filter_bank(setup: PaperSetup, fb: FeedbackSetup, sim: SwarmView) -> Any:
     """The commander's K marked GM-PHD filters: model and initial intensity (one component per
     agent of each group, padded to a common size)."""
     from rfs_swarm_env.gm import phd
@@ -157,19 +160,29 @@ def _filter_bank(setup: PaperSetup, fb: FeedbackSetup, sim: SwarmSimulator) -> A
     return model, GaussianMixture(w0, m0, covs, validate=False)
 
 
-def _marked_scan(sim: SwarmSimulator, fb: FeedbackSetup) -> tuple[np.ndarray, np.ndarray]:
+def _sensor_rng(seed: int) -> np.random.Generator:
+    """The commander's sensor generator of a run seeded ``seed`` (marked scans, clutter marks):
+    the first child of ``SeedSequence(seed)``, independent of the swarm's stream (seeded with
+    ``seed`` itself; :func:`simulate_feedback`, *Seeding*)."""
+    return np.random.default_rng(np.random.SeedSequence(int(seed)).spawn(1)[0])
+
+
+def _marked_scan(
+    sim: SwarmView, fb: FeedbackSetup, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
     """One scan of the library's global sensor, each detection marked with its agent's group
-    (the agent's beacon), clutter with random marks; padded per group: ``(K, M, 2)``, mask."""
+    (the agent's beacon), clutter with random marks (all drawn from ``rng``); padded per
+    group: ``(K, M, 2)``, mask."""
     sen, n_k, ids = sim.config.sensing, sim.n_groups, sim.alive_ids()
     scan = global_scan(
-        sim.states[ids, :2], sim.rng, detection_prob=sen.global_detection_prob,
+        sim.states[ids, :2], rng, detection_prob=sen.global_detection_prob,
         noise_std=sen.global_noise_std, clutter_rate=sen.global_clutter_rate,
         bounds=sim.config.dynamics.arena,
     )  # fmt: skip
     z, src = scan.measurements[0][scan.mask[0]], scan.source[0][scan.mask[0]]
     mark = np.where(src >= 0, sim.groups[ids[np.maximum(src, 0)]], -1)
     clutter = mark < 0
-    mark[clutter] = sim.rng.integers(0, n_k, size=int(clutter.sum()))
+    mark[clutter] = rng.integers(0, n_k, size=int(clutter.sum()))
     order = np.argsort(mark, kind="stable")
     z, mark = z[order], mark[order]
     per = np.bincount(mark, minlength=n_k)
@@ -201,17 +214,24 @@ def _filter_step(model: Any, intensity: GaussianMixture, shift: np.ndarray, birt
 def simulate_feedback(setup: PaperSetup, fb: FeedbackSetup | None = None) -> FeedbackResult:
     """Run a case with births, deaths, noisy detection and actuation error (ours).
 
-    The truth is the library's :class:`~rfs_swarm_env.SwarmSimulator` on
-    :func:`feedback_config`. The detections (the library's global sensor) are *marked* with
-    the agent's group (each agent's beacon carries its group id), so the commander runs one
-    GM-PHD filter per group -- a batch of ``K`` filters of :mod:`rfs_swarm_env.gm.phd`. Each
-    step: (1) the commander's group estimate -- each filter's moment-matched posterior
-    (expected count, mean; the MPC weight is the expected count over the nominal group size)
-    -- or, open loop, its own model; (2) one RFS-MPC solve in the authors' cost; (3) the
-    simulator's step with the realised accelerations ``actuation_gain * u`` (plus its
-    actuation noise, deaths, births); (4) a marked scan; (5) every filter's prediction with
-    the commanded control, a birth component at the group's predicted estimate, update and
-    reduction.
+    The truth is the library's simulator on :func:`feedback_config`, a
+    :class:`~rfs_swarm_env.swarm.batch.BatchSimulator` of one swarm (read through its
+    :class:`~rfs_swarm_env.swarm.batch_view.SwarmView`). The detections (the library's global
+    sensor) are *marked* with the agent's group (each agent's beacon carries its group id), so
+    the commander runs one GM-PHD filter per group -- a batch of ``K`` filters of
+    :mod:`rfs_swarm_env.gm.phd`. Each step: (1) the commander's group estimate -- each filter's
+    moment-matched posterior (expected count, mean; the MPC weight is the expected count over
+    the nominal group size) -- or, open loop, its own model; (2) one RFS-MPC solve in the
+    authors' cost; (3) the simulator's step with the realised accelerations
+    ``actuation_gain * u`` (plus its actuation noise, deaths, births); (4) a marked scan; (5)
+    every filter's prediction with the commanded control, a birth component at the group's
+    predicted estimate, update and reduction.
+
+    **Seeding.** ``setup.seed`` seeds the swarm's own stream (its initial agents, actuation
+    noise, deaths and births: the batch's reset with ``seeds=[setup.seed]``, as the Gymnasium
+    env's ``reset(seed=setup.seed)``); the scans and the clutter's marks draw from one
+    separate ``numpy`` generator seeded with ``SeedSequence(setup.seed).spawn(1)[0]``
+    (independent of the swarm's stream). Equal setups give bit-identical runs.
     """
     fb = FeedbackSetup() if fb is None else fb
     mpc = RFSMPC(setup.mpc_config())
@@ -219,8 +239,9 @@ def simulate_feedback(setup: PaperSetup, fb: FeedbackSetup | None = None) -> Fee
     n_k, n_t = comps.n_components, setup.steps
     total = float(comps.mass) if setup.match_total_weight else None
     targets = case_targets(setup.case, setup.component_var, total)
-    sim = SwarmSimulator(feedback_config(setup, fb))
-    sim.reset(np.random.default_rng(setup.seed))
+    core = BatchSimulator(feedback_config(setup, fb), 1)
+    core.reset([int(setup.seed)])
+    sim, rng = SwarmView(core), _sensor_rng(setup.seed)
     model, intensity = _filter_bank(setup, fb, sim)
     birth_P = np.broadcast_to(np.diag([setup.agent_var] * 2 + [4.0] * 2), (n_k, 1, 4, 4))
     nominal = max(setup.n_agents / n_k, 1.0)
@@ -249,13 +270,13 @@ def simulate_feedback(setup: PaperSetup, fb: FeedbackSetup | None = None) -> Fee
         out["controls"][k], out["times"][k], out["obj"][k] = u, res.solve_time, res.objective
         statuses.append(res.status)
         est_pred = est @ mpc.A.T + u @ mpc.B.T
-        sim.step(group_accel=fb.actuation_gain * u)  # (3) the truth
+        core.step(group_accel=(fb.actuation_gain * u)[None])  # (3) the truth
         if not fb.feedback:  # the commander's open-loop model
             est = est_pred
             continue
         birth = GaussianMixture(np.full((n_k, 1), fb.birth_rate / n_k), est_pred[:, None], birth_P,
                                 validate=False)  # fmt: skip
-        intensity = _filter_step(model, intensity, u @ mpc.B.T, birth, *_marked_scan(sim, fb))
+        intensity = _filter_step(model, intensity, u @ mpc.B.T, birth, *_marked_scan(sim, fb, rng))
     n_used = sim.n_ids
     return FeedbackResult(
         setup=setup, times=setup.dt * np.arange(n_t + 1), states=out["states"],

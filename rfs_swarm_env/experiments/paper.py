@@ -27,7 +27,7 @@ Everything can be overridden (``horizon``, ``warm_start``, ``distance="l2_softmi
 ``match_total_weight``, ``gradient="finite_difference"``, ...) for the rows that go beyond the
 paper. The numbers of the setup come from the registered ``paper_case*`` configurations
 (:data:`CASE_PRESETS`); :mod:`rfs_swarm_env.experiments.feedback` runs a case closed loop on
-the library's :class:`~rfs_swarm_env.SwarmSimulator`.
+the library's simulator (a :class:`~rfs_swarm_env.swarm.batch.BatchSimulator` of one swarm).
 """
 
 from __future__ import annotations

@@ -2,10 +2,10 @@
 
 The envs run on the batched simulator (:class:`~rfs_swarm_env.swarm.batch.BatchSimulator`; the
 Gymnasium and PettingZoo envs are its batches of one), which calls the same ``swarm/`` rules
-with a swarm axis in front and its own random streams. :class:`SwarmSimulator` is the one-swarm
-reference the tests compare the batch with, and the truth of
-:func:`rfs_swarm_env.experiments.feedback.simulate_feedback` (whose marked scans draw from
-the simulator's generator). It knows nothing of gymnasium or pettingzoo. It holds the swarm in
+with a swarm axis in front and its own random streams (so does
+:func:`rfs_swarm_env.experiments.feedback.simulate_feedback`, on a batch of one).
+:class:`SwarmSimulator` is the one-swarm reference the tests compare the batch with. It knows
+nothing of gymnasium or pettingzoo. It holds the swarm in
 arrays of a fixed capacity (``config.max_agents`` agent ids per episode) with an alive mask;
 **an agent's id is its array slot and is never reused** within an episode (a newborn takes the
 next unused id).
