@@ -290,9 +290,9 @@ the row says otherwise.
 
 \* *Disturbed swarm* (ours): agents realise 90 % of the commanded acceleration plus
 N(0, 50^2) m/s^2 noise, survive each step with probability 0.995, about 2 newborns per step
-appear around the targets and join the nearest group (the library's `SwarmSimulator` in the
-arena [-6, 6]^2); detections with p_D = 0.95, 0.05 m noise, 10 clutter returns per scan,
-each return marked with its group (one GM-PHD filter per group, batched). Open
+appear around the targets and join the nearest group (the library's simulator, a batch of one
+swarm, in the arena [-6, 6]^2); detections with p_D = 0.95, 0.05 m noise, 10 clutter
+returns per scan, each return marked with its group (one GM-PHD filter per group, batched). Open
 loop, the commander propagates its own model as in the paper; with feedback it uses each
 group's PHD estimate (expected count and mean). For these rows the distances are those of
 the *true* group means (mean of the group's alive agents).
