@@ -1143,6 +1143,18 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             t: paired_comparison(d, args.paired) for t, d in results.items() if args.paired in d
         }
         table += "\n" + paired_markdown(paired)
+    runs = {}
+    if args.runs is not None:
+        runs = {Path(r).name: Path(r) for r in args.runs}
+    else:
+        for spec in specs:
+            if spec.kind == "ppo" and spec.arg:
+                p = Path(spec.arg)
+                runs[spec.label] = p.parent if p.suffix == ".zip" else p
+    extra: dict[str, Any] = {}
+    if args.extrapolate_to is not None:
+        extra["extrapolation"] = extrapolation(results, runs, args.extrapolate_to)
+        table += "\n" + extrapolation_markdown(extra["extrapolation"])
     (out / f"{args.name}.md").write_text(table)
     summary = {
         "command": ["evaluate.py", *(argv if argv is not None else sys.argv[1:])],
@@ -1153,27 +1165,15 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "summary": [{"task": t, "policy": p, **s} for t, p, s in rows],
         "paired": paired,
         "episodes": {t: dict(d.items()) for t, d in results.items()},
+        **extra,
     }
     (out / f"{args.name}.json").write_text(json.dumps(summary, indent=1, default=float))
     if results and not args.no_plots:
         plot_divergence(results, dts, out / f"{args.name}_divergence.png")
         if args.overlay:
             plot_overlay(results, dts, out / f"{args.name}_overlay.png")
-    runs = {}
-    if args.runs is not None:
-        runs = {Path(r).name: Path(r) for r in args.runs}
-    else:
-        for spec in specs:
-            if spec.kind == "ppo" and spec.arg:
-                p = Path(spec.arg)
-                runs[spec.label] = p.parent if p.suffix == ".zip" else p
     if runs and not args.no_plots:
         plot_learning_curves(runs, out / f"{args.name}_learning_curve.png")
-    if args.extrapolate_to is not None:
-        summary["extrapolation"] = extrapolation(results, runs, args.extrapolate_to)
-        (out / f"{args.name}.json").write_text(json.dumps(summary, indent=1, default=float))
-        with (out / f"{args.name}.md").open("a") as f:
-            f.write("\n" + extrapolation_markdown(summary["extrapolation"]))
     if not args.no_video:
         # one video per policy: on the first task of its setting
         firsts = {t.setting: t for t in reversed(tasks)}

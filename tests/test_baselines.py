@@ -334,3 +334,25 @@ def test_budget_to_reach_extrapolates_the_log_linear_trend(evaluate, tmp_path):
     assert "| run |" in evaluate.extrapolation_markdown(ex)
     with pytest.raises(ValueError, match="no task"):
         evaluate.extrapolation(results, {"run": run}, "other")
+
+
+def test_evaluate_extrapolate_to_writes_the_table_and_the_json(evaluate, tmp_path):
+    """``--extrapolate-to zero``: each run's curve against zero control's measured mean return,
+    in the results table and its ``.json`` (written once, with the rest of the summary)."""
+    t = np.array([1e5, 2e5, 4e5, 8e5])
+    run = tmp_path / "run"
+    (run / "eval").mkdir(parents=True)
+    np.savez(
+        run / "eval" / "evaluations.npz", timesteps=t, results=(-1e6 + 1e4 * np.log(t))[:, None]
+    )
+    out = tmp_path / "eval"
+    argv = ["--task", "RFSSwarmGroundTruth-v0@" + json.dumps(SMALL), "--policy", "zero",
+            "--episodes", "2", "--runs", str(run), "--extrapolate-to", "zero", "--no-video",
+            "--no-plots", "--out", str(out)]  # fmt: skip
+    summary = evaluate.main(argv)
+    target = np.mean([e["return"] for e in next(iter(summary["episodes"].values()))["zero"]])
+    b = summary["extrapolation"]["runs"]["run"]
+    expected = evaluate.budget_to_reach(t, -1e6 + 1e4 * np.log(t), target)
+    assert b["target"] == pytest.approx(target) and b["t_star"] == pytest.approx(expected["t_star"])
+    assert json.loads((out / "results.json").read_text())["extrapolation"]["runs"]["run"] == b
+    assert "| run |" in (out / "results.md").read_text()

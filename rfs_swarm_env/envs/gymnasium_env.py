@@ -217,12 +217,9 @@ class RFSSwarmEnv(SceneRendering, gym.Env):
         """The batch of one's ``info`` (:data:`~rfs_swarm_env.swarm.batch.BATCH_INFO_KEYS`,
         ``(1,)`` arrays) as Python scalars, with the step's ``born_ids`` and ``dead_ids`` as
         tuples of ints (vector envs stack infos)."""
-        out: dict[str, Any] = {}
-        for key in BATCH_INFO_KEYS:
-            out[key] = info[key][0].item()
-            if key == "deaths":  # the ids next to the counts
-                out["born_ids"] = tuple(np.flatnonzero(self.core.born_mask()[0]).tolist())
-                out["dead_ids"] = tuple(np.flatnonzero(self.core.dead_mask()[0]).tolist())
+        out: dict[str, Any] = {key: info[key][0].item() for key in BATCH_INFO_KEYS}
+        out["born_ids"] = tuple(np.flatnonzero(self.core.born_mask()[0]).tolist())
+        out["dead_ids"] = tuple(np.flatnonzero(self.core.dead_mask()[0]).tolist())
         self._last_divergence = out["divergence"]
         return out
 

@@ -277,6 +277,13 @@ class GaussianMixture:
             validate=False,
         )
 
+    def as_batch(self) -> GaussianMixture:
+        """The mixture as a batch of one: a leading axis of size 1 (views, no copy), batch
+        shape ``(1, *batch_shape)``."""
+        return GaussianMixture(
+            self.weights[None], self.means[None], self.covs[None], validate=False
+        )
+
     def pad(self, n_slots: int) -> GaussianMixture:
         """Pad to exactly ``n_slots`` components with zero-weight, identity-covariance slots.
 

@@ -387,9 +387,7 @@ def unbatched(
     """Add a batch axis of size 1 to unbatched input; returns the arguments and a flag."""
     if intensity.batch_shape != ():
         return intensity, measurements, mask, detection_prob, newborn, False
-    intensity = GaussianMixture(
-        intensity.weights[None], intensity.means[None], intensity.covs[None], validate=False
-    )
+    intensity = intensity.as_batch()
     measurements = np.asarray(measurements, dtype=np.float64)[None]
     mask = None if mask is None else np.asarray(mask)[None]
     if detection_prob is not None and not callable(detection_prob):

@@ -196,10 +196,10 @@ class CentralPHDObserver(Observer):
     def diagnostics(self, sim: SwarmSimulator) -> dict[str, float]:
         """``{"ospa": ...}``: OSPA of the extracted estimate vs the true positions
         (:func:`.diagnostics.central_ospa`)."""
-        one = self.intensity
-        batch = GaussianMixture(one.weights[None], one.means[None], one.covs[None], validate=False)
         step = np.array([sim.step_count])
-        value = central_ospa(sim.states[None], sim.alive[None], batch, step, self.config)
+        value = central_ospa(
+            sim.states[None], sim.alive[None], self.intensity.as_batch(), step, self.config
+        )
         return {"ospa": float(value[0])}
 
 

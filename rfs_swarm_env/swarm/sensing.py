@@ -116,7 +116,7 @@ def _check(
     detection_prob: float,
     noise_std: float,
     clutter: float,
-    sensing_range: float = 1.0,
+    sensing_range: float | None = None,
 ) -> None:
     if positions.ndim != 2 or positions.shape[1] != 2:
         raise ValueError(f"positions must have shape (N, 2), got {positions.shape}")
@@ -126,17 +126,21 @@ def _check(
 
 
 def check_sensor(
-    detection_prob: float, noise_std: float, clutter_rate: float, sensing_range: float = 1.0
+    detection_prob: float,
+    noise_std: float,
+    clutter_rate: float,
+    sensing_range: float | None = None,
 ) -> None:
     """``ValueError`` for sensor parameters outside their ranges: ``p_D`` in [0, 1], noise std
-    and clutter rate finite and >= 0, sensing range finite and > 0."""
+    and clutter rate finite and >= 0, and (for a sensor with a range; ``None``: the global
+    sensor, which has none) the sensing range finite and > 0."""
     if not 0.0 <= detection_prob <= 1.0:
         raise ValueError(f"detection_prob must be in [0, 1], got {detection_prob}")
     if not noise_std >= 0 or not np.isfinite(noise_std):
         raise ValueError(f"noise_std must be finite and >= 0, got {noise_std}")
     if not clutter_rate >= 0 or not np.isfinite(clutter_rate):
         raise ValueError(f"clutter_rate must be finite and >= 0, got {clutter_rate}")
-    if not (np.isfinite(sensing_range) and sensing_range > 0):
+    if sensing_range is not None and not (np.isfinite(sensing_range) and sensing_range > 0):
         raise ValueError(f"sensing_range must be finite and > 0, got {sensing_range}")
 
 

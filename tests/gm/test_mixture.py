@@ -187,3 +187,21 @@ def test_validation_errors_name_the_argument(kwargs, match):
     base.update(kwargs)
     with pytest.raises(ValueError, match=match):
         GaussianMixture(**base)
+
+
+def test_as_batch_adds_a_leading_axis_of_one_without_copying():
+    rng = np.random.default_rng(5)
+    A = rng.normal(size=(3, 2, 2))
+    g = GaussianMixture(
+        rng.random(3), rng.normal(size=(3, 2)), A @ A.transpose(0, 2, 1) + np.eye(2)
+    )
+    b = g.as_batch()
+    assert b.batch_shape == (1,) and b.n_components == 3
+    np.testing.assert_array_equal(b[0].weights, g.weights)
+    np.testing.assert_array_equal(b[0].means, g.means)
+    np.testing.assert_array_equal(b[0].covs, g.covs)
+    assert np.shares_memory(b.covs, g.covs)  # a view
+    x = rng.normal(size=(5, 2))
+    np.testing.assert_array_equal(b[0].pdf(x), g.pdf(x))
+    bb = b.as_batch()  # a batch gains another axis in front
+    assert bb.batch_shape == (1, 1)
