@@ -95,9 +95,19 @@ def test_no_package_attribute_shadows_a_module() -> None:
                 assert attr is module, f"{package.__name__}.{info.name} is shadowed by {attr!r}"
 
 
+# the one exception: ``_kernels`` installs the kernel cache's locator before any kernel exists
+EXPECTED_BODY = {"_kernels": "from rfs_swarm_env._kernels import cache as _cache\n_cache.install()"}
+
+
+def _is_docstring(node: ast.stmt) -> bool:
+    return isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant)
+
+
 def test_subpackages_export_nothing() -> None:
     """Subpackage ``__init__`` files hold a docstring only (the package's names are top level)."""
     for init in PACKAGE.glob("*/__init__.py"):
         tree = ast.parse(init.read_text())
-        body = [n for n in tree.body if not isinstance(n, ast.Expr)]
-        assert body == [], f"{init.relative_to(PACKAGE)} should hold a docstring only"
+        body = "\n".join(ast.unparse(n) for n in tree.body if not _is_docstring(n))
+        assert body == EXPECTED_BODY.get(init.parent.name, ""), (
+            f"{init.relative_to(PACKAGE)} should hold a docstring only"
+        )
