@@ -14,15 +14,33 @@ and resetting go through the env (or :attr:`SwarmView.batch`).
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 import numpy as np
 
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.swarm.batch import BatchSimulator
 from rfs_swarm_env.swarm.population import AliveQueries
+from rfs_swarm_env.utils.attributes import ReadOnly
 
 __all__ = ["SwarmView"]
+
+T = TypeVar("T")
+
+
+class _Row(ReadOnly[T]):
+    """Read-only attribute of a :class:`SwarmView`: row ``b`` of the batch's attribute of the
+    same name (``view.batch.<name>[view.b]``: a view of an array's row, a mixture's element),
+    converted by ``cast`` (``int``, ``float``, ``bool``) when given."""
+
+    def __init__(self, doc: str, cast: Callable[[Any], T] | None = None) -> None:
+        super().__init__(doc)
+        self.cast = cast
+
+    def read(self, view: SwarmView) -> T:
+        row = getattr(view.batch, self.name)[view.b]
+        return row if self.cast is None else self.cast(row)
 
 
 class SwarmView(AliveQueries):
@@ -59,71 +77,28 @@ class SwarmView(AliveQueries):
         self.n_groups = batch.n_groups
 
     # ------------------------------------------------------------------ state (views of row b)
-    @property
-    def states(self) -> np.ndarray:
-        """``[p_x, p_y, v_x, v_y]`` per agent id, shape (C, 4) (m, m/s); dead / unborn rows
-        are stale."""
-        return self.batch.states[self.b]
-
-    @property
-    def alive(self) -> np.ndarray:
-        """Alive mask by id, bool (C,)."""
-        return self.batch.alive[self.b]
-
-    @property
-    def groups(self) -> np.ndarray:
-        """Group of each id, int (C,) (-1: never born)."""
-        return self.batch.groups[self.b]
-
-    @property
-    def born_step(self) -> np.ndarray:
-        """Step of birth per id, int (C,) (0: initial agents, -1: never born)."""
-        return self.batch.born_step[self.b]
-
-    @property
-    def death_step(self) -> np.ndarray:
-        """Step of death per id, int (C,) (-1: not dead)."""
-        return self.batch.death_step[self.b]
-
-    @property
-    def n_ids(self) -> int:
-        """Ids used so far (the next newborn gets ``n_ids``)."""
-        return int(self.batch.n_ids[self.b])
-
-    @property
-    def step_count(self) -> int:
-        """Steps since the reset."""
-        return int(self.batch.step_count[self.b])
-
-    @property
-    def time(self) -> float:
-        """Time since the reset, s."""
-        return float(self.batch.time[self.b])
-
-    @property
-    def births_dropped_total(self) -> int:
-        """Births dropped at the capacity since the reset."""
-        return int(self.batch.births_dropped_total[self.b])
-
-    @property
-    def targets(self) -> GaussianMixture:
-        """The formation at the current time (T, 4), formation weights (unscaled)."""
-        return self.batch.targets[self.b]
-
-    @property
-    def group_truth(self) -> GaussianMixture:
-        """The true group mixture (K, 4) (weights = agent counts)."""
-        return self.batch.group_truth[self.b]
-
-    @property
-    def group_estimate(self) -> GaussianMixture:
-        """The commander's group statistics (K, 4) (the central filter's, or the truth)."""
-        return self.batch.group_estimate[self.b]
-
-    @property
-    def group_radii(self) -> np.ndarray:
-        """The steering law's join radii, shape (K,)."""
-        return self.batch.group_radii[self.b]
+    states = _Row[np.ndarray](
+        "``[p_x, p_y, v_x, v_y]`` per agent id, shape (C, 4) (m, m/s); dead / unborn rows are "
+        "stale."
+    )
+    alive = _Row[np.ndarray]("Alive mask by id, bool (C,).")
+    groups = _Row[np.ndarray]("Group of each id, int (C,) (-1: never born).")
+    born_step = _Row[np.ndarray](
+        "Step of birth per id, int (C,) (0: initial agents, -1: never born)."
+    )
+    death_step = _Row[np.ndarray]("Step of death per id, int (C,) (-1: not dead).")
+    n_ids = _Row("Ids used so far (the next newborn gets ``n_ids``).", int)
+    step_count = _Row("Steps since the reset.", int)
+    time = _Row("Time since the reset, s.", float)
+    births_dropped_total = _Row("Births dropped at the capacity since the reset.", int)
+    targets = _Row[GaussianMixture](
+        "The formation at the current time (T, 4), formation weights (unscaled)."
+    )
+    group_truth = _Row[GaussianMixture]("The true group mixture (K, 4) (weights = agent counts).")
+    group_estimate = _Row[GaussianMixture](
+        "The commander's group statistics (K, 4) (the central filter's, or the truth)."
+    )
+    group_radii = _Row[np.ndarray]("The steering law's join radii, shape (K,).")
 
     @property
     def gates_stragglers(self) -> bool:
@@ -147,10 +122,7 @@ class SwarmView(AliveQueries):
         return agents.intensity[lo : lo + self.capacity]
 
     # ------------------------------------------------------------------ queries
-    @property
-    def is_reset(self) -> bool:
-        """Whether the swarm has been reset (it exists)."""
-        return bool(self.batch.is_reset[self.b])
+    is_reset = _Row("Whether the swarm has been reset (it exists).", bool)
 
     def require_reset(self, what: str) -> None:
         """``RuntimeError("call reset() before {what}")`` before the swarm's first reset."""

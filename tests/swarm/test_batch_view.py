@@ -5,6 +5,9 @@ interface), of the batch's OSPA diagnostics (``info["ospa"]``, ``info["ospa_agen
 
 from __future__ import annotations
 
+import inspect
+import pydoc
+
 import numpy as np
 import pytest
 
@@ -62,6 +65,19 @@ def test_view_is_row_b_of_the_batch():
     assert time == view.time and targets.n_components == sim.n_targets
     with pytest.raises(KeyError, match="unknown agent id"):
         view.agent_estimate(view.n_ids)
+
+
+def test_view_rows_are_read_only_and_documented():
+    sim = _stepped(mode="none", steps=1)
+    view = SwarmView(sim, 2)
+    for name in ("states", "alive", "n_ids", "time", "is_reset", "group_truth"):
+        with pytest.raises(AttributeError, match=f"SwarmView.{name} is read-only"):
+            setattr(view, name, None)
+        with pytest.raises(AttributeError, match="read-only"):
+            delattr(view, name)
+    assert type(view.n_ids) is int and type(view.time) is float and type(view.is_reset) is bool
+    assert inspect.getdoc(SwarmView.alive) == "Alive mask by id, bool (C,)."
+    assert "Alive mask by id" in pydoc.render_doc(SwarmView, renderer=pydoc.plaintext)
 
 
 def test_view_errors():
