@@ -27,7 +27,7 @@ import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 from rfs_swarm_env.swarm.config_task import (
     FormationConfig,
@@ -47,6 +47,7 @@ from rfs_swarm_env.swarm.config_world import (
 )
 from rfs_swarm_env.swarm.footprint import check_memory, estimate_memory, expected_neighbours
 from rfs_swarm_env.swarm.presets import PRESETS
+from rfs_swarm_env.utils.attributes import ReadOnly
 from rfs_swarm_env.utils.memory import DEFAULT_LIMIT_GB
 from rfs_swarm_env.utils.validation import integer, real_number
 
@@ -99,6 +100,18 @@ SHORTCUTS: dict[str, str] = {
     "steering": "steering.mode",
 }
 """Flat keys accepted by :meth:`SwarmConfig.replace` / ``gymnasium.make`` kwargs."""
+
+T = TypeVar("T")
+
+
+class _Shortcut(ReadOnly[T]):
+    """Read-only attribute of a :class:`SwarmConfig`: the field its name stands for in
+    :data:`SHORTCUTS` (``config.dt`` is ``config.dynamics.dt``, the key ``replace(dt=...)``
+    sets)."""
+
+    def read(self, config: SwarmConfig) -> T:
+        section, _, key = SHORTCUTS[self.name].partition(".")
+        return getattr(getattr(config, section), key)
 
 
 @dataclass(frozen=True)
@@ -196,25 +209,10 @@ class SwarmConfig:
         (:func:`estimate_memory`)."""
         return estimate_memory(self)
 
-    @property
-    def dt(self) -> float:
-        """Control step, s."""
-        return self.dynamics.dt
-
-    @property
-    def max_accel(self) -> float:
-        """Per-axis acceleration bound, m/s^2."""
-        return self.dynamics.max_accel
-
-    @property
-    def n_groups(self) -> int:
-        """K."""
-        return self.groups.n_groups
-
-    @property
-    def n_agents(self) -> int:
-        """Initial number of agents."""
-        return self.initial.n_agents
+    dt = _Shortcut[float]("Control step, s.")
+    max_accel = _Shortcut[float]("Per-axis acceleration bound, m/s^2.")
+    n_groups = _Shortcut[int]("K.")
+    n_agents = _Shortcut[int]("Initial number of agents.")
 
     # ------------------------------------------------------------------ building
     def replace(self, **overrides: Any) -> SwarmConfig:

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
+import pickle
 
 import pytest
 
 from rfs_swarm_env.swarm.config import (
     PRESETS,
+    SHORTCUTS,
     SensingConfig,
     SwarmConfig,
     make_config,
@@ -32,6 +35,19 @@ def test_frozen() -> None:
         cfg.max_steps = 3  # type: ignore[misc]
     with pytest.raises(dataclasses.FrozenInstanceError):
         cfg.sensing.detection_prob = 0.1  # type: ignore[misc]
+
+
+def test_shortcut_attributes_read_the_fields_replace_sets() -> None:
+    cfg = SwarmConfig().replace(dt=0.2, max_accel=1.5, n_agents=30, n_groups=3)
+    for name in ("dt", "max_accel", "n_agents", "n_groups"):
+        section, _, key = SHORTCUTS[name].partition(".")
+        assert getattr(cfg, name) == getattr(getattr(cfg, section), key)
+        assert inspect.getdoc(getattr(SwarmConfig, name))  # documented (help(), getdoc)
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            setattr(cfg, name, 1)
+    assert (cfg.dt, cfg.max_accel, cfg.n_agents, cfg.n_groups) == (0.2, 1.5, 30, 3)
+    assert "dt" not in {f.name for f in dataclasses.fields(SwarmConfig)}  # not a field
+    assert pickle.loads(pickle.dumps(cfg)) == cfg
 
 
 def test_replace_forms() -> None:
