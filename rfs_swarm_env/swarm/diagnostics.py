@@ -1,6 +1,7 @@
 """The observers' OSPA diagnostics: the central filter's ``info["ospa"]``
-(:func:`central_ospa`), the per-agent filters' ``info["ospa_agents"]`` (:func:`agent_ospa`)
-and the OSPA on a disc that both use (:func:`disc_ospa`), read by
+(:func:`central_ospa`) and the per-agent filters' ``info["ospa_agents"]`` (:func:`agent_ospa`),
+both the mean OSPA of some observers' estimates vs the agents each should see
+(:func:`observers_ospa`, on a disc: :func:`disc_ospa`), read by
 :class:`~rfs_swarm_env.swarm.observers.CentralPHDObserver`,
 :class:`~rfs_swarm_env.swarm.observers.AgentPHDObservers` and the batched simulator.
 """
@@ -14,7 +15,7 @@ from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.gm.phd import extract
 from rfs_swarm_env.swarm.config import SwarmConfig
 
-__all__ = ["agent_ospa", "central_ospa", "disc_ospa"]
+__all__ = ["agent_ospa", "central_ospa", "disc_ospa", "observers_ospa"]
 
 
 def central_ospa(
@@ -28,13 +29,11 @@ def central_ospa(
     """``info["ospa"]`` of each swarm: the OSPA of the central filter's estimate vs the true
     positions of its alive agents.
 
-    The estimate (:func:`rfs_swarm_env.gm.phd.extract` of the intensity, positions) and the
-    alive agents' positions are compared by :func:`disc_ospa` without a range
-    (``observer.ospa_cutoff``, ``ospa_order``); when either set holds more than
-    ``ospa_max_points`` points, on the disc around alive agent ``(7919 k) mod n`` of the
-    swarm's ``n`` (``k = ceil(step / diagnostics_every)``: another agent at each evaluation).
-    One extraction for every evaluated swarm; the OSPAs (an optimal assignment each) are
-    computed one by one.
+    :func:`observers_ospa` with one observer per swarm, the central filter, that sees all the
+    alive agents (no range): the OSPA is the plain one unless either set holds more than
+    ``ospa_max_points`` points; it is then taken on the disc around alive agent
+    ``(7919 k) mod n`` of the swarm's ``n`` (``k = ceil(step / diagnostics_every)``: another
+    agent at each evaluation).
 
     Parameters
     ----------
@@ -54,19 +53,14 @@ def central_ospa(
     array, shape (B,)
     """
     obs = config.observer
-    B = alive.shape[0]
-    rows = np.arange(B) if swarms is None else np.flatnonzero(swarms)
-    out = np.zeros(B)
-    if rows.size == 0:
-        return out
-    est, mask = extract(intensity[rows], obs.extract_threshold)
+    b = np.arange(alive.shape[0]) if swarms is None else np.flatnonzero(swarms)
+    live = alive[b]
     every = max(obs.diagnostics_every, 1)
-    k = (np.asarray(step_count)[rows] + obs.diagnostics_every - 1) // every
-    for r, b in enumerate(rows.tolist()):  # one assignment per evaluated swarm
-        truth = states[b][alive[b], :2]
-        centre = truth[(7919 * int(k[r])) % truth.shape[0]] if truth.shape[0] else np.zeros(2)
-        out[b] = disc_ospa(truth, est[r][mask[r]][:, :2], centre, np.inf, obs)
-    return out
+    k = (np.asarray(step_count)[b] + obs.diagnostics_every - 1) // every
+    n = np.count_nonzero(live, axis=1)
+    nth = np.argmax(np.cumsum(live, axis=1) > ((7919 * k) % np.maximum(n, 1))[:, None], axis=1)
+    centres = np.where((n > 0)[:, None], states[b, nth, :2], 0.0)  # the origin for no agents
+    return observers_ospa(states, b, live, intensity[b], centres, np.inf, config)
 
 
 def agent_ospa(
@@ -79,23 +73,15 @@ def agent_ospa(
     """``info["ospa_agents"]`` of each swarm: the mean OSPA of its ``observer.ospa_observers``
     lowest alive ids' estimates vs the other agents within sensing range.
 
-    Agent ``a``'s estimate (:func:`rfs_swarm_env.gm.phd.extract` of its intensity, positions)
-    is compared with the positions of the other alive agents of its swarm within
-    ``sensing.sensing_range`` of it by :func:`disc_ospa` on that disc (``observer.ospa_cutoff``,
-    ``ospa_order``, at most ``ospa_max_points`` points). One extraction for every evaluated
-    agent of every swarm; the OSPAs (an optimal assignment each) are computed one by one, for
-    ``ospa_observers`` agents per swarm.
+    :func:`observers_ospa` with those agents as the observers: agent ``a`` sees the other
+    alive agents of its swarm within ``sensing.sensing_range`` of it, on that disc around it.
 
     Parameters
     ----------
-    states : array, shape (B, C, >= 2)
-        Agent states by swarm and id (the first two entries the position, m).
-    alive : bool array, shape (B, C)
+    states, alive, config, swarms
+        As :func:`central_ospa`.
     intensity : GaussianMixture, batch (B C,)
         The per-agent posteriors, row ``b C + i`` for agent ``i`` of swarm ``b``.
-    config : SwarmConfig
-    swarms : bool array, shape (B,), optional
-        The swarms evaluated (default all); the others get 0.
 
     Returns
     -------
@@ -108,14 +94,55 @@ def agent_ospa(
     if obs.ospa_observers == 0 or not live.any():
         return np.zeros(B)
     b, i = np.nonzero(live & (np.cumsum(live, axis=1) <= obs.ospa_observers))
-    est, mask = extract(intensity[b * C + i], obs.extract_threshold)
     r = config.sensing.sensing_range
     me = states[b, i, :2]
     pos = states[b, :, :2]  # (n, C, 2): each evaluated agent's swarm
     near = alive[b] & (np.sum((pos - me[:, None]) ** 2, axis=-1) <= r * r)
     near &= np.any(pos != me[:, None], axis=-1)  # not itself
-    values = [  # a handful of evaluated agents per swarm, every diagnostics_every steps
-        disc_ospa(pos[k][near[k]], est[k][mask[k]][:, :2], me[k], r, obs) for k in range(b.size)
+    return observers_ospa(states, b, near, intensity[b * C + i], me, r, config)
+
+
+def observers_ospa(
+    states: np.ndarray,
+    b: np.ndarray,
+    seen: np.ndarray,
+    intensity: GaussianMixture,
+    centres: np.ndarray,
+    radius: float,
+    config: SwarmConfig,
+) -> np.ndarray:
+    """The mean, over each swarm's observers, of the OSPA of an observer's estimate vs the
+    agents it should see, shape (B,) (0 for a swarm without observers).
+
+    Observer ``o``'s estimate (:func:`rfs_swarm_env.gm.phd.extract` of its intensity,
+    positions) and the positions of the agents ``seen[o]`` of its swarm ``b[o]`` are compared
+    by :func:`disc_ospa` on the disc of ``radius`` around ``centres[o]``
+    (``observer.ospa_cutoff``, ``ospa_order``, at most ``ospa_max_points`` points). One
+    extraction for every observer; the OSPAs (an optimal assignment each) are computed one by
+    one (a handful of observers per swarm, every ``diagnostics_every`` steps).
+
+    Parameters
+    ----------
+    states : array, shape (B, C, >= 2)
+        Agent states by swarm and id (the first two entries the position, m).
+    b : int array, shape (n,)
+        The swarm of each of the ``n`` observers.
+    seen : bool array, shape (n, C)
+        The agents (ids of its swarm) each observer is compared with.
+    intensity : GaussianMixture, batch (n,)
+        The observers' posteriors.
+    centres : array, shape (n, 2)
+        The centres of their discs, m.
+    radius : float
+        The discs' radius, m (``inf``: no range).
+    config : SwarmConfig
+    """
+    obs = config.observer
+    B = states.shape[0]
+    est, mask = extract(intensity, obs.extract_threshold)
+    values = [
+        disc_ospa(states[s][seen[o], :2], est[o][mask[o]][:, :2], centres[o], radius, obs)
+        for o, s in enumerate(b.tolist())
     ]
     total = np.bincount(b, weights=values, minlength=B)
     return total / np.maximum(np.bincount(b, minlength=B), 1)
