@@ -26,19 +26,19 @@ from rfs_swarm_env.utils.attributes import ReadOnly
 
 __all__ = ["SwarmView"]
 
-T = TypeVar("T")
+_T = TypeVar("_T")
 
 
-class _Row(ReadOnly[T]):
+class _Row(ReadOnly[_T]):
     """Read-only attribute of a :class:`SwarmView`: row ``b`` of the batch's attribute of the
     same name (``view.batch.<name>[view.b]``: a view of an array's row, a mixture's element),
     converted by ``cast`` (``int``, ``float``, ``bool``) when given."""
 
-    def __init__(self, doc: str, cast: Callable[[Any], T] | None = None) -> None:
+    def __init__(self, doc: str, cast: Callable[[Any], _T] | None = None) -> None:
         super().__init__(doc)
         self.cast = cast
 
-    def read(self, view: SwarmView) -> T:
+    def read(self, view: SwarmView) -> _T:
         row = getattr(view.batch, self.name)[view.b]
         return row if self.cast is None else self.cast(row)
 

@@ -101,17 +101,20 @@ SHORTCUTS: dict[str, str] = {
 }
 """Flat keys accepted by :meth:`SwarmConfig.replace` / ``gymnasium.make`` kwargs."""
 
-T = TypeVar("T")
+_T = TypeVar("_T")
 
 
-class _Shortcut(ReadOnly[T]):
+class _Shortcut(ReadOnly[_T]):
     """Read-only attribute of a :class:`SwarmConfig`: the field its name stands for in
     :data:`SHORTCUTS` (``config.dt`` is ``config.dynamics.dt``, the key ``replace(dt=...)``
     sets)."""
 
-    def read(self, config: SwarmConfig) -> T:
-        section, _, key = SHORTCUTS[self.name].partition(".")
-        return getattr(getattr(config, section), key)
+    def __set_name__(self, owner: type, name: str) -> None:
+        super().__set_name__(owner, name)
+        self.section, _, self.key = SHORTCUTS[name].partition(".")
+
+    def read(self, config: SwarmConfig) -> _T:
+        return getattr(getattr(config, self.section), self.key)
 
 
 @dataclass(frozen=True)

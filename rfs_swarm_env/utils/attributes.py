@@ -13,10 +13,10 @@ from typing import Any, Generic, TypeVar, overload
 
 __all__ = ["ReadOnly"]
 
-T = TypeVar("T")
+_T = TypeVar("_T")
 
 
-class ReadOnly(Generic[T]):
+class ReadOnly(Generic[_T]):
     """A documented read-only attribute of the owner class, computed on each access.
 
     Parameters
@@ -38,12 +38,12 @@ class ReadOnly(Generic[T]):
         self.name = name
 
     @overload
-    def __get__(self, obj: None, owner: type | None = None) -> ReadOnly[T]: ...
+    def __get__(self, obj: None, owner: type | None = None) -> ReadOnly[_T]: ...
 
     @overload
-    def __get__(self, obj: object, owner: type | None = None) -> T: ...
+    def __get__(self, obj: object, owner: type | None = None) -> _T: ...
 
-    def __get__(self, obj: object | None, owner: type | None = None) -> ReadOnly[T] | T:
+    def __get__(self, obj: object | None, owner: type | None = None) -> ReadOnly[_T] | _T:
         return self if obj is None else self.read(obj)
 
     def __set__(self, obj: object, value: Any) -> None:
@@ -52,6 +52,6 @@ class ReadOnly(Generic[T]):
     def __delete__(self, obj: object) -> None:
         raise AttributeError(f"{type(obj).__name__}.{self.name} is read-only")
 
-    def read(self, obj: Any) -> T:
+    def read(self, obj: Any) -> _T:
         """The attribute's value for instance ``obj`` (defined by the subclass)."""
         raise NotImplementedError
