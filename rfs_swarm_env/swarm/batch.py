@@ -44,9 +44,15 @@ from typing import Any
 import numpy as np
 
 from rfs_swarm_env._kernels import random as streams_rng
+from rfs_swarm_env._kernels.groups import (
+    ESTIMATE_CORES,
+    ESTIMATE_GIVEN,
+    ESTIMATE_TRUTH,
+    commander_groups,
+)
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.swarm import batch_world
-from rfs_swarm_env.swarm.batch_arrays import FormationStack, row_mask, set_rows
+from rfs_swarm_env.swarm.batch_arrays import FormationStack, row_mask
 from rfs_swarm_env.swarm.batch_reset import (
     place_agents,
     reseed,
@@ -59,7 +65,7 @@ from rfs_swarm_env.swarm.diagnostics import agent_ospa, central_ospa
 from rfs_swarm_env.swarm.dynamics import DoubleIntegrator
 from rfs_swarm_env.swarm.footprint import estimate_memory
 from rfs_swarm_env.swarm.formation import make_formation
-from rfs_swarm_env.swarm.groups import assign_agents, present
+from rfs_swarm_env.swarm.groups import EXISTS_WEIGHT
 from rfs_swarm_env.swarm.observers import agent_groups, warn_neighbours
 from rfs_swarm_env.swarm.population import RESET_OPTIONS, birth_intensity, reset_options
 from rfs_swarm_env.swarm.reward import formation_divergence, formation_targets, target_mass
@@ -286,64 +292,61 @@ class BatchSimulator:
             radii=radii,
         )
 
-    def truth_commander_groups(
-        self, previous: GaussianMixture, *, predict: bool = True, rows: np.ndarray | None = None
-    ) -> tuple[GaussianMixture, np.ndarray]:
-        """The commander's groups from the truth (all agents, or the cores under straggler
-        gating around the predicted means) and the join radii (B, K); with ``rows`` (an int
-        array) those swarms only (``previous`` is still the whole batch's)."""
-        truth, radii = self.group_truth, self.group_radii
-        if rows is not None:
-            previous, truth, radii = previous[rows], truth[rows], radii[rows]
-        if not self.gates_stragglers:
-            return truth, radii
-        mu, cov = (
-            self.predicted_groups(previous, rows) if predict else (previous.means, previous.covs)
-        )
-        radii = self.join_radii(truth)
-        return self.truth_groups(mu, cov, centres=mu, radii=radii, rows=rows), radii
-
     def join_radii(self, groups: GaussianMixture) -> np.ndarray:
         """As :meth:`SwarmSimulator.join_radii`, per swarm: (B, K) for ``groups`` (B, K)."""
         st = self.config.steering
         return join_radii(groups.covs, st.join_radius, st.join_sigmas)
 
-    def _commander(self, previous: GaussianMixture, predict: bool = True) -> None:
-        """The commander's estimate and join radii from the central filter or the truth."""
-        if self.central is not None:
-            est, radii = self.central.commander_groups(self, previous, predict=predict)
-        else:
-            est, radii = self.truth_commander_groups(previous, predict=predict)
-        self.group_estimate, self.group_radii = est, radii
-
     def _update_groups(self) -> None:
-        """The true groups, the commander's estimate, the paper's re-assignment (all swarms).
-
-        After the re-assignment only the swarms where an agent changed group are recomputed
-        (the others' groups are the same moments of the same members)."""
+        """The true groups, the commander's estimate (the central filter's groups, the true
+        groups' cores under straggler gating around the predicted means, or the true groups)
+        and the paper's re-assignment of every swarm, in one compiled pass
+        (:func:`rfs_swarm_env._kernels.groups.commander_groups`): a swarm where an agent changed
+        group gets its groups again with the new labels."""
         previous = self.group_estimate
-        self.group_truth = self.truth_groups(previous.means, previous.covs)
-        self._commander(previous)
-        if self.config.groups.reassign:
-            est = self.group_estimate
-            new = assign_agents(self.states, est, self.config.groups, eligible=present(est.weights))
-            new = np.where(self.alive, new, self.groups)
-            changed = np.flatnonzero(np.any(new != self.groups, axis=1))
-            self.groups = new
-            if changed.size == 0:
-                return
-            prev = previous[changed]
-            truth = self.truth_groups(prev.means, prev.covs, rows=changed)
-            self.group_truth = set_rows(self.group_truth, changed, truth)
-            if self.central is not None:
-                return
-            if not self.gates_stragglers:
-                self.group_estimate = self.group_truth
-                return
-            est_r, radii_r = self.truth_commander_groups(previous, rows=changed)
-            self.group_estimate = set_rows(self.group_estimate, changed, est_r)
-            self.group_radii = self.group_radii.copy()
-            self.group_radii[changed] = radii_r
+        cfg = self.config
+        c = np.ascontiguousarray
+        centres = (previous.means, previous.covs)  # read with ESTIMATE_CORES only
+        given = (previous.weights, previous.means, previous.covs)  # ESTIMATE_GIVEN only
+        radii = self.group_radii
+        if self.central is not None:
+            mode = ESTIMATE_GIVEN
+            est, radii = self.central.commander_groups(self, previous)
+            given = (est.weights, est.means, est.covs)
+        elif self.gates_stragglers:
+            mode = ESTIMATE_CORES
+            centres = self.predicted_groups(previous)
+        else:
+            mode = ESTIMATE_TRUTH
+        gc, st = cfg.groups, cfg.steering
+        var = gc.assignment_var
+        truth, est_arrays, radii, self.groups, _ = commander_groups(
+            self.states,
+            self.alive,
+            self.groups,
+            c(previous.means),
+            c(previous.covs),
+            mode,
+            c(centres[0]),
+            c(centres[1]),
+            tuple(c(a, dtype=np.float64) for a in given),
+            radii,
+            (
+                gc.cov_floor,
+                gc.reassign,
+                0.0 if var is None else var,
+                gc.rule == "likelihood",
+                EXISTS_WEIGHT,
+            ),
+            (st.join_radius, st.join_sigmas),
+        )
+        self.group_truth = GaussianMixture(*truth, validate=False)
+        self.group_estimate = (
+            self.group_truth
+            if mode == ESTIMATE_TRUTH
+            else GaussianMixture(*est_arrays, validate=False)
+        )
+        self.group_radii = radii
 
     # ------------------------------------------------------------------ reset
     def reset(

@@ -1,5 +1,6 @@
 """Tests of rfs_swarm_env._kernels.groups: moment matching, nearest groups and core membership
-against numpy, set by set, threaded and serial."""
+against numpy, set by set, threaded and serial; the fused group update against the composition
+of the Python homes of its rules, bit for bit."""
 
 from __future__ import annotations
 
@@ -7,7 +8,18 @@ import numpy as np
 import pytest
 
 from rfs_swarm_env._kernels import threads
-from rfs_swarm_env._kernels.groups import core_membership, group_moments, nearest_groups
+from rfs_swarm_env._kernels.groups import (
+    ESTIMATE_CORES,
+    ESTIMATE_GIVEN,
+    ESTIMATE_TRUTH,
+    commander_groups,
+    core_membership,
+    group_moments,
+    nearest_groups,
+)
+from rfs_swarm_env.swarm.groups import EXISTS_WEIGHT, assign_groups, moment_match, present
+from rfs_swarm_env.swarm.observers import core_weights
+from rfs_swarm_env.swarm.steering import join_radii
 
 
 @pytest.fixture(params=[None, 0], ids=["serial", "threaded"])
@@ -96,3 +108,72 @@ def test_core_membership_is_the_disc_test(policy: None) -> None:
     c = np.take_along_axis(centres[..., :2], lab[..., None], axis=1)
     r = np.take_along_axis(radii, lab, axis=1)
     np.testing.assert_array_equal(out, (np.linalg.norm(p - c, axis=-1) <= r).astype(float))
+
+
+def _arrays(mix):
+    return mix.weights, mix.means, mix.covs
+
+
+def _groups_by_rules(x, alive, labels, fb, estimate, centres, given, radii, rule, var, join):
+    """The composition that :func:`commander_groups` fuses, set by set (no kernel of it)."""
+    floor = 1e-3
+    w = alive.astype(np.float64)
+    lab = np.where(alive, labels, 0)
+    truth = moment_match(lab, x, 4, weights=w, floor=floor, fallback_means=fb[0],
+                         fallback_covs=fb[1])  # fmt: skip
+    est = truth
+    if estimate == ESTIMATE_CORES:
+        radii = join_radii(truth.covs, *join)
+        core = w * core_weights(x, lab, centres[0], radii)
+        est = moment_match(lab, x, 4, weights=core, floor=floor, fallback_means=centres[0],
+                           fallback_covs=centres[1])  # fmt: skip
+    elif estimate == ESTIMATE_GIVEN:
+        est = given
+    return truth, est, radii
+
+
+@pytest.mark.parametrize("estimate", [ESTIMATE_TRUTH, ESTIMATE_CORES, ESTIMATE_GIVEN])
+@pytest.mark.parametrize(("rule", "var"), [("likelihood", None), ("mahalanobis", None),
+                                           ("likelihood", 1.0)])  # fmt: skip
+def test_commander_groups_is_the_composition_of_the_rules(
+    policy: None, estimate: int, rule: str, var: float | None
+) -> None:
+    from rfs_swarm_env.gm.mixture import GaussianMixture
+
+    rng = np.random.default_rng(4)
+    s, n, k = 5, 60, 4
+    x = rng.normal(scale=2.0, size=(s, n, 4))
+    alive = rng.random((s, n)) < 0.8
+    labels = rng.integers(0, k, (s, n))
+    labels[1, alive[1]] = 0  # swarm 1: groups 1..3 empty (the fallbacks, not eligible)
+    alive[2] = False
+    fb = (rng.normal(size=(s, k, 4)), np.broadcast_to(np.eye(4), (s, k, 4, 4)).copy())
+    centres = (rng.normal(size=(s, k, 4)), np.broadcast_to(2.0 * np.eye(4), (s, k, 4, 4)).copy())
+    A = rng.normal(size=(s, k, 4, 4))
+    given = GaussianMixture(rng.uniform(0.0, 30.0, (s, k)), rng.normal(scale=2.0, size=(s, k, 4)),
+                            A @ np.swapaxes(A, -1, -2) + np.eye(4))  # fmt: skip
+    radii0 = rng.uniform(0.5, 1.5, (s, k))
+    join = (1.0, 1.5)
+    args = (x, alive, labels, fb, estimate, centres, given, radii0, rule, var, join)
+    truth, est, radii = _groups_by_rules(*args)
+    new = assign_groups(x, est.means, est.covs, eligible=present(est.weights),
+                        assignment_var=var, rule=rule)  # fmt: skip
+    new = np.where(alive, new, labels)
+    changed = np.any(new != labels, axis=1)
+    truth2, est2, radii2 = _groups_by_rules(x, alive, new, *args[3:])
+    got_truth, got_est, got_radii, got_groups, got_changed = commander_groups(
+        x, alive, labels, *fb, estimate, *centres,
+        (given.weights, given.means, given.covs), radii0,
+        (1e-3, True, 0.0 if var is None else var, rule == "likelihood", EXISTS_WEIGHT), join,
+    )  # fmt: skip
+    np.testing.assert_array_equal(got_groups, new)
+    np.testing.assert_array_equal(got_changed, changed)
+    assert changed.any() and not changed[2]  # swarm 2 has no agent: unchanged
+    c = changed[:, None]
+    for got, a, b in zip(got_truth, _arrays(truth), _arrays(truth2), strict=True):
+        np.testing.assert_array_equal(got, np.where(c.reshape(c.shape + (1,) * (a.ndim - 2)), b, a))
+    for got, a, b in zip(got_est, _arrays(est), _arrays(est2), strict=True):
+        np.testing.assert_array_equal(got, np.where(c.reshape(c.shape + (1,) * (a.ndim - 2)), b, a))
+    np.testing.assert_array_equal(got_radii, np.where(c, radii2, radii))
+    if estimate == ESTIMATE_TRUTH:
+        assert got_est[0] is got_truth[0]
