@@ -242,6 +242,9 @@ def core_membership(p, labels, centres, radii):
     return out
 
 
+_CHUNK = 64  # sets per task of :func:`_commander` (one scratch allocation per task)
+
+
 @njit(cache=True, inline="always")
 def _maximum(a, b):
     """``numpy.maximum(a, b)`` of two floats (a NaN propagates)."""
@@ -286,38 +289,46 @@ def _commander(x, alive, groups, fb, centres, estimate, params, join, out, new_g
     W, mu, cov, eW, emu, ecov, radii = out
     fm, fc = fb
     cm, cc = centres
-    n = x.shape[1]
-    for s in prange(x.shape[0]):
-        lab = np.empty(n, dtype=np.int64)
-        w = np.empty(n)
-        core = np.empty(n)
-        for i in range(n):
-            lab[i] = groups[s, i] if alive[s, i] else 0
-            w[i] = 1.0 if alive[s, i] else 0.0
-        out_s = (W[s], mu[s], cov[s], eW[s], emu[s], ecov[s], radii[s])
-        fb_s, centres_s = (fm[s], fc[s]), (cm[s], cc[s])
-        _set_groups(x[s], lab, w, core, estimate, floor, fb_s, centres_s, join, out_s)
-        ch = False
-        for i in range(n):
-            new_groups[s, i] = groups[s, i]
-        if reassign:
-            any_ok = False
-            el = np.empty(eW.shape[1], dtype=np.bool_)
-            for k in range(eW.shape[1]):  # groups.present
-                el[k] = eW[s, k] >= exists
-                any_ok = any_ok or el[k]
+    n, n_sets = x.shape[1], x.shape[0]
+    n_k = eW.shape[1]
+    for c in prange((n_sets + _CHUNK - 1) // _CHUNK):  # scratch per chunk of sets
+        idx_c = np.empty(n, dtype=np.int64)
+        lab_c = np.empty(n, dtype=np.int64)
+        xs_c = np.empty((n, x.shape[2]))
+        w_c = np.ones(n)
+        core_c = np.empty(n)
+        el = np.empty(n_k, dtype=np.bool_)
+        for s in range(c * _CHUNK, min(n_sets, (c + 1) * _CHUNK)):
+            m = 0  # the alive members, in slot order (the dead add nothing to any sum)
             for i in range(n):
+                new_groups[s, i] = groups[s, i]
                 if alive[s, i]:
+                    idx_c[m] = i
+                    lab_c[m] = groups[s, i]
+                    for a in range(x.shape[2]):
+                        xs_c[m, a] = x[s, i, a]
+                    m += 1
+            idx, lab, xs, w, core = idx_c[:m], lab_c[:m], xs_c[:m], w_c[:m], core_c[:m]
+            out_s = (W[s], mu[s], cov[s], eW[s], emu[s], ecov[s], radii[s])
+            fb_s, centres_s = (fm[s], fc[s]), (cm[s], cc[s])
+            _set_groups(xs, lab, w, core, estimate, floor, fb_s, centres_s, join, out_s)
+            ch = False
+            if reassign:
+                any_ok = False
+                for k in range(n_k):  # groups.present
+                    el[k] = eW[s, k] >= exists
+                    any_ok = any_ok or el[k]
+                for j in range(m):
                     g = _nearest_point(
-                        x[s, i, 0], x[s, i, 1], emu[s], ecov[s], var, likelihood, el, any_ok
+                        xs[j, 0], xs[j, 1], emu[s], ecov[s], var, likelihood, el, any_ok
                     )
-                    if g != groups[s, i]:
+                    if g != lab[j]:
                         ch = True
-                        new_groups[s, i] = g
-                        lab[i] = g
-            if ch:
-                _set_groups(x[s], lab, w, core, estimate, floor, fb_s, centres_s, join, out_s)
-        changed[s] = ch
+                        new_groups[s, idx[j]] = g
+                        lab[j] = g
+                if ch:
+                    _set_groups(xs, lab, w, core, estimate, floor, fb_s, centres_s, join, out_s)
+            changed[s] = ch
 
 
 def commander_groups(
@@ -370,6 +381,6 @@ def commander_groups(
         x, alive, groups, (fb_means, fb_covs), (centres, centre_covs), estimate,
         (float(floor), bool(reassign), float(var), bool(likelihood), float(exists)),
         (float(join[0]), float(join[1]), np.zeros((1, d, d))), (*truth, *est, radii),
-        new_groups, changed, work=s * n * k, tasks=s,
+        new_groups, changed, work=s * n * k, tasks=(s + _CHUNK - 1) // _CHUNK,
     )  # fmt: skip
     return truth, est, radii, new_groups, changed
