@@ -435,57 +435,60 @@ def _copy_live(w, m, P, w_out, m_out, P_out):
             k += 1
 
 
-@njit(**_NJIT)
-def _reward_pass(wf, mf, Pf, wg, mg, Pg, kind, attr, buf):
-    """:func:`step_terms` (no gradient) on the live components of an unbatched pair.
+@njit(inline="always", **_NJIT)
+def _target_part(wg, mg, Pg, buf):
+    """The formation's share of :func:`_reward_pass`: its live components, pair data and
+    ``ln <g, g>``, carved from the start of ``buf``.
 
-    ``buf`` is a float scratch buffer of at least :func:`scratch_size` entries (length 0:
-    allocated here), so that a batch of pairs reuses one buffer per thread.
-
-    Returns ``(ok, cost, lff, lfg, lgg, quad, soft)`` (``quad``/``soft`` accumulated only for
-    ``KIND_L2_QUADRATIC``/``KIND_L2_SOFTMIN`` and those of the swarm's live components).
+    Returns ``(ok, (v, tx, S, logv, lgg), off)``: ``off`` is the first free entry of ``buf``.
     """
+    d = mg.shape[1]
+    n_j = _n_live(wg)
+    v, o = _carve(buf, 0, n_j)
+    tx, o = _carve_array(buf, o, (n_j, d))
+    S, o = _carve_array(buf, o, (1, n_j, d, d))
+    _copy_live(wg, mg, Pg, v, tx, S[0])
+    prec_gg, o = _carve_array(buf, o, (1, n_j, n_j, d, d))
+    lnorm_gg, o = _carve_array(buf, o, (1, n_j, n_j))
+    if d == 2:
+        ok = pair_precisions_2d(S, S, prec_gg, lnorm_gg)
+    else:
+        ok = pair_precisions(S, S, prec_gg, lnorm_gg)
+    logv, o = _carve(buf, o, n_j)
+    for a in range(n_j):
+        logv[a] = math.log(v[a])
+    lgg = log_self_inner(tx, logv, prec_gg, lnorm_gg) if ok else 0.0
+    return ok, (v, tx, S, logv, lgg), o
+
+
+@njit(**_NJIT)
+def _swarm_part(wf, mf, Pf, target, kind, attr, buf, off):
+    """The swarm's share of :func:`_reward_pass` against a formation's :func:`_target_part`
+    ``target``, in ``buf`` from ``off`` (one formation's part serves several swarm mixtures);
+    returns as :func:`_reward_pass`."""
+    v, tx, S, logv, lgg = target
     d = mf.shape[1]
     n_i = _n_live(wf)
-    n_j = _n_live(wg)
-    need = scratch_size(n_i, n_j, d)
-    if buf.shape[0] < need:
-        buf = np.empty(need)
-    w, o = _carve(buf, 0, n_i)
-    v, o = _carve(buf, o, n_j)
+    n_j = v.shape[0]
+    w, o = _carve(buf, off, n_i)
     x, o = _carve_array(buf, o, (n_i, d))
-    tx, o = _carve_array(buf, o, (n_j, d))
     P, o = _carve_array(buf, o, (1, n_i, d, d))
-    S, o = _carve_array(buf, o, (1, n_j, d, d))
     _copy_live(wf, mf, Pf, w, x, P[0])
-    _copy_live(wg, mg, Pg, v, tx, S[0])
     prec_ff, o = _carve_array(buf, o, (1, n_i, n_i, d, d))
     lnorm_ff, o = _carve_array(buf, o, (1, n_i, n_i))
     prec_fg, o = _carve_array(buf, o, (1, n_i, n_j, d, d))
     lnorm_fg, o = _carve_array(buf, o, (1, n_i, n_j))
-    prec_gg, o = _carve_array(buf, o, (1, n_j, n_j, d, d))
-    lnorm_gg, o = _carve_array(buf, o, (1, n_j, n_j))
     if d == 2:
-        ok = (
-            pair_precisions_2d(P, P, prec_ff, lnorm_ff)
-            and pair_precisions_2d(P, S, prec_fg, lnorm_fg)
-            and pair_precisions_2d(S, S, prec_gg, lnorm_gg)
+        ok = pair_precisions_2d(P, P, prec_ff, lnorm_ff) and pair_precisions_2d(
+            P, S, prec_fg, lnorm_fg
         )
     else:
-        ok = (
-            pair_precisions(P, P, prec_ff, lnorm_ff)
-            and pair_precisions(P, S, prec_fg, lnorm_fg)
-            and pair_precisions(S, S, prec_gg, lnorm_gg)
-        )
+        ok = pair_precisions(P, P, prec_ff, lnorm_ff) and pair_precisions(P, S, prec_fg, lnorm_fg)
     if not ok:
         return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     logw, o = _carve(buf, o, n_i)
-    logv, o = _carve(buf, o, n_j)
     for a in range(n_i):
         logw[a] = math.log(w[a])
-    for a in range(n_j):
-        logv[a] = math.log(v[a])
-    lgg = log_self_inner(tx, logv, prec_gg, lnorm_gg)
     rows, o = _carve(buf, o, n_i)
     qsum, o = _carve(buf, o, n_i)
     work, o = _carve_array(buf, o, (3, n_i, d + 1))
@@ -504,6 +507,26 @@ def _reward_pass(wf, mf, Pf, wg, mg, Pg, kind, attr, buf):
         quad -= w[i] * qsum[i]
         soft -= w[i] * rows[i]
     return True, cost, lff, lfg, lgg, quad, soft
+
+
+@njit(**_NJIT)
+def _reward_pass(wf, mf, Pf, wg, mg, Pg, kind, attr, buf):
+    """:func:`step_terms` (no gradient) on the live components of an unbatched pair
+    (:func:`_target_part`, then :func:`_swarm_part`).
+
+    ``buf`` is a float scratch buffer of at least :func:`scratch_size` entries (length 0:
+    allocated here), so that a batch of pairs reuses one buffer per thread.
+
+    Returns ``(ok, cost, lff, lfg, lgg, quad, soft)`` (``quad``/``soft`` accumulated only for
+    ``KIND_L2_QUADRATIC``/``KIND_L2_SOFTMIN`` and those of the swarm's live components).
+    """
+    need = scratch_size(_n_live(wf), _n_live(wg), mf.shape[1])
+    if buf.shape[0] < need:
+        buf = np.empty(need)
+    ok, target, off = _target_part(wg, mg, Pg, buf)
+    if not ok:
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    return _swarm_part(wf, mf, Pf, target, kind, attr, buf, off)
 
 
 @njit(**_NJIT)
@@ -540,33 +563,48 @@ def divergence_value(wf, mf, Pf, wg, mg, Pg, kind, attr, buf=None):
     optional scratch buffer (see :func:`_reward_pass`)."""
     scratch = np.empty(0) if buf is None else buf
     ok, cost, _, _, _, _, _ = _reward_pass(wf, mf, Pf, wg, mg, Pg, kind, attr, scratch)
-    if kind == KIND_CS and cost < 0.0:
-        cost = 0.0
-    return cost, ok
+    return _clamped(kind, cost), ok
+
+
+@njit(inline="always", **_NJIT)
+def _clamped(kind, cost):
+    """Cauchy–Schwarz (``>= 0``) clamped at 0 against rounding; other kinds as they are."""
+    return 0.0 if kind == KIND_CS and cost < 0.0 else cost
 
 
 @parallel_kernel(cache=True, error_model="numpy")
 def _divergence_rows(wf, mf, Pf, wg, mg, Pg, kind, attr, chunk, size, out, ok):
-    n = wf.shape[0]
-    for c in prange((n + chunk - 1) // chunk):  # one scratch buffer per chunk of pairs
+    n, n_r = wf.shape[0], wf.shape[1]
+    for c in prange((n + chunk - 1) // chunk):  # one scratch buffer per chunk of formations
         buf = np.empty(size)
         for s in range(c * chunk, min(n, (c + 1) * chunk)):
-            out[s], ok[s] = divergence_value(
-                wf[s], mf[s], Pf[s], wg[s], mg[s], Pg[s], kind, attr, buf
-            )
+            ok_g, target, off = _target_part(wg[s], mg[s], Pg[s], buf)
+            for r in range(n_r):  # the swarm mixtures of formation s share its part
+                if not ok_g:
+                    out[s, r], ok[s, r] = 0.0, False
+                    continue
+                ok_r, cost, _, _, _, _, _ = _swarm_part(
+                    wf[s, r], mf[s, r], Pf[s, r], target, kind, attr, buf, off
+                )
+                out[s, r], ok[s, r] = _clamped(kind, cost), ok_r
 
 
 def divergence_values(wf, mf, Pf, wg, mg, Pg, kind, attr):
     """:func:`divergence_value` of each of ``S`` pairs (batch-first, threaded over chunks of
     pairs): ``wf (S, I)``, ``mf (S, I, d)``, ``Pf (S, I, d, d)``, ``wg (S, J)``, ``mg (S, J,
-    d)``, ``Pg (S, J, d, d)``; returns ``(values (S,), ok (S,))``."""
-    s, n_i, n_j, d = wf.shape[0], wf.shape[1], wg.shape[1], mf.shape[-1]
-    out = np.empty(s)
-    ok = np.empty(s, dtype=np.bool_)
+    d)``, ``Pg (S, J, d, d)``; returns ``(values (S,), ok (S,))``. With ``R`` swarm mixtures
+    per formation, ``wf (S, R, I)``, ``mf (S, R, I, d)``, ``Pf (S, R, I, d, d)``: ``(values (S,
+    R), ok (S, R))``, the formation's own terms computed once for its ``R`` mixtures."""
+    rows = wf.ndim == 3
+    if not rows:
+        wf, mf, Pf = wf[:, None], mf[:, None], Pf[:, None]
+    s, n_r, n_i, n_j, d = wf.shape[0], wf.shape[1], wf.shape[2], wg.shape[1], mf.shape[-1]
+    out = np.empty((s, n_r))
+    ok = np.empty((s, n_r), dtype=np.bool_)
     chunk = 64
     n_chunks = (s + chunk - 1) // chunk
     _divergence_rows(
         wf, mf, Pf, wg, mg, Pg, kind, attr, chunk, scratch_size(n_i, n_j, d), out, ok,
-        work=s * (n_i + n_j) ** 2 * d * d, tasks=n_chunks,
+        work=s * n_r * (n_i + n_j) ** 2 * d * d, tasks=n_chunks,
     )  # fmt: skip
-    return out, ok
+    return (out, ok) if rows else (out[:, 0], ok[:, 0])

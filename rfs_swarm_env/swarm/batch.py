@@ -451,11 +451,21 @@ class BatchSimulator:
         rows: np.ndarray | None = None,
     ) -> dict[str, np.ndarray]:
         """The step's (or, with ``rows``, the reset's) info (:data:`BATCH_INFO_KEYS`)."""
-        d_truth = self.reward_divergence(self.group_truth)
-        d_est = d_truth
-        if self.central is not None or self.gates_stragglers:
-            d_est = self.reward_divergence(self.group_estimate)
         n_alive = self.n_alive
+        truth = self.group_truth
+        if self.central is not None or self.gates_stragglers:  # both against one formation
+            est = self.group_estimate
+            both = GaussianMixture(
+                *(
+                    np.stack(pair, axis=1)
+                    for pair in zip(_arrays(truth), _arrays(est), strict=True)
+                ),
+                validate=False,
+            )
+            d = formation_divergence(both, self.targets, n_alive, self.config)
+            d_truth, d_est = d[:, 0], d[:, 1]
+        else:
+            d_truth = d_est = formation_divergence(truth, self.targets, n_alive, self.config)
         central = self.central
         B = self.n_swarms
         ospa, ospa_agents, ospa_step = self._diagnostics(rows)
@@ -508,3 +518,8 @@ class BatchSimulator:
                 self._ospa_agents = np.where(due, new, self._ospa_agents)
             self._ospa_step = np.where(due, t, self._ospa_step)
         return self._ospa.copy(), self._ospa_agents.copy(), self._ospa_step.copy()
+
+
+def _arrays(mix: GaussianMixture) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(weights, means, covs)`` of ``mix``."""
+    return mix.weights, mix.means, mix.covs

@@ -172,7 +172,8 @@ def formation_divergence(
     """``D(f, g)`` of the reward for ``groups`` against the formation ``targets`` (its own
     weights) of a swarm with ``n_alive`` agents: :func:`cost_mixtures` with the configured rules
     and :func:`target_mass`, then :func:`reward_divergence` (a float, or an array of shape (B,)
-    for a batch of swarms)."""
+    for a batch of swarms; ``groups`` of batch (B, R), ``R`` mixtures per swarm against its
+    formation: shape (B, R))."""
     rc = config.reward
     f, g = cost_mixtures(
         groups,
@@ -189,7 +190,8 @@ def reward_divergence(f: GaussianMixture, g: GaussianMixture, config: SwarmConfi
 
     ``f`` and ``g`` as :func:`cost_mixtures` returns them: unbatched (a float), or of one
     batch ``(B,)`` (the batched simulator's swarms: an array of shape (B,), every row by the
-    same kernel, threaded over the rows). Same value as
+    same kernel, threaded over the rows), or ``f`` of batch ``(B, R)`` and ``g`` of ``(B,)``
+    (``R`` mixtures per formation, whose own terms are computed once: shape (B, R)). Same value as
     :func:`rfs_swarm_env.gm.divergence.divergence` on the (position marginals of the)
     mixtures, computed by the one compiled divergence kernel
     (:func:`rfs_swarm_env._kernels.divergence.divergence_value`, kind ``spec.kind`` of the

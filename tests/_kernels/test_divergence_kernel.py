@@ -53,6 +53,26 @@ def test_divergence_terms_and_empty_swarm():
     assert ok and value == pytest.approx(np.exp(lgg), rel=1e-12)
 
 
+@pytest.mark.parametrize("name", sorted(REGISTRY))
+def test_several_mixtures_per_formation_equal_one_pair_each(name):
+    rng = np.random.default_rng(8)
+    spec = REGISTRY[name]
+    attr = 0.7 if spec.weight else 0.0
+    s, r = 5, 3
+    fs = [[_mixture(rng, 4, 2, zero=(a + b) % 4 if b else None) for b in range(r)]
+          for a in range(s)]  # fmt: skip
+    gs = [_mixture(rng, 3, 2) for _ in range(s)]
+    f_arrays = [np.stack([np.stack([x[i] for x in map(_arrays, row)]) for row in fs])
+                for i in range(3)]  # fmt: skip
+    g_arrays = [np.stack([x[i] for x in map(_arrays, gs)]) for i in range(3)]
+    values, ok = kd.divergence_values(*f_arrays, *g_arrays, spec.kind, attr)
+    assert values.shape == ok.shape == (s, r) and ok.all()
+    for b in range(r):  # the formation's terms, computed once, are the same bits
+        one, ok1 = kd.divergence_values(*(x[:, b] for x in f_arrays), *g_arrays, spec.kind, attr)
+        np.testing.assert_array_equal(values[:, b], one)
+        assert ok1.all()
+
+
 def test_not_positive_definite_pair_is_reported():
     rng = np.random.default_rng(6)
     f, g = _mixture(rng, 2, 2), _mixture(rng, 2, 2)
