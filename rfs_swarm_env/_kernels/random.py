@@ -192,16 +192,13 @@ def _check_streams(streams: object) -> None:
 
 
 # --------------------------------------------------------------------------- scalar draws
-@njit(cache=True)
-def next_u64(streams, b):
-    """The next raw 64-bit output of stream ``b`` (xoshiro256**); advances ``streams[b]``.
-
-    ``streams`` is ``(B, 4) uint64``; returns a ``uint64``.
-    """
-    s0 = streams[b, 0]
-    s1 = streams[b, 1]
-    s2 = streams[b, 2]
-    s3 = streams[b, 3]
+@njit(cache=True, inline="always")
+def _advance(state):
+    """One xoshiro256** step of a state held in locals, ``state = (s0, s1, s2, s3)``
+    (``uint64``): ``(output, new state)``. The one home of the generator's step:
+    :func:`next_u64` loads a stream's row, steps it and stores it back; the uniform filler keeps
+    a stream's state in locals over a whole row."""
+    s0, s1, s2, s3 = state
     x = s1 * _U5
     result = ((x << _U7) | (x >> _U57)) * _U9
     t = s1 << _U17
@@ -211,17 +208,46 @@ def next_u64(streams, b):
     s0 ^= s3
     s2 ^= t
     s3 = (s3 << _U45) | (s3 >> _U19)
+    return result, (s0, s1, s2, s3)
+
+
+@njit(cache=True, inline="always")
+def _load(streams, b):
+    """Stream ``b``'s state as locals ``(s0, s1, s2, s3)``."""
+    return streams[b, 0], streams[b, 1], streams[b, 2], streams[b, 3]
+
+
+@njit(cache=True, inline="always")
+def _store(streams, b, state):
+    """Write the state ``(s0, s1, s2, s3)`` back to stream ``b``."""
+    s0, s1, s2, s3 = state
     streams[b, 0] = s0
     streams[b, 1] = s1
     streams[b, 2] = s2
     streams[b, 3] = s3
+
+
+@njit(cache=True, inline="always")
+def _unit(x):
+    """The uniform float64 in ``[0, 1)`` of one output ``x``: ``(x >> 11) 2**-53``."""
+    return np.float64(x >> _U11) * _TWO_M53
+
+
+@njit(cache=True)
+def next_u64(streams, b):
+    """The next raw 64-bit output of stream ``b`` (xoshiro256**); advances ``streams[b]``.
+
+    ``streams`` is ``(B, 4) uint64``; returns a ``uint64``.
+    """
+    result, state = _advance(_load(streams, b))
+    _store(streams, b, state)
     return result
 
 
 @njit(cache=True)
 def uniform(streams, b):
     """A uniform float64 in ``[0, 1)`` from stream ``b``: ``(x >> 11) 2**-53`` (one output)."""
-    return np.float64(next_u64(streams, b) >> _U11) * _TWO_M53
+    return _unit(next_u64(streams, b))
 
 
 @njit(cache=True)
@@ -330,12 +356,22 @@ def _normal_records(streams, mask, out):
                     out[b * n + i, j] = 0.0
 
 
+@njit(cache=True)
+def _uniform_row(streams, b, out):
+    """``out[b, :]`` = successive :func:`uniform` draws of stream ``b``, its state held in
+    locals over the row (a call, not inlined: parfors would read the state tuple as a shape)."""
+    state = _load(streams, b)
+    for j in range(out.shape[1]):
+        x, state = _advance(state)
+        out[b, j] = _unit(x)
+    _store(streams, b, state)
+
+
 @parallel_kernel(cache=True)
 def _uniform_rows(streams, out):
     """Row ``b`` of ``out (B, n)`` = ``n`` successive :func:`uniform` draws of stream ``b``."""
     for b in prange(out.shape[0]):
-        for j in range(out.shape[1]):
-            out[b, j] = uniform(streams, b)
+        _uniform_row(streams, b, out)
 
 
 @parallel_kernel(cache=True)
