@@ -107,9 +107,11 @@ def deaths(sim: BatchSimulator) -> np.ndarray:
         return np.zeros(sim.n_swarms, dtype=np.int64)
     u = streams_rng.random(sim.streams, np.empty(sim.alive.shape))
     dead = sim.alive & (u >= ps)
-    sim.alive &= ~dead
-    sim.death_step[dead] = np.broadcast_to(sim.step_count[:, None] + 1, dead.shape)[dead]
-    return np.count_nonzero(dead, axis=1)
+    n_dead = np.count_nonzero(dead, axis=1)
+    if n_dead.any():
+        sim.alive &= ~dead
+        sim.death_step[dead] = np.broadcast_to(sim.step_count[:, None] + 1, dead.shape)[dead]
+    return n_dead
 
 
 def births(sim: BatchSimulator, tables: BirthTables) -> tuple[np.ndarray, np.ndarray]:

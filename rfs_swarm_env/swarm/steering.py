@@ -200,7 +200,9 @@ def feedback_accelerations(
     nb = int(np.prod(batch, dtype=np.int64))
 
     def sets(a: Any, tail: tuple[int, ...], dtype: Any = np.float64) -> np.ndarray:
-        a = np.broadcast_to(np.asarray(a, dtype=dtype), batch + tail)
+        a = np.asarray(a, dtype=dtype)
+        if a.shape != batch + tail:
+            a = np.broadcast_to(a, batch + tail)
         return np.ascontiguousarray(a.reshape((nb, *tail)))
 
     m = np.zeros((nb, 0), dtype=np.bool_) if mask is None else sets(mask, (n,), np.bool_)
