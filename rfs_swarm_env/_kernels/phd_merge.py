@@ -20,13 +20,34 @@ from rfs_swarm_env._kernels.linalg import _NJIT, spd_inverse, spd_inverses4
 from rfs_swarm_env._kernels.threads import parallel_kernel
 
 _SIGN = np.int64(-(2**63))
+_RADIX_MIN = 64  # fewer keys: the insertion sort alone (cheaper than the radix passes' histograms)
 
 
 @njit(**_NJIT)
 def _stable_order(keys, n):
     """The stable ascending order of the int64 ``keys[:n]`` (equal keys by index): LSD radix
-    sort on the top 32 bits (8-bit digits; a digit that all keys share is skipped), then an
-    insertion sort on the full keys (only runs of equal top halves move)."""
+    sort on the top 32 bits (8-bit digits; a digit that all keys share is skipped; only for
+    ``n >`` :data:`_RADIX_MIN`), then an insertion sort on the full keys (only runs of equal
+    top halves move)."""
+    a = np.arange(n)
+    if n > _RADIX_MIN:
+        a = _radix_top(keys, n, a)
+    for i in range(1, n):
+        e = a[i]
+        k = keys[e]
+        j = i
+        while j > 0 and keys[a[j - 1]] > k:
+            a[j] = a[j - 1]
+            j -= 1
+        a[j] = e
+    return a
+
+
+@njit(**_NJIT)
+def _radix_top(keys, n, a):
+    """``a`` (a permutation of ``range(n)``) stably sorted by the top 32 bits of ``keys``
+    (unsigned order, LSD radix with 8-bit digits, a digit that all keys share skipped); a new
+    array or ``a`` itself."""
     hist = np.zeros((4, 256), dtype=np.int64)
     for i in range(n):
         s = (keys[i] ^ _SIGN) >> 32  # unsigned order of the keys, top half
@@ -34,7 +55,6 @@ def _stable_order(keys, n):
         hist[1, (s >> 8) & 255] += 1
         hist[2, (s >> 16) & 255] += 1
         hist[3, (s >> 24) & 255] += 1
-    a = np.arange(n)
     b = np.empty(n, dtype=np.int64)
     off = np.empty(256, dtype=np.int64)
     for p in range(4):
@@ -55,14 +75,6 @@ def _stable_order(keys, n):
             b[off[v]] = e
             off[v] += 1
         a, b = b, a
-    for i in range(1, n):
-        e = a[i]
-        k = keys[e]
-        j = i
-        while j > 0 and keys[a[j - 1]] > k:
-            a[j] = a[j - 1]
-            j -= 1
-        a[j] = e
     return a
 
 
@@ -197,11 +209,11 @@ def _gate(items, lo, hi, alive, pos, ec, r2, best, cand, n_cand):
 
 
 @njit(**_NJIT)
-def _gather(grid, g_end, alive, pos, ec, r2, best, cand):
+def _gather(grid, n_big, g_end, alive, pos, ec, r2, best, cand):
     """The candidates of leader ``best`` into ``cand``: the entries of the 3 x 3 cells around
     its cell and of the shared list within its position gate (:func:`_gate`, which drops the
     assigned entries from the lists); returns their count and the new shared-list length."""
-    x0, y0, ih, nx, ny, start, items, big, n_big = grid
+    x0, y0, ih, nx, ny, start, items, big = grid
     ix = _cell(pos[best, 0], x0, ih, nx)
     iy = _cell(pos[best, 1], y0, ih, ny)
     n_cand = 0
@@ -214,11 +226,14 @@ def _gather(grid, g_end, alive, pos, ec, r2, best, cand):
     return n_cand, n_big
 
 
-@njit(**_NJIT)
-def _order_members(members, n_mem, em, exact, ne):
+@njit(inline="always", **_NJIT)
+def _order_members(members, n_mem, em, exact, ranked, ne):
     """Sort ``members[:n_mem]`` into the order of ``np.argsort(em[:ne, 0])``: by increasing
-    first coordinate, equal ones as that sort orders them (``exact``, its ranks, computed the
-    first time a cluster has such a tie; returned)."""
+    first coordinate, equal ones as that sort orders them (by ``exact (ne,)``, the ranks of
+    that sort, written the first time a cluster has such a tie). Returns whether ``exact``
+    holds the ranks (``ranked``: it did before). One return point: numba's reference counts
+    of the arrays, taken at the entry of a call, then pair up and are dropped (a call per
+    cluster)."""
     tie = False
     for t in range(1, n_mem):
         e = members[t]
@@ -229,21 +244,20 @@ def _order_members(members, n_mem, em, exact, ne):
             k -= 1
         members[k] = e
         tie |= k > 0 and em[members[k - 1], 0] == x
-    if not tie:
-        return exact
-    if exact.shape[0] == 0:
-        exact = np.empty(ne, dtype=np.int64)
-        order = np.argsort(em[:ne, 0])
-        for t in range(ne):
-            exact[order[t]] = t
-    for t in range(1, n_mem):
-        e = members[t]
-        k = t
-        while k > 0 and exact[members[k - 1]] > exact[e]:
-            members[k] = members[k - 1]
-            k -= 1
-        members[k] = e
-    return exact
+    if tie:
+        if not ranked:
+            order = np.argsort(em[:ne, 0])
+            for t in range(ne):
+                exact[order[t]] = t
+            ranked = True
+        for t in range(1, n_mem):
+            e = members[t]
+            k = t
+            while k > 0 and exact[members[k - 1]] > exact[e]:
+                members[k] = members[k - 1]
+                k -= 1
+            members[k] = e
+    return ranked
 
 
 @njit(inline="always", **_NJIT)
@@ -266,29 +280,35 @@ _GATE_MARGIN = 1e-5
 _COND_MAX = 1e8
 
 
-@njit(inline="always", **_NJIT)
-def _position_gate(P, inv, bad, d):
-    """A bound ``g`` with ``|d_p|^2 <= U g`` for every difference ``d`` whose computed
-    ``d^T P^{-1} d`` is ``<= U`` (``d_p``: its first two coordinates): ``lambda_max(P_pp)``
-    widened by :data:`_GATE_MARGIN`, or ``tr P_pp`` (the looser bound) when ``P`` is not
-    positive definite, is not used (``bad``) or is ill-conditioned (``tr P tr P^{-1} >``
-    :data:`_COND_MAX`)."""
-    a0 = P[0, 0]
-    a1 = P[1, 1] if d > 1 else 0.0
-    trace = a0 + a1
-    if bad:
-        return trace
-    t, ti = 0.0, 0.0
-    for a in range(d):
-        t += P[a, a]
-        ti += inv[a, a]
-    if not t * ti <= _COND_MAX:
-        return trace
-    if d == 1:
-        return a0 * (1.0 + _GATE_MARGIN)
-    h = 0.5 * (a0 - a1)
-    b = 0.5 * (P[0, 1] + P[1, 0])
-    return (0.5 * (a0 + a1) + math.sqrt(h * h + b * b)) * (1.0 + _GATE_MARGIN)
+@njit(**_NJIT)
+def _position_gates(P, inv, bad, used, U, d):
+    """``r2 (C,)``: ``U g_c`` for the covariances ``P (C, d, d)`` (inverses ``inv``), where ``g_c``
+    bounds ``|d_p|^2 <= U g_c`` for every difference ``d`` whose computed ``d^T P_c^{-1} d`` is
+    ``<= U`` (``d_p``: its first two coordinates): ``lambda_max(P_pp)`` widened by
+    :data:`_GATE_MARGIN`, or ``tr P_pp`` (the looser bound) when ``P_c`` is not positive
+    definite (``bad``), is not used (``used``) or is ill-conditioned (``tr P tr P^{-1} >``
+    :data:`_COND_MAX`). One call for the table: a call per entry would cost numba's
+    reference counts of the arrays."""
+    C = P.shape[0]
+    r2 = np.empty(C)
+    for c in range(C):
+        a0 = P[c, 0, 0]
+        a1 = P[c, 1, 1] if d > 1 else 0.0
+        g = a0 + a1  # the trace
+        if not (bad[c] or not used[c]):
+            t, ti = 0.0, 0.0
+            for a in range(d):
+                t += P[c, a, a]
+                ti += inv[c, a, a]
+            if t * ti <= _COND_MAX:
+                if d == 1:
+                    g = a0 * (1.0 + _GATE_MARGIN)
+                else:
+                    h = 0.5 * (a0 - a1)
+                    b = 0.5 * (P[c, 0, 1] + P[c, 1, 0])
+                    g = (0.5 * (a0 + a1) + math.sqrt(h * h + b * b)) * (1.0 + _GATE_MARGIN)
+        r2[c] = U * g
+    return r2
 
 
 @njit(**_NJIT)
@@ -313,7 +333,7 @@ def _merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P, d):
 
     A candidate lies within ``sqrt(U lambda_max(P_pp))`` of the leader in the first two
     coordinates (``d^T P^{-1} d >= d_p^T P_pp^{-1} d_p >= |d_p|^2 / lambda_max(P_pp)``, a Schur
-    complement; :func:`_position_gate`), so each entry is listed in the grid cell of its
+    complement; :func:`_position_gates`), so each entry is listed in the grid cell of its
     position, or in a shared list if its disc is wider than a cell (:func:`_point_grid`), and
     a leader gates the 3 x 3 cells around its own and the shared list (:func:`_gather`). The
     inverse covariances of the entries are computed before the loop (an error only once one
@@ -327,10 +347,7 @@ def _merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P, d):
     identity covariance). Returns False if a needed covariance is not positive definite.
     """
     inv, bad, used = _inverses(ctab, ec, ne, d)
-    C = ctab.shape[0]
-    r2 = np.empty(C)  # the squared position gate of each covariance (_position_gate)
-    for c in range(C):
-        r2[c] = U * _position_gate(ctab[c], inv[c], bad[c] or not used[c], d)
+    r2 = _position_gates(ctab, inv, bad, used, U, d)  # the squared position gates
     pos = em  # the first two coordinates (a zero second one for d = 1)
     if d == 1:
         pos = np.zeros((ne, 2))
@@ -338,7 +355,8 @@ def _merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P, d):
             pos[e, 0] = em[e, 0]
     alive = np.ones(ne, dtype=np.bool_)
     by_weight = _heaviest_first(ew, ne)
-    exact = np.empty(0, dtype=np.int64)  # ranks of np.argsort(em[:ne, 0]), made on a tie
+    exact = np.empty(ne, dtype=np.int64)  # ranks of np.argsort(em[:ne, 0]), made on a tie
+    ranked = False
     x0, y0, ih, nx, ny, start, items, big, n_big, home = _point_grid(pos, ne, ec, r2)
     g_end = start[1:].copy()  # end of the unassigned prefix of each cell list
     blk, w_big, have_blk = np.zeros(0), 0.0, False  # the cell bound (docstring), made at its
@@ -356,12 +374,12 @@ def _merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P, d):
     slack = 1e-9 * rem  # covers the rounding of the running differences
     top = np.full(jmax, -np.inf)  # the jmax heaviest cluster weights, ascending
     n_c = 0
+    grid = (x0, y0, ih, nx, ny, start, items, big)
     for r in range(ne):
         best = by_weight[r]
         if not alive[best]:
             continue
-        grid = (x0, y0, ih, nx, ny, start, items, big, n_big)
-        n_cand, n_big = _gather(grid, g_end, alive, pos, ec, r2, best, cand)
+        n_cand, n_big = _gather(grid, n_big, g_end, alive, pos, ec, r2, best, cand)
         n_mem = 0
         for t in range(n_cand):
             e = cand[t]
@@ -374,8 +392,8 @@ def _merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P, d):
             members[n_mem] = e
             n_mem += joined
             alive[e] = not joined
-        exact = _order_members(members, n_mem, em, exact, ne)
-        tw = _moments(members, n_mem, ew, em, ec, ctab, cm[n_c], cP[n_c], d)
+        ranked = _order_members(members, n_mem, em, exact, ranked, ne)
+        tw = _moments(members, n_mem, ew, em, ec, ctab, cm, cP, n_c, d)
         if have_blk:
             for t in range(n_mem):
                 e = members[t]
@@ -430,38 +448,38 @@ def _inverses(ctab, ec, ne, d):
 
 
 @njit(**_NJIT)
-def _moments(members, n_mem, ew, em, ec, ctab, mu, P, d):
+def _moments(members, n_mem, ew, em, ec, ctab, mu, P, k, d):
     """The moment match of ``members[:n_mem]`` (summed in that order): mean into ``mu (d,)``,
     covariance into ``P (d, d)``; returns the total weight."""
     tw = 0.0
     for a in range(d):
-        mu[a] = 0.0
+        mu[k, a] = 0.0
     for t in range(n_mem):
         e = members[t]
         tw += ew[e]
         for a in range(d):
-            mu[a] += ew[e] * em[e, a]
+            mu[k, a] += ew[e] * em[e, a]
     for a in range(d):
-        mu[a] /= tw
+        mu[k, a] /= tw
     for a in range(d):
         for b in range(a + 1):
-            P[a, b] = 0.0
+            P[k, a, b] = 0.0
     for t in range(n_mem):
         e = members[t]
         c = ec[e]
         for a in range(d):
-            da = mu[a] - em[e, a]
+            da = mu[k, a] - em[e, a]
             for b in range(a + 1):
-                P[a, b] += ew[e] * (ctab[c, a, b] + da * (mu[b] - em[e, b]))
+                P[k, a, b] += ew[e] * (ctab[c, a, b] + da * (mu[k, b] - em[e, b]))
     for a in range(d):
         for b in range(a + 1):
-            v = P[a, b] / tw
-            P[a, b] = v
-            P[b, a] = v
+            v = P[k, a, b] / tw
+            P[k, a, b] = v
+            P[k, b, a] = v
     return tw
 
 
-@njit(inline="always", **_NJIT)
+@njit(**_NJIT)
 def _put(out_w, out_m, out_P, r, w, m, P, i, d):
     """Component ``r`` of ``out_* (n, ...)`` = component ``i`` of ``w (n,), m (n, d),
     P (n, d, d)``, copied (indexed, not through views of rows)."""

@@ -166,7 +166,7 @@ def test_a_covariance_that_is_never_needed_may_be_indefinite():
     assert not _run_merge(ew, em, ec, ctab, 4.0, 2)[0]
 
 
-@pytest.mark.parametrize("n", [0, 1, 2, 31, 300])
+@pytest.mark.parametrize("n", [0, 1, 2, 31, 64, 65, 300])
 def test_stable_order_equals_numpys_stable_argsort(n):
     rng = np.random.default_rng(n)
     keys = rng.integers(-(2**63), 2**63 - 1, n, dtype=np.int64, endpoint=True)
@@ -194,16 +194,19 @@ def test_members_are_ordered_as_numbas_argsort_of_the_first_coordinate():
     em[::7, 0] = -0.0
     rank = np.empty(400, dtype=np.int64)
     rank[_numba_argsort(em[:, 0].copy())] = np.arange(400)
-    exact = np.empty(0, dtype=np.int64)
+    exact = np.empty(400, dtype=np.int64)
+    ranked = False
     for n in (0, 1, 2, 5, 30, 400):
         members = rng.permutation(400)[:n].astype(np.int64)
         want = members[np.argsort(rank[members])]
         got = members.copy()
-        exact = pm._order_members(got, n, em, exact, 400)
+        ranked = pm._order_members(got, n, em, exact, ranked, 400)
         np.testing.assert_array_equal(got, want)
+    assert ranked
+    np.testing.assert_array_equal(exact, rank)
     members = np.array([3, 1, 2], dtype=np.int64)  # no tie: no ranks needed
     em2 = np.array([[0.5, 0.0], [2.0, 0.0], [-1.0, 0.0], [0.25, 0.0]])
-    assert pm._order_members(members, 3, em2, np.empty(0, dtype=np.int64), 4).size == 0
+    assert not pm._order_members(members, 3, em2, np.empty(4, dtype=np.int64), False, 4)
     np.testing.assert_array_equal(members, [2, 3, 1])
 
 
@@ -231,7 +234,9 @@ def test_inverses_of_the_used_covariances_flag_the_indefinite():
 @njit(cache=False)
 def _gate_and_form(P, inv, bad, d, diffs, U):
     """``(g, |d_p|^2, computed d^T P^-1 d)`` per row of ``diffs`` (the merge's own forms)."""
-    g = pm._position_gate(P, inv, bad, d)
+    g = pm._position_gates(
+        P.reshape((1, d, d)), inv.reshape((1, d, d)), np.array([bad]), np.array([True]), 1.0, d
+    )[0]
     n = diffs.shape[0]
     out = np.empty((n, 2))
     for i in range(n):
