@@ -361,9 +361,9 @@ def _scan_filter(b, src, n_src, model, sensing, meas, params, jmax, out, d, md):
         out_u[z] = math.exp(lk - lden[z]) if lden[z] > -np.inf else 1.0
     # ---- survivors of pruning (w > T); covariance by table index
     cap = n + n_pairs
-    ew = np.zeros(cap)
-    em = np.zeros((cap, d))
-    ec = np.zeros(cap, dtype=np.int64)
+    ew = np.empty(cap)  # the first ne are written and read
+    em = np.empty((cap, d))
+    ec = np.empty(cap, dtype=np.int64)
     ne = 0
     for j in range(n):
         if born[j]:
