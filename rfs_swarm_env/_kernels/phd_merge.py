@@ -226,14 +226,13 @@ def _gather(grid, n_big, g_end, alive, pos, ec, r2, best, cand):
     return n_cand, n_big
 
 
-@njit(inline="always", **_NJIT)
-def _order_members(members, n_mem, em, exact, ranked, ne):
-    """Sort ``members[:n_mem]`` into the order of ``np.argsort(em[:ne, 0])``: by increasing
-    first coordinate, equal ones as that sort orders them (by ``exact (ne,)``, the ranks of
-    that sort, written the first time a cluster has such a tie). Returns whether ``exact``
-    holds the ranks (``ranked``: it did before). One return point: numba's reference counts
-    of the arrays, taken at the entry of a call, then pair up and are dropped (a call per
-    cluster)."""
+@njit(**_NJIT)
+def _order_members(members, n_mem, em):
+    """Sort ``members[:n_mem]`` by increasing first coordinate ``em[:, 0]`` (insertion sort,
+    equal coordinates kept in their order); returns whether two are equal (then
+    :func:`_order_ties` puts them in the order of ``np.argsort(em[:ne, 0])``). No calls
+    inside: numba's reference counts of the arrays, taken at the entry, are then dropped (a
+    call per cluster)."""
     tie = False
     for t in range(1, n_mem):
         e = members[t]
@@ -244,20 +243,27 @@ def _order_members(members, n_mem, em, exact, ranked, ne):
             k -= 1
         members[k] = e
         tie |= k > 0 and em[members[k - 1], 0] == x
-    if tie:
-        if not ranked:
-            order = np.argsort(em[:ne, 0])
-            for t in range(ne):
-                exact[order[t]] = t
-            ranked = True
-        for t in range(1, n_mem):
-            e = members[t]
-            k = t
-            while k > 0 and exact[members[k - 1]] > exact[e]:
-                members[k] = members[k - 1]
-                k -= 1
-            members[k] = e
-    return ranked
+    return tie
+
+
+@njit(**_NJIT)
+def _ranks(em, ne, exact):
+    """``exact[np.argsort(em[:ne, 0])[t]] = t``: the rank of each entry in that order."""
+    order = np.argsort(em[:ne, 0])
+    for t in range(ne):
+        exact[order[t]] = t
+
+
+@njit(**_NJIT)
+def _order_ties(members, n_mem, exact):
+    """Sort ``members[:n_mem]`` by increasing ``exact`` (:func:`_ranks`; insertion sort)."""
+    for t in range(1, n_mem):
+        e = members[t]
+        k = t
+        while k > 0 and exact[members[k - 1]] > exact[e]:
+            members[k] = members[k - 1]
+            k -= 1
+        members[k] = e
 
 
 @njit(inline="always", **_NJIT)
@@ -392,7 +398,11 @@ def _merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P, d):
             members[n_mem] = e
             n_mem += joined
             alive[e] = not joined
-        ranked = _order_members(members, n_mem, em, exact, ranked, ne)
+        if _order_members(members, n_mem, em):  # equal first coordinates: numba's order
+            if not ranked:
+                _ranks(em, ne, exact)
+                ranked = True
+            _order_ties(members, n_mem, exact)
         tw = _moments(members, n_mem, ew, em, ec, ctab, cm, cP, n_c, d)
         if have_blk:
             for t in range(n_mem):

@@ -195,18 +195,18 @@ def test_members_are_ordered_as_numbas_argsort_of_the_first_coordinate():
     rank = np.empty(400, dtype=np.int64)
     rank[_numba_argsort(em[:, 0].copy())] = np.arange(400)
     exact = np.empty(400, dtype=np.int64)
-    ranked = False
+    pm._ranks(em, 400, exact)
+    np.testing.assert_array_equal(exact, rank)
     for n in (0, 1, 2, 5, 30, 400):
         members = rng.permutation(400)[:n].astype(np.int64)
         want = members[np.argsort(rank[members])]
         got = members.copy()
-        ranked = pm._order_members(got, n, em, exact, ranked, 400)
+        if pm._order_members(got, n, em):  # as the merge: ties by the ranks
+            pm._order_ties(got, n, exact)
         np.testing.assert_array_equal(got, want)
-    assert ranked
-    np.testing.assert_array_equal(exact, rank)
     members = np.array([3, 1, 2], dtype=np.int64)  # no tie: no ranks needed
     em2 = np.array([[0.5, 0.0], [2.0, 0.0], [-1.0, 0.0], [0.25, 0.0]])
-    assert not pm._order_members(members, 3, em2, np.empty(4, dtype=np.int64), False, 4)
+    assert not pm._order_members(members, 3, em2)
     np.testing.assert_array_equal(members, [2, 3, 1])
 
 
