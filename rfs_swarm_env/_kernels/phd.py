@@ -273,24 +273,24 @@ def scan(src, n_src, model, sensing, meas, params, jmax, out):
     of pruning come in the order of the reference ``update``: missed detections, then
     measurement-major updates.
     """
-    for b in prange(src[0].shape[0]):
-        out[4][b] = _scan_one(b, src, n_src[b], model, sensing, meas, params, jmax, out)
-
-
-@njit(**_NJIT)
-def _scan_one(b, src, n_src, model, sensing, meas, params, jmax, out):
-    """Filter ``b`` of :data:`scan`; returns its status. The planar constant-velocity
-    dimensions (``d = 4``, ``m = 2``) are passed as constants: numba compiles that build of
-    :func:`_scan_filter` and its helpers with unrolled loops."""
     d, md = src[1].shape[2], model[2].shape[0]
-    if d == 4 and md == 2:
-        return _scan_filter(b, src, n_src, model, sensing, meas, params, jmax, out, 4, 2)
-    return _scan_filter(b, src, n_src, model, sensing, meas, params, jmax, out, d, md)
+    cv = d == 4 and md == 2  # planar constant velocity: d, m passed as constants (below)
+    for b in prange(src[0].shape[0]):
+        if cv:
+            out[4][b] = _scan_filter(b, src, n_src[b], model, sensing, meas, params, jmax, out,
+                                     4, 2)  # fmt: skip
+        else:
+            out[4][b] = _scan_filter(b, src, n_src[b], model, sensing, meas, params, jmax, out,
+                                     d, md)  # fmt: skip
 
 
 @njit(**_NJIT)
 def _scan_filter(b, src, n_src, model, sensing, meas, params, jmax, out, d, md):
-    """:func:`_scan_one` for state dimension ``d`` and measurement dimension ``md``."""
+    """Filter ``b`` of :data:`scan` for state dimension ``d`` and measurement dimension ``md``;
+    returns its status. :data:`scan` passes the planar constant-velocity dimensions (``d = 4``,
+    ``m = 2``) as constants: numba compiles that build of this function and its helpers with
+    unrolled loops (called from the ``prange`` body directly: a layer between would take
+    numba's reference counts of the ~20 arrays of the tuples once more per filter)."""
     F, Q, H, R = model
     Z, zmask, kappa = meas[0][b], meas[1][b], meas[2][b]
     ps, T, U, gate = params
