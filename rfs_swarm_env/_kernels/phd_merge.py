@@ -87,7 +87,9 @@ def _heaviest_first(ew, ne):
         w[e] = ew[e]
         if not w[e] > 0.0:  # zero, negative or NaN: no bit order
             return np.argsort(-ew[:ne], kind="mergesort")
-    keys = -w.view(np.int64)
+    keys = w.view(np.int64)
+    for e in range(ne):
+        keys[e] = -keys[e]
     return _stable_order(keys, ne)
 
 
@@ -153,12 +155,12 @@ def _point_grid(pos, ne, ec, r2):
 
 
 @njit(**_NJIT)
-def _block_weights(ew, ne, home, alive, nx, ny):
-    """``blk (nx ny,)``: the weight of the unassigned (``alive``) entries listed in the 3 x 3
-    cells around each cell, and that of the shared list: a cluster whose leader lies in a cell
-    weighs at most the sum of the two (its members are listed around the leader's cell or in
-    the shared list). Made at the first look at the bound, then kept up to date."""
-    blk = np.zeros(nx * ny)
+def _block_weights(ew, ne, home, alive, nx, ny, blk):
+    """Into ``blk (nx ny,)``: the weight of the unassigned (``alive``) entries listed in the
+    3 x 3 cells around each cell; returns that of the shared list: a cluster whose leader lies
+    in a cell weighs at most the sum of the two (its members are listed around the leader's
+    cell or in the shared list). Made at the first look at the bound, then kept up to date."""
+    blk[:] = 0.0
     w_big = 0.0
     for e in range(ne):
         if not alive[e]:
@@ -167,7 +169,7 @@ def _block_weights(ew, ne, home, alive, nx, ny):
             w_big += ew[e]
         else:
             _add_block(blk, home[e], ew[e], nx, ny)
-    return blk, w_big
+    return w_big
 
 
 @njit(inline="always", **_NJIT)
@@ -365,8 +367,9 @@ def _merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P, d):
     ranked = False
     x0, y0, ih, nx, ny, start, items, big, n_big, home = _point_grid(pos, ne, ec, r2)
     g_end = start[1:].copy()  # end of the unassigned prefix of each cell list
-    blk, w_big, have_blk = np.zeros(0), 0.0, False  # the cell bound (docstring), made at its
-    # first look and kept up to date from then on
+    blk = np.empty(nx * ny)  # the cell bound (docstring), made at its first look and kept up
+    w_big, have_blk = 0.0, False  # to date from then on (not reassigned in the loop: an array
+    # variable that the loop may reassign is reference counted at every cluster)
     every = max(1, nx * ny // 32)  # clusters between two looks at the bound (O(32) each)
     cand = np.empty(ne + 1, dtype=np.int64)
     cw = np.empty(ne)
@@ -424,7 +427,7 @@ def _merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P, d):
             break
         if n_c >= jmax and n_c % every == 0:
             if not have_blk:
-                blk, w_big = _block_weights(ew, ne, home, alive, nx, ny)
+                w_big = _block_weights(ew, ne, home, alive, nx, ny, blk)
                 have_blk = True
             if np.max(blk) + w_big + slack < top[0]:
                 break
