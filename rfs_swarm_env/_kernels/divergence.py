@@ -50,6 +50,7 @@ from rfs_swarm_env._kernels.linalg import (
 from rfs_swarm_env._kernels.threads import parallel_kernel
 
 _NEGLIGIBLE = -41.5  # ln(1e-18): relative size below which a term is dropped
+_NO_CHANNELS = (0.0, 0.0, 0.0, 0.0, 0.0)  # the channel tuple of a MODE_PRECISION pair: unused
 
 # Divergence kinds (the ``kind`` argument of the kernels; the registry of
 # :mod:`rfs_swarm_env.gm.divergence` maps each name to one): ``scale * base + attr * extra``.
@@ -124,15 +125,17 @@ def _slots(prec, i, j):
 
 
 @njit(inline="always", **_NJIT)
-def _pair(mode, x, i, y, j, Px, Py, prec, lnorm, slot, diff, t):
+def _pair(mode, x, i, y, j, Px, Py, prec, lnorm, slot, diff, t, fill):
     """One pair term ``ln phi = base - q / 2`` between ``x[i]`` and ``y[j]``.
 
-    Returns ``(ok, base, q)`` and fills ``t`` with ``-d ln phi / d theta_i``: the mean channels
-    ``C^{-1} (x_i - y_j)`` and (``MODE_GAUSS2``) the covariance channels
-    ``-(s s^T - C^{-1}) / 2`` (entries 00, 01, 11). ``MODE_PRECISION`` reads the stored
-    ``prec[slot, a, b]``, ``lnorm[slot, a, b]`` (``a, b`` of :func:`_slots`);
-    ``MODE_GAUSS2`` inverts ``C = Px[i] + Py[j]`` (position block) and returns ``q = 0`` with
-    the whole log-term in ``base``. ``ok`` is ``False`` if ``C`` is not positive definite.
+    Returns ``(ok, base, q, tv)`` and the channels ``-d ln phi / d theta_i`` (read them with
+    :func:`_channel`): the mean channels ``C^{-1} (x_i - y_j)`` and (``MODE_GAUSS2``) the
+    covariance channels ``-(s s^T - C^{-1}) / 2`` (entries 00, 01, 11). ``MODE_PRECISION``
+    reads the stored ``prec[slot, a, b]``, ``lnorm[slot, a, b]`` (``a, b`` of :func:`_slots`)
+    and, if ``fill``, writes its ``dd`` channels to ``t``; ``MODE_GAUSS2`` inverts
+    ``C = Px[i] + Py[j]`` (position block), returns its 5 channels as the tuple ``tv`` (held in
+    registers, not stored) and ``q = 0`` with the whole log-term in ``base``. ``ok`` is
+    ``False`` if ``C`` is not positive definite.
     """
     if mode == MODE_PRECISION:
         a, b = _slots(prec, i, j)
@@ -144,24 +147,27 @@ def _pair(mode, x, i, y, j, Px, Py, prec, lnorm, slot, diff, t):
             acc = 0.0
             for c in range(dd):
                 acc += prec[slot, a, b, r, c] * diff[c]
-            t[r] = acc
+            if fill:
+                t[r] = acc
             q += acc * diff[r]
-        return True, lnorm[slot, a, b], q
+        return True, lnorm[slot, a, b], q, _NO_CHANNELS
     d0 = x[i, 0] - y[j, 0]
     d1 = x[i, 1] - y[j, 1]
     ok, det, i00, i01, i11 = inverse2(
         Px[i, 0, 0] + Py[j, 0, 0], Px[i, 0, 1] + Py[j, 0, 1], Px[i, 1, 1] + Py[j, 1, 1], True
     )
     if not ok:
-        return False, 0.0, 0.0
+        return False, 0.0, 0.0, _NO_CHANNELS
     s0 = i00 * d0 + i01 * d1
     s1 = i01 * d0 + i11 * d1
-    t[0] = s0
-    t[1] = s1
-    t[2] = -(0.5 * (s0 * s0 - i00))
-    t[3] = -(0.5 * (s0 * s1 - i01))
-    t[4] = -(0.5 * (s1 * s1 - i11))
-    return True, -_LOG_2PI - 0.5 * math.log(det) - 0.5 * (s0 * d0 + s1 * d1), 0.0
+    tv = (s0, s1, -(0.5 * (s0 * s0 - i00)), -(0.5 * (s0 * s1 - i01)), -(0.5 * (s1 * s1 - i11)))
+    return True, -_LOG_2PI - 0.5 * math.log(det) - 0.5 * (s0 * d0 + s1 * d1), 0.0, tv
+
+
+@njit(inline="always", **_NJIT)
+def _channel(mode, t, tv, c):
+    """Channel ``c`` of the last :func:`_pair`: ``t[c]`` (``MODE_PRECISION``) or ``tv[c]``."""
+    return t[c] if mode == MODE_PRECISION else tv[c]
 
 
 @njit(inline="always", **_NJIT)
@@ -177,7 +183,7 @@ def _self_pass(mode, x, Px, logw, prec, lnorm, slot, want_grad, nmean, nch, gff,
     for i in range(n_k):
         if logw[i] == -np.inf:
             continue
-        ok, base, q = _pair(mode, x, i, x, i, Px, Px, prec, lnorm, slot, diff, t)
+        ok, base, q, _ = _pair(mode, x, i, x, i, Px, Px, prec, lnorm, slot, diff, t, False)
         if not ok:
             return False, 0.0, 0.0
         diag[i] = 2.0 * logw[i] + base - 0.5 * q
@@ -190,13 +196,13 @@ def _self_pass(mode, x, Px, logw, prec, lnorm, slot, want_grad, nmean, nch, gff,
         e = math.exp(diag[i] - shift)
         total += e
         if want_grad and nch > nmean:  # C = 2 P_i: only the covariance channels (dC/dP_i = 2)
-            _pair(mode, x, i, x, i, Px, Px, prec, lnorm, slot, diff, t)
+            _, _, _, tv = _pair(mode, x, i, x, i, Px, Px, prec, lnorm, slot, diff, t, True)
             for c in range(nmean, nch):
-                gff[i, c] -= 2.0 * e * t[c]
+                gff[i, c] -= 2.0 * e * _channel(mode, t, tv, c)
         for m in range(i + 1, n_k):
             if logw[m] == -np.inf:
                 continue
-            ok, base, q = _pair(mode, x, i, x, m, Px, Px, prec, lnorm, slot, diff, t)
+            ok, base, q, tv = _pair(mode, x, i, x, m, Px, Px, prec, lnorm, slot, diff, t, want_grad)
             if not ok:
                 return False, 0.0, 0.0
             e = logw[i] + logw[m] + base - 0.5 * q - shift
@@ -206,11 +212,13 @@ def _self_pass(mode, x, Px, logw, prec, lnorm, slot, want_grad, nmean, nch, gff,
             total += e
             if want_grad:
                 for c in range(nmean):
-                    gff[i, c] -= e * t[c]
-                    gff[m, c] += e * t[c]
+                    tc = _channel(mode, t, tv, c)
+                    gff[i, c] -= e * tc
+                    gff[m, c] += e * tc
                 for c in range(nmean, nch):
-                    gff[i, c] -= e * t[c]
-                    gff[m, c] -= e * t[c]
+                    tc = _channel(mode, t, tv, c)
+                    gff[i, c] -= e * tc
+                    gff[m, c] -= e * tc
     return True, shift, total
 
 
@@ -224,7 +232,7 @@ def rows_pass(
     ``rows[i] = ln sum_j v_j phi_ij`` (online log-sum-exp), ``gr[i] = sum_j resp_ij t_ij``
     (``acc_t``), ``qsum[i] = sum_j v_j ln phi_ij`` and ``hq[i] = sum_j v_j t_ij`` (``quad``);
     with ``curv`` (``MODE_PRECISION``) only channel ``nch`` of ``gr``/``hq`` is accumulated:
-    the curvature ``tr(C_ij^{-1}) / dd``.
+    the curvature ``tr(C_ij^{-1}) / dd``. ``gr`` and ``hq`` are written only with ``acc_t``.
     """
     n_k = logw.shape[0]
     n_j = logv.shape[0]
@@ -232,9 +240,10 @@ def rows_pass(
     for i in range(n_k):
         rows[i] = -np.inf
         qsum[i] = 0.0
-        for c in range(nch + 1):
-            gr[i, c] = 0.0
-            hq[i, c] = 0.0
+        if acc_t:
+            for c in range(nch + 1):
+                gr[i, c] = 0.0
+                hq[i, c] = 0.0
         if logw[i] == -np.inf:
             continue
         run_max = -np.inf
@@ -242,7 +251,9 @@ def rows_pass(
         for j in range(n_j):
             if logv[j] == -np.inf:
                 continue
-            ok, base, q = _pair(mode, x, i, tx, j, Px, S, prec_fg, lnorm_fg, slot, diff, t)
+            ok, base, q, tv = _pair(
+                mode, x, i, tx, j, Px, S, prec_fg, lnorm_fg, slot, diff, t, acc_t and not curv
+            )
             if not ok:
                 return False
             if curv:  # tr(C_ij^{-1}) / dd (MODE_PRECISION)
@@ -257,16 +268,17 @@ def rows_pass(
             run_max, run_sum, sc, wt = lse_push(run_max, run_sum, e, _NEGLIGIBLE)
             if acc_t:
                 for c in range(c0, n_acc):
-                    gr[i, c] = gr[i, c] * sc + wt * t[c]
+                    gr[i, c] = gr[i, c] * sc + wt * _channel(mode, t, tv, c)
             if quad:
                 qsum[i] += v[j] * lphi
                 if acc_t:
                     for c in range(c0, n_acc):
-                        hq[i, c] += v[j] * t[c]
+                        hq[i, c] += v[j] * _channel(mode, t, tv, c)
         if run_sum > 0.0:
             rows[i] = run_max + math.log(run_sum)
-            for c in range(nch + 1):
-                gr[i, c] /= run_sum
+            if acc_t:
+                for c in range(nch + 1):
+                    gr[i, c] /= run_sum
     return True
 
 
@@ -292,11 +304,15 @@ def step_terms(
         ``KIND_*``; ``scale``, ``attr``: the weights of base and extra; ``log_gg = ln <g, g>``.
     want_grad : bool
         Overwrite ``grad (K, nch)`` with ``d cost / d theta`` (``nch = dd`` mean channels, or
-        ``5 = 2 + 3`` with ``MODE_GAUSS2``: means, then covariance entries 00, 01, 11).
+        ``5 = 2 + 3`` with ``MODE_GAUSS2``: means, then covariance entries 00, 01, 11). Pass
+        it as a constant (``True`` / ``False`` in the call, as ``mode``): numba then compiles
+        a build per value, the one without the gradient free of its work (channel stores,
+        zeroing).
 
     Scratch and outputs: ``rows (K,)`` = ``r_i = ln sum_j v_j phi_ij``; ``qsum (K,)`` =
     ``sum_j v_j ln phi_ij`` (quadratic kind); ``gff, gr, hq (K, nch + 1)`` the per-component
-    channel sums of ``<f,f>``, of ``sum_j resp_ij t_ij`` and of ``sum_j v_j t_ij``; ``diff,
+    channel sums of ``<f,f>``, of ``sum_j resp_ij t_ij`` and of ``sum_j v_j t_ij`` (written
+    only if ``want_grad``; nothing is read before it is written); ``diff,
     t (nch + 1,)``; ``stats (2,)`` = ``(shift, total)`` of ``<f, f> = exp(shift) total``.
 
     Returns

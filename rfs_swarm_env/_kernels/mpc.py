@@ -38,6 +38,8 @@ from rfs_swarm_env._kernels.divergence import (  # noqa: F401 (re-exported for t
     KIND_L2_SOFTMIN,
     MODE_GAUSS2,
     MODE_PRECISION,
+    _carve,
+    _carve_array,
     log_self_inner,
     pair_precisions,
     rows_pass,
@@ -50,17 +52,19 @@ from rfs_swarm_env._kernels.threads import compile_twice
 @njit(inline="always", **_NJIT)
 def _workspace(n_k, nch):
     """Scratch of :func:`step_terms`: ``rows, qsum (K,)``, ``gff, gr, hq (K, nch + 1)``,
-    ``diff, t (nch + 1,)``, ``stats (2,)``."""
-    return (
-        np.empty(n_k),
-        np.empty(n_k),
-        np.zeros((n_k, nch + 1)),
-        np.zeros((n_k, nch + 1)),
-        np.zeros((n_k, nch + 1)),
-        np.empty(nch + 1),
-        np.empty(nch + 1),
-        np.empty(2),
-    )
+    ``diff, t (nch + 1,)``, ``stats (2,)``, carved from one buffer (uninitialised: the
+    kernel writes each entry before it reads it)."""
+    w = nch + 1
+    buf = np.empty(2 * n_k + 3 * n_k * w + 2 * w + 2)
+    rows, o = _carve(buf, 0, n_k)
+    qsum, o = _carve(buf, o, n_k)
+    gff, o = _carve_array(buf, o, (n_k, w))
+    gr, o = _carve_array(buf, o, (n_k, w))
+    hq, o = _carve_array(buf, o, (n_k, w))
+    diff, o = _carve(buf, o, w)
+    t, o = _carve(buf, o, w)
+    stats, o = _carve(buf, o, 2)
+    return rows, qsum, gff, gr, hq, diff, t, stats
 
 
 @njit(**_NJIT)
@@ -111,7 +115,7 @@ def _horizon_objective(
     G = np.zeros((n_h, n_k, n))
     rows = np.empty((n_h, n_k))
     qsum = np.empty((n_h, n_k))
-    work = np.zeros((n_h, 3, n_k, dd + 1))
+    work = np.empty((n_h, 3, n_k, dd + 1))
     vec = np.empty((n_h, 2, dd + 1))
     stats = np.empty((n_h, 2))
     costs = np.empty(n_h)
@@ -215,7 +219,6 @@ def _steered_forward(u, gains, m0, P0, A, B, Qn):
     """
     n_h, n_k, _ = u.shape
     n = m0.shape[1]
-    means = np.empty((n_h + 1, n_k, n))
     covs = np.empty((n_h + 1, n_k, n, n))
     MP = np.empty((n_h, n_k, n, n))
     M = np.empty((n, n))
@@ -223,7 +226,7 @@ def _steered_forward(u, gains, m0, P0, A, B, Qn):
         for a in range(n):
             for b in range(n):
                 covs[0, i, a, b] = P0[i, a, b]
-    means[:] = rollout(u, m0, A, B)  # the means move with u alone (the feedback is zero-mean)
+    means = rollout(u, m0, A, B)  # the means move with u alone (the feedback is zero-mean)
     for k in range(n_h):
         for i in range(n_k):
             gain_matrix(A, B, gains[k, i, 0], gains[k, i, 1], M)
@@ -344,24 +347,35 @@ def steered_objective(
             for c in range(n_u):
                 total += r * u[k, i, c] * u[k, i, c]
     n_j = tx.shape[0]
-    Ssym = np.empty((n_j, 2, 2))  # the target position blocks, symmetrised once
+    rows, qsum, gff, gr, hq, diff, t, stats = _workspace(n_k, 5)
+    # one buffer: the symmetrised target position blocks, the step gradient and the unused
+    # pair data arguments of MODE_GAUSS2
+    buf = np.empty(4 * n_j + 5 * n_k + 4 + 1)
+    Ssym, o = _carve_array(buf, 0, (n_j, 2, 2))
+    grad, o = _carve_array(buf, o, (n_k, 5))
+    none_p, o = _carve_array(buf, o, (1, 1, 1, 2, 2))
+    none_l, o = _carve_array(buf, o, (1, 1, 1))
     for j in range(n_j):
         Ssym[j, 0, 0] = S[j, 0, 0]
         Ssym[j, 0, 1] = 0.5 * (S[j, 0, 1] + S[j, 1, 0])
         Ssym[j, 1, 0] = Ssym[j, 0, 1]
         Ssym[j, 1, 1] = S[j, 1, 1]
-    G = np.zeros((n_h, n_k, n))
-    GP = np.empty((n_h, n_k, 3))
-    grad = np.empty((n_k, 5))
-    rows, qsum, gff, gr, hq, diff, t, stats = _workspace(n_k, 5)
-    none_p = np.zeros((1, 1, 1, 2, 2))
-    none_l = np.zeros((1, 1, 1))
+    n_g = n_h if need_grad else 1
+    G = np.zeros((n_g, n_k, n))
+    GP = np.empty((n_g, n_k, 3))
     for k in range(1, n_h + 1):
-        cost = step_terms(
-            MODE_GAUSS2, means[k], covs[k], logw, w, tx, Ssym, logv, v, none_p, none_l, none_p,
-            none_l, 0, kind, scale, attr, log_gg, need_grad, grad, rows, qsum, gff,
-            gr, hq, diff, t, stats,
-        )  # fmt: skip
+        if need_grad:  # want_grad as a constant: the build without the gradient's work
+            cost = step_terms(
+                MODE_GAUSS2, means[k], covs[k], logw, w, tx, Ssym, logv, v, none_p, none_l,
+                none_p, none_l, 0, kind, scale, attr, log_gg, True, grad, rows, qsum, gff, gr,
+                hq, diff, t, stats,
+            )  # fmt: skip
+        else:
+            cost = step_terms(
+                MODE_GAUSS2, means[k], covs[k], logw, w, tx, Ssym, logv, v, none_p, none_l,
+                none_p, none_l, 0, kind, scale, attr, log_gg, False, grad, rows, qsum, gff, gr,
+                hq, diff, t, stats,
+            )  # fmt: skip
         if cost == np.inf:
             if need_grad:
                 grad_u[:] = np.nan
