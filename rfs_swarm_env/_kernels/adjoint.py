@@ -66,43 +66,37 @@ def adjoint(u, G, GP, gains, MP, A, B, r, live, steer, grad_u, grad_g):
                 for a in range(n):
                     acc += B[a, c] * lam[a]
                 grad_u[k - 1, i, c] = acc
-            if steer:
-                _covariance_adjoint(k, i, n_h, gains, MP, GP, A, B, M, Lam, T, grad_g)
+            if steer:  # Lam: Lambda_{k+1} -> Lambda_k; writes grad_g[k - 1, i]. Written out
+                # here: as an inlined helper, numba's reference counting of its arrays in
+                # this loop cost as much as the pass itself
+                if k < n_h:
+                    gain_matrix(A, B, gains[k, i, 0], gains[k, i, 1], M)
+                    matmul(Lam, M, T)
+                    for a in range(n):
+                        for b in range(a, n):
+                            acc = 0.0
+                            for c in range(n):
+                                acc += M[c, a] * T[c, b]
+                            Lam[a, b] = acc
+                            Lam[b, a] = acc
+                Lam[0, 0] += GP[k - 1, i, 0]
+                Lam[0, 1] += GP[k - 1, i, 1]
+                Lam[1, 0] += GP[k - 1, i, 1]
+                Lam[1, 1] += GP[k - 1, i, 2]
+                dkp = 0.0
+                dkv = 0.0
+                for a in range(n):
+                    for c in range(n_u):
+                        y_p = 0.0
+                        y_v = 0.0
+                        for b in range(n):
+                            y_p += Lam[a, b] * MP[k - 1, i, b, c]
+                            y_v += Lam[a, b] * MP[k - 1, i, b, c + n_u]
+                        dkp -= y_p * B[a, c]
+                        dkv -= y_v * B[a, c]
+                grad_g[k - 1, i, 0] = 2.0 * dkp
+                grad_g[k - 1, i, 1] = 2.0 * dkv
     return None
-
-
-@njit(inline="always", **_NJIT)
-def _covariance_adjoint(k, i, n_h, gains, MP, GP, A, B, M, Lam, T, grad_g):
-    """Step ``k`` of the covariance part of :func:`adjoint` (``Lam`` holds
-    ``Lambda_{k+1}`` on entry, ``Lambda_k`` on exit); writes ``grad_g[k - 1, i]``."""
-    n, n_u = B.shape
-    if k < n_h:
-        gain_matrix(A, B, gains[k, i, 0], gains[k, i, 1], M)
-        matmul(Lam, M, T)
-        for a in range(n):
-            for b in range(a, n):
-                acc = 0.0
-                for c in range(n):
-                    acc += M[c, a] * T[c, b]
-                Lam[a, b] = acc
-                Lam[b, a] = acc
-    Lam[0, 0] += GP[k - 1, i, 0]
-    Lam[0, 1] += GP[k - 1, i, 1]
-    Lam[1, 0] += GP[k - 1, i, 1]
-    Lam[1, 1] += GP[k - 1, i, 2]
-    dkp = 0.0
-    dkv = 0.0
-    for a in range(n):
-        for c in range(n_u):
-            y_p = 0.0
-            y_v = 0.0
-            for b in range(n):
-                y_p += Lam[a, b] * MP[k - 1, i, b, c]
-                y_v += Lam[a, b] * MP[k - 1, i, b, c + n_u]
-            dkp -= y_p * B[a, c]
-            dkv -= y_v * B[a, c]
-    grad_g[k - 1, i, 0] = 2.0 * dkp
-    grad_g[k - 1, i, 1] = 2.0 * dkv
 
 
 @njit(inline="always", **_NJIT)

@@ -25,7 +25,8 @@ Two pair evaluations (``mode``), the only thing that differs between the callers
 * ``MODE_GAUSS2``: 2 x 2 pair covariances inverted in closed form at each evaluation;
   derivatives with respect to the means and the covariances (covariance steering).
 
-Kernels: :func:`step_terms` (the divergence of one mixture pair, optionally its gradient),
+Kernels: :func:`step_terms` (the divergence of one mixture pair, optionally its gradient;
+:data:`step_terms_lean`, its build without reference counting),
 :func:`divergence_terms` / :func:`divergence_value` / :func:`divergence_values` (the reward's
 unbatched and batched calls), :func:`pair_precisions`, :func:`log_self_inner`.
 """
@@ -33,6 +34,7 @@ unbatched and batched calls), :func:`pair_precisions`, :func:`log_self_inner`.
 from __future__ import annotations
 
 import math
+import types
 
 import numpy as np
 from numba import njit, prange
@@ -380,6 +382,24 @@ def step_terms(
                     g += attr * w[i] * gr[i, c]
                 grad[i, c] = g
     return cost
+
+
+def _lean_build(kernel):
+    """``kernel`` compiled a second time, from the same source, without numba's reference
+    counting (``_nrt=False``; its own qualified name, so cached apart). For a kernel that
+    allocates nothing (every array is the caller's): the increfs and decrefs of the arrays
+    that each inlined helper binds in the pair loops are then not emitted, which at a few
+    components costs more than the pair terms themselves."""
+    fn = kernel.py_func
+    copy = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + "_lean")
+    copy.__qualname__ = fn.__qualname__ + "_lean"
+    copy.__doc__ = fn.__doc__
+    return njit(_nrt=False, **_NJIT)(copy)
+
+
+step_terms_lean = _lean_build(step_terms)
+""":func:`step_terms` without reference counting (:func:`_lean_build`): the same results;
+covariance steering's evaluations at a few components use it."""
 
 
 @njit(**_NJIT)

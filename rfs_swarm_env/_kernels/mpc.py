@@ -44,6 +44,7 @@ from rfs_swarm_env._kernels.divergence import (  # noqa: F401 (re-exported for t
     pair_precisions,
     rows_pass,
     step_terms,
+    step_terms_lean,
 )
 from rfs_swarm_env._kernels.linalg import _NJIT, log_sum_exp_sum
 from rfs_swarm_env._kernels.threads import compile_twice
@@ -365,13 +366,13 @@ def steered_objective(
     GP = np.empty((n_g, n_k, 3))
     for k in range(1, n_h + 1):
         if need_grad:  # want_grad as a constant: the build without the gradient's work
-            cost = step_terms(
+            cost = step_terms_lean(
                 MODE_GAUSS2, means[k], covs[k], logw, w, tx, Ssym, logv, v, none_p, none_l,
                 none_p, none_l, 0, kind, scale, attr, log_gg, True, grad, rows, qsum, gff, gr,
                 hq, diff, t, stats,
             )  # fmt: skip
         else:
-            cost = step_terms(
+            cost = step_terms_lean(
                 MODE_GAUSS2, means[k], covs[k], logw, w, tx, Ssym, logv, v, none_p, none_l,
                 none_p, none_l, 0, kind, scale, attr, log_gg, False, grad, rows, qsum, gff, gr,
                 hq, diff, t, stats,
