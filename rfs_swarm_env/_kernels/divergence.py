@@ -25,8 +25,8 @@ Two pair evaluations (``mode``), the only thing that differs between the callers
 * ``MODE_GAUSS2``: 2 x 2 pair covariances inverted in closed form at each evaluation;
   derivatives with respect to the means and the covariances (covariance steering).
 
-Kernels: :func:`step_terms` (the divergence of one mixture pair, optionally its gradient;
-:data:`step_terms_lean`, its build without reference counting),
+Kernels: :func:`terms` / :func:`step_terms` (the divergence of one mixture pair, optionally its
+gradient; :data:`terms_lean`, a build without reference counting),
 :func:`divergence_terms` / :func:`divergence_value` / :func:`divergence_values` (the reward's
 unbatched and batched calls), :func:`pair_precisions`, :func:`log_self_inner`.
 """
@@ -127,7 +127,7 @@ def _slots(prec, i, j):
 
 
 @njit(inline="always", **_NJIT)
-def _pair(mode, x, i, y, j, Px, Py, prec, lnorm, slot, diff, t, fill):
+def _pair(mode, dd, x, i, y, j, Px, Py, prec, lnorm, slot, diff, t, fill):
     """One pair term ``ln phi = base - q / 2`` between ``x[i]`` and ``y[j]``.
 
     Returns ``(ok, base, q, tv)`` and the channels ``-d ln phi / d theta_i`` (read them with
@@ -141,7 +141,6 @@ def _pair(mode, x, i, y, j, Px, Py, prec, lnorm, slot, diff, t, fill):
     """
     if mode == MODE_PRECISION:
         a, b = _slots(prec, i, j)
-        dd = x.shape[1]
         for r in range(dd):
             diff[r] = x[i, r] - y[j, r]
         q = 0.0
@@ -185,7 +184,7 @@ def _self_pass(mode, x, Px, logw, prec, lnorm, slot, want_grad, nmean, nch, gff,
     for i in range(n_k):
         if logw[i] == -np.inf:
             continue
-        ok, base, q, _ = _pair(mode, x, i, x, i, Px, Px, prec, lnorm, slot, diff, t, False)
+        ok, base, q, _ = _pair(mode, nmean, x, i, x, i, Px, Px, prec, lnorm, slot, diff, t, False)
         if not ok:
             return False, 0.0, 0.0
         diag[i] = 2.0 * logw[i] + base - 0.5 * q
@@ -198,13 +197,15 @@ def _self_pass(mode, x, Px, logw, prec, lnorm, slot, want_grad, nmean, nch, gff,
         e = math.exp(diag[i] - shift)
         total += e
         if want_grad and nch > nmean:  # C = 2 P_i: only the covariance channels (dC/dP_i = 2)
-            _, _, _, tv = _pair(mode, x, i, x, i, Px, Px, prec, lnorm, slot, diff, t, True)
+            _, _, _, tv = _pair(mode, nmean, x, i, x, i, Px, Px, prec, lnorm, slot, diff, t, True)
             for c in range(nmean, nch):
                 gff[i, c] -= 2.0 * e * _channel(mode, t, tv, c)
         for m in range(i + 1, n_k):
             if logw[m] == -np.inf:
                 continue
-            ok, base, q, tv = _pair(mode, x, i, x, m, Px, Px, prec, lnorm, slot, diff, t, want_grad)
+            ok, base, q, tv = _pair(
+                mode, nmean, x, i, x, m, Px, Px, prec, lnorm, slot, diff, t, want_grad
+            )
             if not ok:
                 return False, 0.0, 0.0
             e = logw[i] + logw[m] + base - 0.5 * q - shift
@@ -254,7 +255,7 @@ def rows_pass(
             if logv[j] == -np.inf:
                 continue
             ok, base, q, tv = _pair(
-                mode, x, i, tx, j, Px, S, prec_fg, lnorm_fg, slot, diff, t, acc_t and not curv
+                mode, nch, x, i, tx, j, Px, S, prec_fg, lnorm_fg, slot, diff, t, acc_t and not curv
             )
             if not ok:
                 return False
@@ -289,12 +290,29 @@ def step_terms(
     mode, x, Px, logw, w, tx, S, logv, v, prec_ff, lnorm_ff, prec_fg, lnorm_fg, slot, kind,
     scale, attr, log_gg, want_grad, grad, rows, qsum, gff, gr, hq, diff, t, stats,
 ):  # fmt: skip
+    """:func:`terms` with ``dd = x.shape[1]`` (``MODE_PRECISION``); the same arguments."""
+    return terms(
+        mode, x.shape[1] if mode == MODE_PRECISION else 2, x, Px, logw, w, tx, S, logv, v,
+        prec_ff, lnorm_ff, prec_fg, lnorm_fg, slot, kind, scale, attr, log_gg, want_grad, grad,
+        rows, qsum, gff, gr, hq, diff, t, stats,
+    )  # fmt: skip
+
+
+@njit(**_NJIT)
+def terms(
+    mode, dd, x, Px, logw, w, tx, S, logv, v, prec_ff, lnorm_ff, prec_fg, lnorm_fg, slot, kind,
+    scale, attr, log_gg, want_grad, grad, rows, qsum, gff, gr, hq, diff, t, stats,
+):  # fmt: skip
     """The divergence ``cost = scale * base + attr * extra`` of one mixture pair (+ gradient).
 
     Parameters
     ----------
     mode : int
         ``MODE_PRECISION`` or ``MODE_GAUSS2`` (see the module doc).
+    dd : int
+        ``x.shape[1]`` (``MODE_PRECISION``; any with ``MODE_GAUSS2``). A constant in the call
+        (a literal, or the length of a tuple) makes numba compile a build for that dimension
+        with unrolled pair loops: the MPC passes its ``dims`` as a tuple.
     x : (K, dd) component means (``MODE_GAUSS2``: ``(K, n)``, the first two entries used);
     Px : (K, n, n) component covariances (``MODE_GAUSS2`` only; any 3-d array otherwise).
     logw, w : (K,) weights and their logarithms (``-inf`` for zero: the slot is absent).
@@ -323,7 +341,7 @@ def step_terms(
         The cost; ``np.inf`` if some pair covariance is not positive definite.
     """
     n_k = logw.shape[0]
-    nmean = x.shape[1] if mode == MODE_PRECISION else 2
+    nmean = dd if mode == MODE_PRECISION else 2
     nch = nmean if mode == MODE_PRECISION else 5
     quad = kind == KIND_L2_QUADRATIC
     soft = kind == KIND_L2_SOFTMIN
@@ -397,8 +415,8 @@ def _lean_build(kernel):
     return njit(_nrt=False, **_NJIT)(copy)
 
 
-step_terms_lean = _lean_build(step_terms)
-""":func:`step_terms` without reference counting (:func:`_lean_build`): the same results;
+terms_lean = _lean_build(terms)
+""":func:`terms` without reference counting (:func:`_lean_build`): the same results;
 covariance steering's evaluations at a few components use it."""
 
 
@@ -530,8 +548,8 @@ def _swarm_part(wf, mf, Pf, target, kind, attr, buf, off):
     work, o = _carve_array(buf, o, (3, n_i, d + 1))
     vec, o = _carve_array(buf, o, (2, d + 1))
     stats, o = _carve(buf, o, 2)
-    cost = step_terms(
-        MODE_PRECISION, x, P[0], logw, w, tx, S[0], logv, v, prec_ff, lnorm_ff, prec_fg,
+    cost = terms(
+        MODE_PRECISION, d, x, P[0], logw, w, tx, S[0], logv, v, prec_ff, lnorm_ff, prec_fg,
         lnorm_fg, 0, kind, 1.0, attr, lgg, False, work[0], rows, qsum, work[0],
         work[1], work[2], vec[0], vec[1], stats,
     )  # fmt: skip

@@ -43,8 +43,8 @@ from rfs_swarm_env._kernels.divergence import (  # noqa: F401 (re-exported for t
     log_self_inner,
     pair_precisions,
     rows_pass,
-    step_terms,
-    step_terms_lean,
+    terms,
+    terms_lean,
 )
 from rfs_swarm_env._kernels.linalg import _NJIT, log_sum_exp_sum
 from rfs_swarm_env._kernels.threads import compile_twice
@@ -97,14 +97,15 @@ def _horizon_objective(
     """Whole-horizon objective ``J = sum_k r |u_k|^2 + sum_{k=1}^H D(f_k, g)`` (+ gradient).
 
     ``u (H, K, p)`` controls, ``m0 (K, n)`` current means, ``A (n, n)``, ``B (n, p)``,
-    ``dims (dd,)`` the state indices the divergence sees, ``r_weight`` the control weight
+    ``dims`` the ``dd`` state indices the divergence sees (a tuple: numba compiles a build per
+    ``dd`` with unrolled pair loops; an array also works), ``r_weight`` the control weight
     (``R = r I``). Pair data have ``S = 1`` slot (covariances fixed over the horizon) or
     ``S = H`` (step ``k`` uses slot ``k - 1``). If ``want_grad``, ``grad_u (H, K, p)`` is
     overwritten with ``dJ/du`` by one adjoint pass.
     """
     n_h, n_k, n_u = u.shape
     n = m0.shape[1]
-    dd = dims.shape[0]
+    dd = len(dims)  # a constant of the build when dims is a tuple
     M = rollout(u, m0, A, B)
     total = 0.0
     for k in range(n_h):
@@ -127,8 +128,8 @@ def _horizon_objective(
         for i in range(n_k):
             for r in range(dd):
                 X[kk, i, r] = M[k, i, dims[r]]
-        costs[kk] = step_terms(
-            MODE_PRECISION, X[kk], none, logw, w, tx, none, logv, v, prec_ff, lnorm_ff, prec_fg,
+        costs[kk] = terms(
+            MODE_PRECISION, dd, X[kk], none, logw, w, tx, none, logv, v, prec_ff, lnorm_ff, prec_fg,
             lnorm_fg, slot, kind, scale, attr, log_gg, want_grad, GX[kk], rows[kk],
             qsum[kk], work[kk, 0], work[kk, 1], work[kk, 2], vec[kk, 0], vec[kk, 1], stats[kk],
         )  # fmt: skip
@@ -366,14 +367,14 @@ def steered_objective(
     GP = np.empty((n_g, n_k, 3))
     for k in range(1, n_h + 1):
         if need_grad:  # want_grad as a constant: the build without the gradient's work
-            cost = step_terms_lean(
-                MODE_GAUSS2, means[k], covs[k], logw, w, tx, Ssym, logv, v, none_p, none_l,
+            cost = terms_lean(
+                MODE_GAUSS2, 2, means[k], covs[k], logw, w, tx, Ssym, logv, v, none_p, none_l,
                 none_p, none_l, 0, kind, scale, attr, log_gg, True, grad, rows, qsum, gff, gr,
                 hq, diff, t, stats,
             )  # fmt: skip
         else:
-            cost = step_terms_lean(
-                MODE_GAUSS2, means[k], covs[k], logw, w, tx, Ssym, logv, v, none_p, none_l,
+            cost = terms_lean(
+                MODE_GAUSS2, 2, means[k], covs[k], logw, w, tx, Ssym, logv, v, none_p, none_l,
                 none_p, none_l, 0, kind, scale, attr, log_gg, False, grad, rows, qsum, gff, gr,
                 hq, diff, t, stats,
             )  # fmt: skip

@@ -22,6 +22,7 @@ adjoint gradient come from one compiled loop over the problems that calls the MP
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -231,15 +232,21 @@ class MPCProblem(_Batch):
         """Shape of the controls, ``(n, H, K, 2)``."""
         return (self.m0.shape[0], self.horizon, self.m0.shape[1], CONTROL_DIM)
 
+    @functools.cached_property
+    def dims_tuple(self) -> tuple[int, ...]:
+        """``dims`` as a tuple: the objective kernel is compiled per ``dd = len(dims)``, its
+        pair loops unrolled."""
+        return tuple(int(d) for d in self.dims)
+
     def evaluate(self, u: np.ndarray, want_grad: bool) -> tuple[float, np.ndarray, np.ndarray]:
         """``(sum_b J_b, J (n,), dJ/du (n, H, K, 2))`` at controls ``u (n, H, K, 2)``."""
         n = self.shape[0]
         grad = np.empty(self.shape) if want_grad else np.empty((n, 1, 1, CONTROL_DIM))
         values = np.empty(n)
         total = _batch_objective(
-            u, self.m0, self.A, self.B, self.dims, self.r, self.logw, self.w, self.tx, self.logv,
-            self.v, self.prec_ff, self.lnorm_ff, self.prec_fg, self.lnorm_fg, self.kind,
-            self.scale, self.attr, self.log_gg, want_grad, grad, values, self.parallel,
+            u, self.m0, self.A, self.B, self.dims_tuple, self.r, self.logw, self.w, self.tx,
+            self.logv, self.v, self.prec_ff, self.lnorm_ff, self.prec_fg, self.lnorm_fg,
+            self.kind, self.scale, self.attr, self.log_gg, want_grad, grad, values, self.parallel,
         )  # fmt: skip
         return float(total), values, grad
 
