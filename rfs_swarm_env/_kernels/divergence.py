@@ -34,10 +34,10 @@ unbatched and batched calls), :func:`pair_precisions`, :func:`log_self_inner`.
 from __future__ import annotations
 
 import math
-import types
 
 import numpy as np
 from numba import njit, prange
+from numba.core.cpu import CPUTargetOptions
 
 from rfs_swarm_env._kernels.linalg import (
     _LOG_2PI,
@@ -49,7 +49,7 @@ from rfs_swarm_env._kernels.linalg import (
     log_sum_exp_sum,
     lse_push,
 )
-from rfs_swarm_env._kernels.threads import parallel_kernel
+from rfs_swarm_env._kernels.threads import another_build, parallel_kernel
 
 _NEGLIGIBLE = -41.5  # ln(1e-18): relative size below which a term is dropped
 _NO_CHANNELS = (0.0, 0.0, 0.0, 0.0, 0.0)  # the channel tuple of a MODE_PRECISION pair: unused
@@ -408,11 +408,9 @@ def _lean_build(kernel):
     allocates nothing (every array is the caller's): the increfs and decrefs of the arrays
     that each inlined helper binds in the pair loops are then not emitted, which at a few
     components costs more than the pair terms themselves."""
-    fn = kernel.py_func
-    copy = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + "_lean")
-    copy.__qualname__ = fn.__qualname__ + "_lean"
-    copy.__doc__ = fn.__doc__
-    return njit(_nrt=False, **_NJIT)(copy)
+    if not hasattr(CPUTargetOptions, "_nrt"):  # a numba without the (private) option: as is
+        return kernel
+    return another_build(kernel.py_func, "_lean", _nrt=False, **_NJIT)
 
 
 terms_lean = _lean_build(terms)

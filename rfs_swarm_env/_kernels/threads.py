@@ -30,6 +30,7 @@ from numba import njit
 __all__ = [
     "PARALLEL_MIN_WORK",
     "ParallelKernel",
+    "another_build",
     "compile_twice",
     "parallel_kernel",
     "set_policy",
@@ -63,10 +64,16 @@ def compile_twice(fn: Callable[..., Any], **flags: Any) -> tuple[Any, Any]:
     under different names. Use :class:`ParallelKernel` from Python; this pair directly only
     where a compiled caller picks the build (it then asks :func:`use_threads` which).
     """
-    copy = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + "_serial")
-    copy.__qualname__ = fn.__qualname__ + "_serial"
+    return njit(parallel=True, **flags)(fn), another_build(fn, "_serial", **flags)
+
+
+def another_build(fn: Callable[..., Any], suffix: str, **flags: Any) -> Any:
+    """``fn``'s source compiled again with ``flags``, under the qualified name ``fn`` +
+    ``suffix`` (so that numba caches the builds apart)."""
+    copy = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + suffix)
+    copy.__qualname__ = fn.__qualname__ + suffix
     copy.__doc__ = fn.__doc__
-    return njit(parallel=True, **flags)(fn), njit(**flags)(copy)
+    return njit(**flags)(copy)
 
 
 class ParallelKernel:
