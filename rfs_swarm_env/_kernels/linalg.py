@@ -335,3 +335,19 @@ def lse_push(run_max, run_sum, e, negligible):
         wt = math.exp(e - run_max)
         return run_max, run_sum + wt, 1.0, wt
     return run_max, run_sum, 1.0, 0.0
+
+
+@njit(inline="always", **_NJIT)
+def carve(buf, off, n):
+    """The next ``n`` entries of the scratch buffer ``buf`` from ``off``: ``(view, off + n)``."""
+    return buf[off : off + n], off + n
+
+
+@njit(inline="always", **_NJIT)
+def carve_array(buf, off, shape):
+    """:func:`carve` of ``prod(shape)`` entries as an array of ``shape`` (a tuple of ints)."""
+    n = 1
+    for s in shape:
+        n *= s
+    view, off = carve(buf, off, n)
+    return view.reshape(shape), off

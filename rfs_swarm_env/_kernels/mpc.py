@@ -38,15 +38,13 @@ from rfs_swarm_env._kernels.divergence import (  # noqa: F401 (re-exported for t
     KIND_L2_SOFTMIN,
     MODE_GAUSS2,
     MODE_PRECISION,
-    _carve,
-    _carve_array,
     log_self_inner,
     pair_precisions,
     rows_pass,
     terms,
     terms_lean,
 )
-from rfs_swarm_env._kernels.linalg import _NJIT, log_sum_exp_sum
+from rfs_swarm_env._kernels.linalg import _NJIT, carve, carve_array, log_sum_exp_sum
 from rfs_swarm_env._kernels.threads import compile_twice
 
 
@@ -57,14 +55,14 @@ def _workspace(n_k, nch):
     kernel writes each entry before it reads it)."""
     w = nch + 1
     buf = np.empty(2 * n_k + 3 * n_k * w + 2 * w + 2)
-    rows, o = _carve(buf, 0, n_k)
-    qsum, o = _carve(buf, o, n_k)
-    gff, o = _carve_array(buf, o, (n_k, w))
-    gr, o = _carve_array(buf, o, (n_k, w))
-    hq, o = _carve_array(buf, o, (n_k, w))
-    diff, o = _carve(buf, o, w)
-    t, o = _carve(buf, o, w)
-    stats, o = _carve(buf, o, 2)
+    rows, o = carve(buf, 0, n_k)
+    qsum, o = carve(buf, o, n_k)
+    gff, o = carve_array(buf, o, (n_k, w))
+    gr, o = carve_array(buf, o, (n_k, w))
+    hq, o = carve_array(buf, o, (n_k, w))
+    diff, o = carve(buf, o, w)
+    t, o = carve(buf, o, w)
+    stats, o = carve(buf, o, 2)
     return rows, qsum, gff, gr, hq, diff, t, stats
 
 
@@ -353,10 +351,10 @@ def steered_objective(
     # one buffer: the symmetrised target position blocks, the step gradient and the unused
     # pair data arguments of MODE_GAUSS2
     buf = np.empty(4 * n_j + 5 * n_k + 4 + 1)
-    Ssym, o = _carve_array(buf, 0, (n_j, 2, 2))
-    grad, o = _carve_array(buf, o, (n_k, 5))
-    none_p, o = _carve_array(buf, o, (1, 1, 1, 2, 2))
-    none_l, o = _carve_array(buf, o, (1, 1, 1))
+    Ssym, o = carve_array(buf, 0, (n_j, 2, 2))
+    grad, o = carve_array(buf, o, (n_k, 5))
+    none_p, o = carve_array(buf, o, (1, 1, 1, 2, 2))
+    none_l, o = carve_array(buf, o, (1, 1, 1))
     for j in range(n_j):
         Ssym[j, 0, 0] = S[j, 0, 0]
         Ssym[j, 0, 1] = 0.5 * (S[j, 0, 1] + S[j, 1, 0])

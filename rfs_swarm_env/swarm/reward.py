@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from rfs_swarm_env._kernels.divergence import divergence_value, divergence_values
+from rfs_swarm_env._kernels.reward import divergence_value, divergence_values
 from rfs_swarm_env.gm.divergence import divergence_spec
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.swarm.config import SwarmConfig
@@ -194,7 +194,7 @@ def reward_divergence(f: GaussianMixture, g: GaussianMixture, config: SwarmConfi
     (``R`` mixtures per formation, whose own terms are computed once: shape (B, R)). Same value as
     :func:`rfs_swarm_env.gm.divergence.divergence` on the (position marginals of the)
     mixtures, computed by the one compiled divergence kernel
-    (:func:`rfs_swarm_env._kernels.divergence.divergence_value`, kind ``spec.kind`` of the
+    (:func:`rfs_swarm_env._kernels.reward.divergence_value`, kind ``spec.kind`` of the
     registry). With an empty swarm the L2 family
     gives ``<g, g>`` and Cauchy–Schwarz gives ``reward.extinction_divergence``.
     """

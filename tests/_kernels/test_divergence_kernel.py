@@ -1,4 +1,5 @@
-"""The one divergence kernel (rfs_swarm_env._kernels.divergence) against the numpy reference
+"""The one divergence kernel (rfs_swarm_env._kernels.divergence, and the reward's calls of it in
+rfs_swarm_env._kernels.reward) against the numpy reference
 (rfs_swarm_env.gm.divergence): every registered kind, both pair evaluations, the gradient."""
 
 from __future__ import annotations
@@ -7,6 +8,7 @@ import numpy as np
 import pytest
 
 from rfs_swarm_env._kernels import divergence as kd
+from rfs_swarm_env._kernels import reward as kr
 from rfs_swarm_env.gm.divergence import REGISTRY, quadratic_term, softmin_term
 from rfs_swarm_env.gm.mixture import GaussianMixture
 
@@ -30,7 +32,7 @@ def test_divergence_value_matches_the_registry(name, d):
     f, g = _mixture(rng, 4, d, zero=2), _mixture(rng, 3, d)
     spec = REGISTRY[name]
     attr = 0.7 if spec.weight else 0.0
-    value, ok = kd.divergence_value(*_arrays(f), *_arrays(g), spec.kind, attr)
+    value, ok = kr.divergence_value(*_arrays(f), *_arrays(g), spec.kind, attr)
     kw = {spec.weight: attr} if spec.weight else {}
     assert ok
     assert value == pytest.approx(float(spec.value(f, g, **kw)), rel=1e-11, abs=1e-13)
@@ -39,7 +41,7 @@ def test_divergence_value_matches_the_registry(name, d):
 def test_divergence_terms_and_empty_swarm():
     rng = np.random.default_rng(5)
     f, g = _mixture(rng, 3, 2), _mixture(rng, 2, 2)
-    lff, lfg, lgg, quad, soft, ok = kd.divergence_terms(*_arrays(f), *_arrays(g))
+    lff, lfg, lgg, quad, soft, ok = kr.divergence_terms(*_arrays(f), *_arrays(g))
     assert ok
     assert np.exp(lff) - 2 * np.exp(lfg) + np.exp(lgg) == pytest.approx(
         float(REGISTRY["l2"].value(f, g)), rel=1e-11
@@ -47,9 +49,9 @@ def test_divergence_terms_and_empty_swarm():
     assert quad == pytest.approx(float(quadratic_term(f, g)), rel=1e-12)
     assert soft == pytest.approx(float(softmin_term(f, g)), rel=1e-12)
     empty = GaussianMixture(np.zeros(3), f.means, f.covs)
-    lff, lfg, lgg2, quad, soft, ok = kd.divergence_terms(*_arrays(empty), *_arrays(g))
+    lff, lfg, lgg2, quad, soft, ok = kr.divergence_terms(*_arrays(empty), *_arrays(g))
     assert ok and lff == lfg == -np.inf and lgg2 == lgg and quad == soft == 0.0
-    value, ok = kd.divergence_value(*_arrays(empty), *_arrays(g), kd.KIND_L2, 0.0)
+    value, ok = kr.divergence_value(*_arrays(empty), *_arrays(g), kd.KIND_L2, 0.0)
     assert ok and value == pytest.approx(np.exp(lgg), rel=1e-12)
 
 
@@ -65,10 +67,10 @@ def test_several_mixtures_per_formation_equal_one_pair_each(name):
     f_arrays = [np.stack([np.stack([x[i] for x in map(_arrays, row)]) for row in fs])
                 for i in range(3)]  # fmt: skip
     g_arrays = [np.stack([x[i] for x in map(_arrays, gs)]) for i in range(3)]
-    values, ok = kd.divergence_values(*f_arrays, *g_arrays, spec.kind, attr)
+    values, ok = kr.divergence_values(*f_arrays, *g_arrays, spec.kind, attr)
     assert values.shape == ok.shape == (s, r) and ok.all()
     for b in range(r):  # the formation's terms, computed once, are the same bits
-        one, ok1 = kd.divergence_values(*(x[:, b] for x in f_arrays), *g_arrays, spec.kind, attr)
+        one, ok1 = kr.divergence_values(*(x[:, b] for x in f_arrays), *g_arrays, spec.kind, attr)
         np.testing.assert_array_equal(values[:, b], one)
         assert ok1.all()
 
@@ -78,7 +80,7 @@ def test_not_positive_definite_pair_is_reported():
     f, g = _mixture(rng, 2, 2), _mixture(rng, 2, 2)
     bad = f.covs.copy()
     bad[0] = [[1.0, 0.0], [0.0, -5.0]]
-    _, ok = kd.divergence_value(f.weights, f.means, bad, *_arrays(g), kd.KIND_L2, 0.0)
+    _, ok = kr.divergence_value(f.weights, f.means, bad, *_arrays(g), kd.KIND_L2, 0.0)
     assert not ok
 
 
