@@ -9,7 +9,7 @@ as it was when the cache was written: old results, or old timings, with no sign 
 :func:`install` puts a cache locator in front of numba's own: for a function defined in this
 package it is numba's locator (the same cache folder and file names), with a source stamp that
 also covers :func:`kernel_sources_digest`, the contents of every module of the package that
-uses numba. Editing any of them makes every kernel of the package recompile on first use;
+compiles kernels. Editing any of them makes every kernel of the package recompile on first use;
 nothing else changes. ``rfs_swarm_env._kernels`` installs it on import, before any kernel
 exists (every module that compiles kernels imports this subpackage first).
 """
@@ -18,31 +18,39 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import re
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from numba.core import caching
 
-__all__ = ["install", "kernel_sources_digest"]
+__all__ = ["KERNEL_MARKERS", "install", "kernel_modules", "kernel_sources_digest"]
 
 PACKAGE_ROOT = Path(__file__).resolve().parent.parent
 
 
+KERNEL_MARKERS = re.compile(rb"njit|parallel_kernel|compile_twice|another_build")
+"""What marks a module that compiles kernels (a kernel reads no global of any other module)."""
+
+
+def kernel_modules(root: Path = PACKAGE_ROOT) -> list[Path]:
+    """The ``*.py`` files below ``root`` that compile kernels (:data:`KERNEL_MARKERS`), sorted."""
+    return [p for p in sorted(root.rglob("*.py")) if KERNEL_MARKERS.search(p.read_bytes())]
+
+
 @functools.cache
 def kernel_sources_digest(root: Path = PACKAGE_ROOT) -> bytes:
-    """SHA-256 over the path and contents of every ``*.py`` below ``root`` that mentions numba.
+    """SHA-256 over the path and contents of every module of :func:`kernel_modules`.
 
     Read once per process and root: a source edited while the process runs is compiled from
     memory anyway; the next process sees the new digest.
     """
     h = hashlib.sha256()
-    for path in sorted(root.rglob("*.py")):
-        data = path.read_bytes()
-        if b"numba" in data:
-            h.update(str(path.relative_to(root)).encode())
-            h.update(b"\0")
-            h.update(hashlib.sha256(data).digest())
+    for path in kernel_modules(root):
+        h.update(str(path.relative_to(root)).encode())
+        h.update(b"\0")
+        h.update(hashlib.sha256(path.read_bytes()).digest())
     return h.digest()
 
 

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import importlib
 import os
-import pkgutil
 import subprocess
 import sys
 import textwrap
@@ -15,7 +14,6 @@ from pathlib import Path
 import pytest
 from numba.core.registry import CPUDispatcher
 
-import rfs_swarm_env
 from rfs_swarm_env._kernels import cache
 
 CALLER = """
@@ -84,13 +82,13 @@ def test_editing_a_callee_in_another_module(tmp_path: Path, mode: str) -> None:
         assert _run(tmp_path, pkg, mode, cache_dir) == (11.0, 1)
 
 
-def test_digest_covers_numba_modules_only(tmp_path: Path) -> None:
+def test_digest_covers_kernel_modules_only(tmp_path: Path) -> None:
     pkg = _package(tmp_path, 3.0)
-    (pkg / "plain.py").write_text("X = 1\n")
+    (pkg / "plain.py").write_text("import numba\nX = 1\n")
     before = cache.kernel_sources_digest(pkg)
-    (pkg / "plain.py").write_text("X = 2\n")
+    (pkg / "plain.py").write_text("import numba\nX = 2\n")
     cache.kernel_sources_digest.cache_clear()
-    assert cache.kernel_sources_digest(pkg) == before  # a module without numba: no effect
+    assert cache.kernel_sources_digest(pkg) == before  # no kernel compiled there: no effect
     (pkg / "callee.py").write_text(textwrap.dedent(CALLEE.format(factor=4.0)))
     cache.kernel_sources_digest.cache_clear()
     assert cache.kernel_sources_digest(pkg) != before
@@ -106,12 +104,15 @@ def test_install_is_idempotent() -> None:
 
 
 def _dispatchers() -> list[tuple[str, CPUDispatcher]]:
+    """The dispatchers of every module of the package that compiles kernels."""
     out = []
-    for info in pkgutil.walk_packages(rfs_swarm_env.__path__, "rfs_swarm_env."):
-        module = importlib.import_module(info.name)
-        for name, value in vars(module).items():
-            if isinstance(value, CPUDispatcher) and value.__module__ == info.name:
-                out.append((f"{info.name}.{name}", value))
+    for path in cache.kernel_modules():
+        rel = path.relative_to(cache.PACKAGE_ROOT.parent).with_suffix("")
+        name = ".".join(rel.parts).removesuffix(".__init__")
+        module = importlib.import_module(name)
+        for attr, value in vars(module).items():
+            if isinstance(value, CPUDispatcher) and value.__module__ == name:
+                out.append((f"{name}.{attr}", value))
     return out
 
 
