@@ -1,6 +1,6 @@
 """The compiled adjoint (backward) pass of the MPC horizon (numba, cached on disk;
 ``docs/MATH.md`` §4): :func:`adjoint` turns the per-step derivatives of the divergence
-(:func:`rfs_swarm_env._kernels.divergence.step_terms`) into the gradient of the whole-horizon
+(:func:`rfs_swarm_env._kernels.divergence.terms`) into the gradient of the whole-horizon
 objective with respect to every control and, with covariance steering, every feedback gain;
 :func:`gain_matrix` is the closed-loop matrix ``M = A - B [kp I, kv I]`` that the forward
 covariance rollout (:mod:`rfs_swarm_env._kernels.mpc`) and the backward pass share.

@@ -25,7 +25,7 @@ Two pair evaluations (``mode``), the only thing that differs between the callers
 * ``MODE_GAUSS2``: 2 x 2 pair covariances inverted in closed form at each evaluation;
   derivatives with respect to the means and the covariances (covariance steering).
 
-Kernels: :func:`terms` / :func:`step_terms` (the divergence of one mixture pair, optionally its
+Kernels: :func:`terms` (the divergence of one mixture pair, optionally its
 gradient; :data:`terms_lean`, a build without reference counting),
 :func:`pair_precisions`, :func:`log_self_inner`; the reward's calls (the live components of a
 swarm against its formation, unbatched and batched) are :mod:`rfs_swarm_env._kernels.reward`.
@@ -230,7 +230,7 @@ def rows_pass(
     mode, x, Px, logw, tx, S, logv, v, prec_fg, lnorm_fg, slot, quad, acc_t, curv, nch, rows,
     qsum, gr, hq, diff, t,
 ):  # fmt: skip
-    """The swarm–target rows of :func:`step_terms`; returns ``False`` on a non-PD pair.
+    """The swarm–target rows of :func:`terms`; returns ``False`` on a non-PD pair.
 
     ``rows[i] = ln sum_j v_j phi_ij`` (online log-sum-exp), ``gr[i] = sum_j resp_ij t_ij``
     (``acc_t``), ``qsum[i] = sum_j v_j ln phi_ij`` and ``hq[i] = sum_j v_j t_ij`` (``quad``);
@@ -283,19 +283,6 @@ def rows_pass(
                 for c in range(nch + 1):
                     gr[i, c] /= run_sum
     return True
-
-
-@njit(**_NJIT)
-def step_terms(
-    mode, x, Px, logw, w, tx, S, logv, v, prec_ff, lnorm_ff, prec_fg, lnorm_fg, slot, kind,
-    scale, attr, log_gg, want_grad, grad, rows, qsum, gff, gr, hq, diff, t, stats,
-):  # fmt: skip
-    """:func:`terms` with ``dd = x.shape[1]`` (``MODE_PRECISION``); the same arguments."""
-    return terms(
-        mode, x.shape[1] if mode == MODE_PRECISION else 2, x, Px, logw, w, tx, S, logv, v,
-        prec_ff, lnorm_ff, prec_fg, lnorm_fg, slot, kind, scale, attr, log_gg, want_grad, grad,
-        rows, qsum, gff, gr, hq, diff, t, stats,
-    )  # fmt: skip
 
 
 @njit(**_NJIT)

@@ -1,7 +1,7 @@
 """Compiled kernels of the RFS-MPC objective (numba, cached on disk).
 
 One call of :func:`horizon_objective` rolls the component means through the horizon, evaluates
-the divergence at every predicted step (:func:`~rfs_swarm_env._kernels.divergence.step_terms`)
+the divergence at every predicted step (:func:`~rfs_swarm_env._kernels.divergence.terms`)
 and, when asked, returns the exact gradient with respect to every control by one adjoint
 (backward) pass (:func:`~rfs_swarm_env._kernels.adjoint.adjoint`, ``docs/MATH.md`` §4):
 
@@ -50,7 +50,7 @@ from rfs_swarm_env._kernels.threads import compile_twice
 
 @njit(inline="always", **_NJIT)
 def _workspace(n_k, nch):
-    """Scratch of :func:`step_terms`: ``rows, qsum (K,)``, ``gff, gr, hq (K, nch + 1)``,
+    """Scratch of :func:`terms`: ``rows, qsum (K,)``, ``gff, gr, hq (K, nch + 1)``,
     ``diff, t (nch + 1,)``, ``stats (2,)``, carved from one buffer (uninitialised: the
     kernel writes each entry before it reads it)."""
     w = nch + 1
@@ -277,7 +277,7 @@ def steered_objective(
     .. math::  J = \\sum_{k=0}^{H-1} \\sum_i r |u_{k,i}|^2 + \\sum_{k=1}^{H} D(f_k, g), \\quad
                f_k = \\sum_i w_i N(m_{k,i}[:2], P_{k,i}[:2, :2]),
 
-    with ``D`` chosen by ``kind`` as in :func:`~rfs_swarm_env._kernels.divergence.step_terms`
+    with ``D`` chosen by ``kind`` as in :func:`~rfs_swarm_env._kernels.divergence.terms`
     (L2, Cauchy–Schwarz, L2 + quadratic, L2 + soft-min; ``cost = scale * base + attr *
     extra``) on the position marginals. Step ``k`` pairs ``m_k`` with ``P_k``
     (``P_1 = M_0 P_0 M_0^T + Q_n``); with zero gains this is :func:`horizon_objective` with

@@ -139,8 +139,8 @@ def _swarm_part(wf, mf, Pf, target, kind, attr, buf, off):
 
 @njit(**_NJIT)
 def _reward_pass(wf, mf, Pf, wg, mg, Pg, kind, attr, buf):
-    """:func:`step_terms` (no gradient) on the live components of an unbatched pair
-    (:func:`_target_part`, then :func:`_swarm_part`).
+    """:func:`~rfs_swarm_env._kernels.divergence.terms` (no gradient) on the live components of
+    an unbatched pair (:func:`_target_part`, then :func:`_swarm_part`).
 
     ``buf`` is a float scratch buffer of at least :func:`scratch_size` entries (length 0:
     allocated here), so that a batch of pairs reuses one buffer per thread.

@@ -72,6 +72,8 @@ from rfs_swarm_env.swarm.reward import formation_divergence, formation_targets, 
 from rfs_swarm_env.swarm.steering import join_radii
 from rfs_swarm_env.utils.memory import check_limit
 
+_ARRAYS = ("weights", "means", "covs")  # a GaussianMixture's arrays
+
 __all__ = ["BATCH_INFO_KEYS", "BATCH_RESET_OPTIONS", "BatchSimulator"]
 
 
@@ -456,10 +458,7 @@ class BatchSimulator:
         if self.central is not None or self.gates_stragglers:  # both against one formation
             est = self.group_estimate
             both = GaussianMixture(
-                *(
-                    np.stack(pair, axis=1)
-                    for pair in zip(_arrays(truth), _arrays(est), strict=True)
-                ),
+                *(np.stack([getattr(truth, a), getattr(est, a)], axis=1) for a in _ARRAYS),
                 validate=False,
             )
             d = formation_divergence(both, self.targets, n_alive, self.config)
@@ -518,8 +517,3 @@ class BatchSimulator:
                 self._ospa_agents = np.where(due, new, self._ospa_agents)
             self._ospa_step = np.where(due, t, self._ospa_step)
         return self._ospa.copy(), self._ospa_agents.copy(), self._ospa_step.copy()
-
-
-def _arrays(mix: GaussianMixture) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(weights, means, covs)`` of ``mix``."""
-    return mix.weights, mix.means, mix.covs

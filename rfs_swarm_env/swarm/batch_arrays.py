@@ -15,7 +15,7 @@ import numpy as np
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.swarm.formation import Formation, rigid_motion
 
-__all__ = ["FormationStack", "broadcast_rows", "row_mask", "set_rows", "where_rows"]
+__all__ = ["FormationStack", "broadcast_rows", "row_mask", "where_rows"]
 
 
 class FormationStack:
@@ -97,13 +97,6 @@ def broadcast_rows(mix: GaussianMixture, n: int) -> GaussianMixture:
         np.broadcast_to(mix.covs, (n,) + mix.covs.shape),
         validate=False,
     )
-
-
-def set_rows(mix: GaussianMixture, rows: np.ndarray, new: GaussianMixture) -> GaussianMixture:
-    """A copy of the batch ``mix`` with the rows ``rows`` (int array) replaced by ``new``."""
-    w, m, c = mix.weights.copy(), mix.means.copy(), mix.covs.copy()
-    w[rows], m[rows], c[rows] = new.weights, new.means, new.covs
-    return GaussianMixture(w, m, c, validate=False)
 
 
 def where_rows(rows: np.ndarray, a: GaussianMixture, b: GaussianMixture) -> GaussianMixture:

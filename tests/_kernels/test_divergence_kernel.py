@@ -84,8 +84,9 @@ def test_not_positive_definite_pair_is_reported():
     assert not ok
 
 
-def _step(mode, f, g, kind, attr, want_grad=True):
-    """``step_terms`` on unbatched 2-D mixtures (``MODE_GAUSS2`` reads the covariances)."""
+def _step(mode, f, g, kind, attr, want_grad=True, kernel=kd.terms):
+    """``kernel`` (``terms`` or its build ``terms_lean``) on unbatched 2-D mixtures
+    (``MODE_GAUSS2`` reads the covariances)."""
     n_k, d = f.means.shape
     logw, logv = np.log(f.weights), np.log(g.weights)
     prec_ff, ln_ff = np.empty((1, n_k, n_k, d, d)), np.empty((1, n_k, n_k))
@@ -99,8 +100,8 @@ def _step(mode, f, g, kind, attr, want_grad=True):
     nch = d if mode == kd.MODE_PRECISION else 5
     grad = np.zeros((n_k, nch))
     work = np.zeros((3, n_k, nch + 1))
-    cost = kd.step_terms(
-        mode, f.means, f.covs, logw, f.weights, g.means, g.covs, logv, g.weights, prec_ff, ln_ff,
+    cost = kernel(
+        mode, d, f.means, f.covs, logw, f.weights, g.means, g.covs, logv, g.weights, prec_ff, ln_ff,
         prec_fg, ln_fg, 0, kind, 1.3, attr, log_gg, want_grad, grad,
         np.empty(n_k), np.empty(n_k), work[0], work[1], work[2], np.empty(nch + 1),
         np.empty(nch + 1), np.empty(2),
@@ -177,8 +178,8 @@ def test_shared_covariance_pair_data_equals_the_full_pair_data(name):
         assert kd.pair_precisions(Pa, g.covs[None], prec_fg, ln_fg)
         grad = np.zeros((4, 2))
         work = np.zeros((3, 4, 3))
-        cost = kd.step_terms(
-            kd.MODE_PRECISION, f.means, f.covs, logw, f.weights, g.means, g.covs, logv,
+        cost = kd.terms(
+            kd.MODE_PRECISION, 2, f.means, f.covs, logw, f.weights, g.means, g.covs, logv,
             g.weights, prec_ff, ln_ff, prec_fg, ln_fg, 0, spec.kind, 1.0, 0.5, 0.1, True, grad,
             np.empty(4), np.empty(4), work[0], work[1], work[2], np.empty(3), np.empty(3),
             np.empty(2),
@@ -186,3 +187,17 @@ def test_shared_covariance_pair_data_equals_the_full_pair_data(name):
         out.append((cost, grad))
     assert out[0][0] == out[1][0]
     np.testing.assert_array_equal(out[0][1], out[1][1])
+
+
+@pytest.mark.parametrize("name", sorted(REGISTRY))
+@pytest.mark.parametrize("mode", ["MODE_PRECISION", "MODE_GAUSS2"])
+@pytest.mark.parametrize("want_grad", [True, False])
+def test_the_build_without_reference_counting_is_the_same_kernel(name, mode, want_grad):
+    rng = np.random.default_rng(11)
+    f, g = _mixture(rng, 4, 2), _mixture(rng, 3, 2)
+    kind, m = REGISTRY[name].kind, getattr(kd, mode)
+    c0, g0 = _step(m, f, g, kind, 0.7, want_grad)
+    c1, g1 = _step(m, f, g, kind, 0.7, want_grad, kernel=kd.terms_lean)
+    assert np.isfinite(c0) and c1 == c0
+    np.testing.assert_array_equal(g1, g0)
+    assert kd.terms_lean is not kd.terms  # this numba has the option: a separate build
