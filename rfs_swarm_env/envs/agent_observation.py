@@ -33,19 +33,17 @@ relative velocities in ``[-2 v_max, 2 v_max]``; a Cholesky entry of a position r
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 
 from rfs_swarm_env._kernels.linalg import cholesky
 from rfs_swarm_env.envs.observation import (
-    arena_scales,
+    BoundedLayout,
     chol_rows,
     component_bounds,
     covs_from_chol,
-    layout_table,
-    set_bounds,
     state_bounds,
 )
 from rfs_swarm_env.gm.mixture import GaussianMixture
@@ -82,8 +80,9 @@ class DecodedAgentObservation:
 
 
 @dataclass(frozen=True)
-class AgentObservationLayout:
-    """Sizes and bounds of one agent's flat observation (see the module table).
+class AgentObservationLayout(BoundedLayout):
+    """Sizes and bounds of one agent's flat observation (see the module table and
+    :class:`~rfs_swarm_env.envs.observation.BoundedLayout` for the bound fields).
 
     Attributes
     ----------
@@ -93,37 +92,24 @@ class AgentObservationLayout:
         J, observed PHD components.
     n_targets : int
         T, target slots.
-    arena : (x_min, x_max, y_min, y_max)
-        m.
-    max_speed : float
-        m/s.
-    max_weight : float
-        Upper bound of every weight.
-    t_max : float
-        Upper bound of the time entry, s.
     """
 
     n_groups: int
     n_components: int
     n_targets: int
-    arena: tuple[float, float, float, float]
-    max_speed: float
-    max_weight: float
-    t_max: float
-    low: np.ndarray = field(init=False, repr=False, compare=False)
-    high: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         for name in ("n_groups", "n_components", "n_targets"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        scale = arena_scales(self.arena, self.max_speed, self.max_weight, self.t_max)
+        super().__post_init__()
+
+    def _bounds(self, scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         s_lo, s_hi = state_bounds(self.arena, self.max_speed)  # own state
         # relative means: |m_j - x| <= (s_p, s_p, s_v, s_v), the same scales as the factors
         c_lo, c_hi = component_bounds(self.n_components, -scale, scale, scale, self.max_weight)
         t_lo, t_hi = component_bounds(self.n_targets, -scale, scale, scale, self.max_weight)
-        set_bounds(
-            self,
+        return (
             np.concatenate([s_lo, np.zeros(self.n_groups), c_lo, t_lo, [0.0]]),
             np.concatenate([s_hi, np.ones(self.n_groups), c_hi, t_hi, [self.t_max]]),
         )
@@ -149,10 +135,6 @@ class AgentObservationLayout:
             "target_chol": slice(c + 5 * t, c + _BLOCK * t),
             "time": slice(c + _BLOCK * t, c + _BLOCK * t + 1),
         }
-
-    def table(self) -> str:
-        """The layout as a Markdown table (with this layout's sizes)."""
-        return layout_table(self.slices())
 
     # ------------------------------------------------------------------ encoding
     def select_components(self, intensity: GaussianMixture, positions: np.ndarray) -> np.ndarray:

@@ -35,7 +35,7 @@ import numpy as np
 from rfs_swarm_env._kernels.linalg import cholesky_batch
 from rfs_swarm_env.gm.mixture import GaussianMixture
 
-__all__ = ["DecodedObservation", "ObservationLayout"]
+__all__ = ["BoundedLayout", "DecodedObservation", "ObservationLayout"]
 
 _TRIL = np.tril_indices(4)  # row-major lower triangle: (0,0),(1,0),(1,1),(2,0),...
 
@@ -80,14 +80,6 @@ def component_bounds(
     return lo, hi
 
 
-def set_bounds(layout: object, low: np.ndarray, high: np.ndarray) -> None:
-    """Store a frozen layout's bounds ``low``, ``high`` (shape (size,)) as read-only float32."""
-    for name, bound in (("low", low), ("high", high)):
-        b = np.asarray(bound).astype(np.float32)
-        b.setflags(write=False)
-        object.__setattr__(layout, name, b)
-
-
 def chol_rows(covs: np.ndarray, name: str) -> np.ndarray:
     """Row-major lower triangles ``(..., n, 10)`` of the Cholesky factors of ``covs (..., n, 4,
     4)``.
@@ -106,13 +98,6 @@ def covs_from_chol(rows: np.ndarray) -> np.ndarray:
     L = np.zeros(rows.shape[:-1] + (4, 4))
     L[..., _TRIL[0], _TRIL[1]] = rows
     return L @ np.swapaxes(L, -1, -2)
-
-
-def layout_table(slices: dict[str, slice]) -> str:
-    """A Markdown table of named ``slices`` of a flat vector."""
-    rows = ["| entries | content |", "| --- | --- |"]
-    rows += [f"| [{s.start}, {s.stop}) | {name} |" for name, s in slices.items()]
-    return "\n".join(rows)
 
 
 @dataclass(frozen=True)
@@ -134,16 +119,15 @@ class DecodedObservation:
     time: float
 
 
-@dataclass(frozen=True)
-class ObservationLayout:
-    """Sizes and bounds of the flat observation (see the module table).
+@dataclass(frozen=True, kw_only=True)
+class BoundedLayout:
+    """What every flat observation layout shares: the bounds its entries are clipped to.
+
+    A layout adds its sizes (positional fields), :attr:`size`, :meth:`slices` and
+    :meth:`_bounds`; the bound fields are keyword-only.
 
     Attributes
     ----------
-    n_groups : int
-        K.
-    n_targets : int
-        T (target slots).
     arena : (x_min, x_max, y_min, y_max)
         m.
     max_speed : float
@@ -152,10 +136,10 @@ class ObservationLayout:
         Upper bound of every weight (agents).
     t_max : float
         Upper bound of the time entry, s.
+    low, high : float32 array, shape (size,)
+        The bounds of each entry (read-only).
     """
 
-    n_groups: int
-    n_targets: int
     arena: tuple[float, float, float, float]
     max_speed: float
     max_weight: float
@@ -164,15 +148,58 @@ class ObservationLayout:
     high: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        scale = arena_scales(self.arena, self.max_speed, self.max_weight, self.t_max)
+        for name, bound in zip(("low", "high"), self._bounds(scale), strict=True):
+            b = np.asarray(bound).astype(np.float32)
+            b.setflags(write=False)
+            object.__setattr__(self, name, b)
+
+    def _bounds(self, scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(low, high)``, shape (size,) each, from the scales ``(s_p, s_p, s_v, s_v)``."""
+        raise NotImplementedError
+
+    @property
+    def size(self) -> int:
+        """Length of the flat vector."""
+        raise NotImplementedError
+
+    def slices(self) -> dict[str, slice]:
+        """Named slices of the vector (see the module table)."""
+        raise NotImplementedError
+
+    def table(self) -> str:
+        """The layout as a Markdown table of :meth:`slices` (with this layout's sizes)."""
+        rows = ["| entries | content |", "| --- | --- |"]
+        rows += [f"| [{s.start}, {s.stop}) | {name} |" for name, s in self.slices().items()]
+        return "\n".join(rows)
+
+
+@dataclass(frozen=True)
+class ObservationLayout(BoundedLayout):
+    """Sizes and bounds of the flat observation (see the module table and
+    :class:`BoundedLayout` for the bound fields).
+
+    Attributes
+    ----------
+    n_groups : int
+        K.
+    n_targets : int
+        T (target slots).
+    """
+
+    n_groups: int
+    n_targets: int
+
+    def __post_init__(self) -> None:
         if self.n_groups < 1 or self.n_targets < 1:
             raise ValueError("n_groups and n_targets must be >= 1")
-        scale = arena_scales(self.arena, self.max_speed, self.max_weight, self.t_max)
+        super().__post_init__()
+
+    def _bounds(self, scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         mean_lo, mean_hi = state_bounds(self.arena, self.max_speed)
         g_lo, g_hi = component_bounds(self.n_groups, mean_lo, mean_hi, scale, self.max_weight)
         t_lo, t_hi = component_bounds(self.n_targets, mean_lo, mean_hi, scale, self.max_weight)
-        set_bounds(
-            self, np.concatenate([g_lo, t_lo, [0.0]]), np.concatenate([g_hi, t_hi, [self.t_max]])
-        )
+        return np.concatenate([g_lo, t_lo, [0.0]]), np.concatenate([g_hi, t_hi, [self.t_max]])
 
     @property
     def size(self) -> int:
@@ -248,7 +275,3 @@ class ObservationLayout:
         groups = self._unpack(v[: 15 * k], k)
         targets = self._unpack(v[15 * k : 15 * k + 15 * self.n_targets], self.n_targets)
         return DecodedObservation(groups, targets, float(v[-1]))
-
-    def table(self) -> str:
-        """The layout as a Markdown table (with this layout's sizes)."""
-        return layout_table(self.slices())

@@ -72,3 +72,25 @@ def test_padding_clipping_and_errors() -> None:
         lay.decode(np.zeros(3))
     with pytest.raises(ValueError, match="NaN"):
         lay.encode(g, far, float("nan"))
+
+
+def test_both_layouts_share_the_keyword_only_bound_fields() -> None:
+    from rfs_swarm_env.envs.agent_observation import AgentObservationLayout
+    from rfs_swarm_env.envs.observation import BoundedLayout
+
+    lay = _layout()
+    bounds = {"arena": (-5, 5, -4, 4), "max_speed": 2.0, "max_weight": 50.0, "t_max": 10.0}
+    agent = AgentObservationLayout(3, 4, 2, **bounds)  # sizes positional, bounds by keyword
+    assert isinstance(lay, BoundedLayout) and isinstance(agent, BoundedLayout)
+    assert ObservationLayout(3, 2, **bounds) == lay
+    with pytest.raises(TypeError):
+        ObservationLayout(3, 2, (-5, 5, -4, 4), 2.0, 50.0, 10.0)  # type: ignore[misc]
+    with pytest.raises(ValueError, match="must be > 0"):
+        ObservationLayout(3, 2, **{**bounds, "max_speed": 0.0})
+    # the time entry is the last of both vectors and bounded by t_max in both
+    for layout in (lay, agent):
+        assert layout.low[-1] == 0.0 and layout.high[-1] == 10.0
+        assert not layout.low.flags.writeable and layout.low.dtype == np.float32
+        assert layout.table().count("\n") == len(layout.slices()) + 1
+    with pytest.raises(NotImplementedError):
+        BoundedLayout(**bounds)
