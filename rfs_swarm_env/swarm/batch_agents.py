@@ -178,13 +178,9 @@ def _clutter(
 
 
 class BatchAgentPHD:
-    """The per-agent GM-PHD filters of ``B`` swarms (see the module docstring).
-
-    Parameters
-    ----------
-    config : SwarmConfig
-    n_swarms : int
-        ``B >= 1``.
+    """The per-agent GM-PHD filters of ``B = n_swarms`` swarms of ``config`` (see the module
+    docstring), as :class:`~rfs_swarm_env.swarm.batch_observers.BatchCentralPHD` for the central
+    filters.
 
     Attributes
     ----------

@@ -43,13 +43,12 @@ from rfs_swarm_env.swarm.config_world import (
     ObserverConfig,
     SensingConfig,
     SurvivalConfig,
-    _set,
 )
 from rfs_swarm_env.swarm.footprint import check_memory, estimate_memory, expected_neighbours
 from rfs_swarm_env.swarm.presets import PRESETS
 from rfs_swarm_env.utils.attributes import ReadOnly
 from rfs_swarm_env.utils.memory import DEFAULT_LIMIT_GB
-from rfs_swarm_env.utils.validation import integer, real_number
+from rfs_swarm_env.utils.validation import Section, integer, real_number
 
 __all__ = [
     "PLAUSIBLE",
@@ -118,7 +117,7 @@ class _Shortcut(ReadOnly[_T]):
 
 
 @dataclass(frozen=True)
-class SwarmConfig:
+class SwarmConfig(Section):
     """Complete configuration of :class:`~rfs_swarm_env.SwarmSimulator`.
 
     Attributes
@@ -165,12 +164,12 @@ class SwarmConfig:
         for name, cls in _SECTIONS.items():
             value = getattr(self, name)
             if isinstance(value, Mapping):
-                _set(self, name, _build_section(name, value))
+                self._set(name, _build_section(name, value))
             elif not isinstance(value, cls):
                 raise TypeError(
                     f"{name} must be a {cls.__name__} or a dict, got {type(value).__name__}"
                 )
-        _set(self, "max_steps", integer("max_steps", self.max_steps, lo=1))
+        self._set("max_steps", integer("max_steps", self.max_steps, lo=1))
         n, k = self.initial.n_agents, self.groups.n_groups
         if k > max(n, 1):
             raise ValueError(f"groups.n_groups = {k} exceeds initial.n_agents = {n}")
@@ -183,10 +182,10 @@ class SwarmConfig:
             cap = integer("capacity", self.capacity, lo=1)
             if cap < n:
                 raise ValueError(f"capacity = {cap} is smaller than initial.n_agents = {n}")
-            _set(self, "capacity", cap)
+            self._set("capacity", cap)
         if self.memory_limit_gb is not None:
             limit = real_number("memory_limit_gb", self.memory_limit_gb, lo=0.0, lo_open=True)
-            _set(self, "memory_limit_gb", limit)
+            self._set("memory_limit_gb", limit)
         _check_plausible(self)
         if self.observer.central and self.observer.max_components < k:
             raise ValueError(

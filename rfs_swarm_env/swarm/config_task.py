@@ -7,21 +7,15 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from rfs_swarm_env.swarm.config_world import (
-    DIVERGENCE_NAMES,
-    FIXED_TARGET_COUNTS,
-    FORMATION_PRESETS,
-    PLAUSIBLE,
-    _check,
-    _set,
-)
-from rfs_swarm_env.utils.validation import boolean, choice, integer, points, real_number
+from rfs_swarm_env.swarm.config_world import DIVERGENCE_NAMES, FORMATION_PRESETS, PLAUSIBLE
+from rfs_swarm_env.swarm.shapes import FIXED_TARGET_COUNTS
+from rfs_swarm_env.utils.validation import Section, boolean, choice, integer, points, real_number
 
 __all__ = ["FormationConfig", "GroupConfig", "RewardConfig", "SteeringConfig"]
 
 
 @dataclass(frozen=True)
-class GroupConfig:
+class GroupConfig(Section, section="groups"):
     """The K groups (components) the commander controls.
 
     Agents are assigned to the group of highest likelihood ``N(p; m_k, P_k)`` on position
@@ -62,16 +56,16 @@ class GroupConfig:
     cov_floor: float = 1e-3  # m^2
 
     def __post_init__(self) -> None:
-        _check(self, "groups", "n_groups", integer, lo=1)
-        _check(self, "groups", "reassign", boolean)
+        self._check("n_groups", integer, lo=1)
+        self._check("reassign", boolean)
         choice("groups.rule", self.rule, ("likelihood", "mahalanobis"))
         if self.assignment_var is not None:
-            _check(self, "groups", "assignment_var", real_number, lo=0.0, lo_open=True)
-        _check(self, "groups", "cov_floor", real_number, lo=0.0, lo_open=True)
+            self._check("assignment_var", real_number, lo=0.0, lo_open=True)
+        self._check("cov_floor", real_number, lo=0.0, lo_open=True)
 
 
 @dataclass(frozen=True)
-class SteeringConfig:
+class SteeringConfig(Section, section="steering"):
     """What a group command does (:mod:`rfs_swarm_env.swarm.steering`).
 
     Attributes
@@ -102,14 +96,14 @@ class SteeringConfig:
 
     def __post_init__(self) -> None:
         choice("steering.mode", self.mode, ("mean_covariance", "mean"))
-        _check(self, "steering", "kp_max", real_number, lo=0.0, lo_open=True)
-        _check(self, "steering", "kv_max", real_number, lo=0.0, lo_open=True)
-        _check(self, "steering", "join_radius", real_number, lo=0.0, lo_open=True, allow_inf=True)
-        _check(self, "steering", "join_sigmas", real_number, lo=0.0, lo_open=True)
+        self._check("kp_max", real_number, lo=0.0, lo_open=True)
+        self._check("kv_max", real_number, lo=0.0, lo_open=True)
+        self._check("join_radius", real_number, lo=0.0, lo_open=True, allow_inf=True)
+        self._check("join_sigmas", real_number, lo=0.0, lo_open=True)
 
 
 @dataclass(frozen=True)
-class FormationConfig:
+class FormationConfig(Section, section="formation"):
     """The desired formation (targets); see :mod:`rfs_swarm_env.swarm.formation`.
 
     Attributes
@@ -152,9 +146,9 @@ class FormationConfig:
 
     def __post_init__(self) -> None:
         choice("formation.preset", self.preset, FORMATION_PRESETS)
-        _check(self, "formation", "scale", real_number, lo=0.0)
+        self._check("scale", real_number, lo=0.0)
         center = points("formation.center", (self.center,), (2,))[0]
-        _set(self, "center", center)
+        self._set("center", center)
         derived = FIXED_TARGET_COUNTS.get(self.preset)
         if self.means is not None:
             if self.preset != "custom":
@@ -165,12 +159,12 @@ class FormationConfig:
             means = points("formation.means", self.means, (2, 4))
             if not means:
                 raise ValueError("formation.means must contain at least one target")
-            _set(self, "means", tuple(m if len(m) == 4 else (*m, 0.0, 0.0) for m in means))
+            self._set("means", tuple(m if len(m) == 4 else (*m, 0.0, 0.0) for m in means))
             derived = len(means)
         elif self.preset == "custom":
             raise ValueError("formation.means is required when formation.preset is 'custom'")
         if self.n_targets is None:
-            _set(self, "n_targets", 4 if derived is None else derived)
+            self._set("n_targets", 4 if derived is None else derived)
         else:
             n = integer("formation.n_targets", self.n_targets, lo=1)
             if derived is not None and n != derived:
@@ -180,7 +174,7 @@ class FormationConfig:
                     f"targets (fixed by {source}); n_targets is a choice only for 'ring', "
                     "'line' and 'random': omit it or change the preset"
                 )
-            _set(self, "n_targets", n)
+            self._set("n_targets", n)
         if self.weights is not None:
             w = tuple(real_number("formation.weights", v, lo=0.0) for v in self.weights)
             if not any(v > 0 for v in w):
@@ -190,10 +184,10 @@ class FormationConfig:
                     f"formation.weights has {len(w)} entries but the formation has "
                     f"{self.n_targets} targets"
                 )
-            _set(self, "weights", w)
-        _check(self, "formation", "position_var", real_number, lo=0.0, lo_open=True)
-        _check(self, "formation", "velocity_var", real_number, lo=0.0, lo_open=True)
-        _check(self, "formation", "rotation_rate", real_number)
+            self._set("weights", w)
+        self._check("position_var", real_number, lo=0.0, lo_open=True)
+        self._check("velocity_var", real_number, lo=0.0, lo_open=True)
+        self._check("rotation_rate", real_number)
 
     def replace(self, **changes: Any) -> FormationConfig:
         """A copy with ``changes``.
@@ -220,7 +214,7 @@ class FormationConfig:
 
 
 @dataclass(frozen=True)
-class RewardConfig:
+class RewardConfig(Section, section="reward"):
     """Reward ``r = -scale * D(f, g) - control_cost * sum_k ||u_k||^2``.
 
     Attributes
@@ -274,9 +268,7 @@ class RewardConfig:
         choice("reward.divergence", self.divergence, DIVERGENCE_NAMES)
         choice("reward.dims", self.dims, ("position", "state"))
         hi = PLAUSIBLE["reward_weight"]
-        _check(
-            self,
-            "reward",
+        self._check(
             ("scale", "quadratic_weight", "attraction_weight", "control_cost"),
             real_number,
             lo=0.0,
@@ -284,6 +276,6 @@ class RewardConfig:
         )
         choice("reward.weight_mode", self.weight_mode, ("counts", "unit"))
         if self.component_var is not None:
-            _check(self, "reward", "component_var", real_number, lo=0.0, lo_open=True)
+            self._check("component_var", real_number, lo=0.0, lo_open=True)
         choice("reward.source", self.source, ("truth", "estimate"))
-        _check(self, "reward", "extinction_divergence", real_number, lo=0.0, hi=hi)
+        self._check("extinction_divergence", real_number, lo=0.0, hi=hi)

@@ -10,11 +10,11 @@ Each section is a frozen dataclass that validates itself on construction and rai
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Literal
 
 from rfs_swarm_env.gm.divergence import REGISTRY
 from rfs_swarm_env.swarm.shapes import FIXED_TARGET_COUNTS, SHAPES
-from rfs_swarm_env.utils.validation import boolean, choice, integer, points, real_number
+from rfs_swarm_env.utils.validation import Section, boolean, choice, integer, points, real_number
 
 __all__ = [
     "DIVERGENCE_NAMES",
@@ -53,23 +53,9 @@ simulator forms (squared accelerations times the control cost, squared distances
 covariances in the divergences, the observed time in float32) stays finite."""
 
 
-def _set(obj: object, name: str, value: object) -> None:
-    object.__setattr__(obj, name, value)
-
-
-def _check(
-    obj: object, section: str, names: str | tuple[str, ...], check: Any, **bounds: Any
-) -> None:
-    """Validate and store each field ``name`` of the frozen section ``obj``: the value
-    ``check(f"{section}.{name}", value, **bounds)`` (a :mod:`rfs_swarm_env.utils.validation`
-    checker, whose error names the parameter)."""
-    for name in (names,) if isinstance(names, str) else names:
-        _set(obj, name, check(f"{section}.{name}", getattr(obj, name), **bounds))
-
-
 # --------------------------------------------------------------------------- sections
 @dataclass(frozen=True)
-class DynamicsConfig:
+class DynamicsConfig(Section, section="dynamics"):
     """Planar double integrator (MATH.md §5) in a bounded rectangular arena.
 
     Attributes
@@ -103,10 +89,10 @@ class DynamicsConfig:
 
     def __post_init__(self) -> None:
         b = PLAUSIBLE
-        _check(self, "dynamics", "dt", real_number, lo=0.0, lo_open=True, hi=b["time"])
+        self._check("dt", real_number, lo=0.0, lo_open=True, hi=b["time"])
         for name, unit in (("max_accel", "accel"), ("max_speed", "speed")):
-            _check(self, "dynamics", name, real_number, lo=0.0, lo_open=True, hi=b[unit])
-        _check(self, "dynamics", "actuation_noise_std", real_number, lo=0.0, hi=b["accel"])
+            self._check(name, real_number, lo=0.0, lo_open=True, hi=b[unit])
+        self._check("actuation_noise_std", real_number, lo=0.0, hi=b["accel"])
         try:
             arena = tuple(
                 real_number("dynamics.arena", v, lo=-b["length"], hi=b["length"])
@@ -118,12 +104,12 @@ class DynamicsConfig:
             raise ValueError(
                 f"dynamics.arena must be (x_min, x_max, y_min, y_max) with min < max, got {arena}"
             )
-        _set(self, "arena", arena)
+        self._set("arena", arena)
         choice("dynamics.boundary", self.boundary, ("reflect", "clip"))
 
 
 @dataclass(frozen=True)
-class InitialSwarmConfig:
+class InitialSwarmConfig(Section, section="initial"):
     """Initial swarm: ``n_agents`` split evenly over one Gaussian blob per group.
 
     Attributes
@@ -144,15 +130,15 @@ class InitialSwarmConfig:
     velocity_std: float = 0.1  # m/s
 
     def __post_init__(self) -> None:
-        _check(self, "initial", "n_agents", integer, lo=0)
+        self._check("n_agents", integer, lo=0)
         means = points("initial.means", self.means, (2, 4))
-        _set(self, "means", tuple(m if len(m) == 4 else (*m, 0.0, 0.0) for m in means))
-        _check(self, "initial", "position_std", real_number, lo=0.0)
-        _check(self, "initial", "velocity_std", real_number, lo=0.0)
+        self._set("means", tuple(m if len(m) == 4 else (*m, 0.0, 0.0) for m in means))
+        self._check("position_std", real_number, lo=0.0)
+        self._check("velocity_std", real_number, lo=0.0)
 
 
 @dataclass(frozen=True)
-class BirthConfig:
+class BirthConfig(Section, section="birth"):
     """Poisson births from a Gaussian-mixture birth intensity.
 
     Each step ``Poisson(rate)`` newborns are drawn, each from one of the (equally weighted)
@@ -180,14 +166,14 @@ class BirthConfig:
     velocity_std: float = 0.1  # m/s
 
     def __post_init__(self) -> None:
-        _check(self, "birth", "enabled", boolean)
-        _check(self, "birth", "rate", real_number, lo=0.0)
+        self._check("enabled", boolean)
+        self._check("rate", real_number, lo=0.0)
         means = points("birth.means", self.means, (2, 4))
         if not means:
             raise ValueError("birth.means must contain at least one component")
-        _set(self, "means", tuple(m if len(m) == 4 else (*m, 0.0, 0.0) for m in means))
-        _check(self, "birth", "position_std", real_number, lo=0.0, lo_open=True)
-        _check(self, "birth", "velocity_std", real_number, lo=0.0, lo_open=True)
+        self._set("means", tuple(m if len(m) == 4 else (*m, 0.0, 0.0) for m in means))
+        self._check("position_std", real_number, lo=0.0, lo_open=True)
+        self._check("velocity_std", real_number, lo=0.0, lo_open=True)
 
     @property
     def active_rate(self) -> float:
@@ -196,15 +182,15 @@ class BirthConfig:
 
 
 @dataclass(frozen=True)
-class SurvivalConfig:
+class SurvivalConfig(Section, section="survival"):
     """Independent deaths: each alive agent survives a step with probability ``survival_prob``."""
 
     enabled: bool = True
     survival_prob: float = 0.998  # per step
 
     def __post_init__(self) -> None:
-        _check(self, "survival", "enabled", boolean)
-        _check(self, "survival", "survival_prob", real_number, lo=0.0, hi=1.0)
+        self._check("enabled", boolean)
+        self._check("survival_prob", real_number, lo=0.0, hi=1.0)
 
     @property
     def active_prob(self) -> float:
@@ -213,7 +199,7 @@ class SurvivalConfig:
 
 
 @dataclass(frozen=True)
-class SensingConfig:
+class SensingConfig(Section, section="sensing"):
     """Detection model of the agents' sensors and of the commander's global sensor.
 
     An agent detects each other alive agent within ``sensing_range`` independently with
@@ -245,27 +231,23 @@ class SensingConfig:
     global_clutter_rate: float = 5.0  # false alarms / global scan
 
     def __post_init__(self) -> None:
-        _check(
-            self,
-            "sensing",
+        self._check(
             ("detection_prob", "global_detection_prob"),
             real_number,
             lo=0.0,
             hi=1.0,
         )
-        _check(
-            self,
-            "sensing",
+        self._check(
             ("noise_std", "global_noise_std", "sensing_range"),
             real_number,
             lo=0.0,
             lo_open=True,
         )
-        _check(self, "sensing", ("clutter_rate", "global_clutter_rate"), real_number, lo=0.0)
+        self._check(("clutter_rate", "global_clutter_rate"), real_number, lo=0.0)
 
 
 @dataclass(frozen=True)
-class ObserverConfig:
+class ObserverConfig(Section, section="observer"):
     """GM-PHD observers (MATH.md §6) and their evaluation.
 
     Attributes
@@ -329,17 +311,17 @@ class ObserverConfig:
 
     def __post_init__(self) -> None:
         choice("observer.mode", self.mode, OBSERVER_MODES)
-        _check(self, "observer", "sigma_accel", real_number, lo=0.0, lo_open=True)
-        _check(self, "observer", "adaptive_birth_rate", real_number, lo=0.0)
-        _check(self, "observer", "birth_velocity_std", real_number, lo=0.0, lo_open=True)
+        self._check("sigma_accel", real_number, lo=0.0, lo_open=True)
+        self._check("adaptive_birth_rate", real_number, lo=0.0)
+        self._check("birth_velocity_std", real_number, lo=0.0, lo_open=True)
         thresholds = ("birth_threshold", "prune_threshold", "merge_threshold")
-        _check(self, "observer", thresholds, real_number, lo=0.0)
-        _check(self, "observer", ("max_components", "per_agent_max_components"), integer, lo=1)
-        _check(self, "observer", "extract_threshold", real_number, lo=0.0)
-        _check(self, "observer", "ospa_cutoff", real_number, lo=0.0, lo_open=True)
-        _check(self, "observer", "ospa_order", real_number, lo=1.0)
-        _check(self, "observer", ("ospa_observers", "diagnostics_every"), integer, lo=0)
-        _check(self, "observer", "ospa_max_points", integer, lo=1)
+        self._check(thresholds, real_number, lo=0.0)
+        self._check(("max_components", "per_agent_max_components"), integer, lo=1)
+        self._check("extract_threshold", real_number, lo=0.0)
+        self._check("ospa_cutoff", real_number, lo=0.0, lo_open=True)
+        self._check("ospa_order", real_number, lo=1.0)
+        self._check(("ospa_observers", "diagnostics_every"), integer, lo=0)
+        self._check("ospa_max_points", integer, lo=1)
 
     @property
     def central(self) -> bool:

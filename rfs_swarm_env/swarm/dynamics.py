@@ -34,12 +34,8 @@ __all__ = ["DoubleIntegrator", "transition_matrices"]  # the matrices: rfs_swarm
 
 @dataclass(frozen=True)
 class DoubleIntegrator:
-    """Batched double-integrator dynamics with bounds and walls (see the module docstring).
-
-    Attributes
-    ----------
-    config : DynamicsConfig
-    """
+    """Batched double-integrator dynamics of ``config`` (a :class:`DynamicsConfig`: time step,
+    bounds and walls; see the module docstring)."""
 
     config: DynamicsConfig
 

@@ -9,11 +9,13 @@ Each helper takes the parameter's name (as the user spells it: ``"reward.scale"`
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any, ClassVar
 
 import numpy as np
 
 __all__ = [
+    "Section",
     "boolean",
     "choice",
     "finite_array",
@@ -117,3 +119,32 @@ def points(path: str, value: object, dims: tuple[int, ...]) -> tuple[tuple[float
             raise ValueError(f"{path}[{i}] must have length in {list(dims)}, got {len(row)}")
         out.append(tuple(real_number(f"{path}[{i}]", v) for v in row))
     return tuple(out)
+
+
+class Section:
+    """Base of the frozen configuration dataclasses: validate and store their own fields.
+
+    ``class SensingConfig(Section, section="sensing")`` names every parameter of its
+    errors ``sensing.<field>``; without ``section`` (the top-level config) the field alone.
+    """
+
+    section: ClassVar[str] = ""
+
+    def __init_subclass__(cls, section: str = "", **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        cls.section = section
+
+    def _set(self, name: str, value: object) -> None:
+        """Store ``value`` as field ``name`` (in ``__post_init__``: the validated, converted
+        value replaces the given one)."""
+        object.__setattr__(self, name, value)
+
+    def _check(
+        self, names: str | tuple[str, ...], check: Callable[..., Any], **bounds: Any
+    ) -> None:
+        """Validate and store each field ``name``: the value ``check(path, value, **bounds)``
+        (one of this module's checkers, whose error names the parameter's ``path``,
+        ``section.name``)."""
+        prefix = f"{self.section}." if self.section else ""
+        for name in (names,) if isinstance(names, str) else names:
+            self._set(name, check(prefix + name, getattr(self, name), **bounds))
