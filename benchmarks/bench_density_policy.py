@@ -54,6 +54,15 @@ def main(argv: list[str] | None = None) -> str:
             rows[name].append((time.perf_counter() - t, time.process_time() - c))
             obs, *_ = env.step(act)
         alive[name] = float(np.mean(n_alive))
+    table = report(rows, alive, args)
+    print(table, flush=True)
+    return table
+
+
+def report(
+    rows: dict[str, list[tuple[float, float]]], alive: dict[str, float], args: argparse.Namespace
+) -> str:
+    """The Markdown table of the timed ``(wall s, CPU s)`` per ``predict`` of each policy."""
     lines = [
         f"default parallel_env, {args.n_agents} initial agents, seed {args.seed}, each policy in "
         f"its own closed loop: {args.steps} timed steps after {args.warmup} warm-up steps",
@@ -70,12 +79,9 @@ def main(argv: list[str] | None = None) -> str:
         cpu = 1000 * np.array([r[1] for r in rows[name]])
         lines.append(
             f"| {label} | {alive[name]:.0f} | {np.median(wall):.2f}, "
-            f"{np.percentile(wall, 90):.2f} | "
-            f"{cpu.mean():.2f} | {goal} |"
+            f"{np.percentile(wall, 90):.2f} | {cpu.mean():.2f} | {goal} |"
         )
-    table = "\n".join(lines)
-    print(table, flush=True)
-    return table
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

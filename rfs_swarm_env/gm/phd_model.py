@@ -255,17 +255,8 @@ class PHDModel:
         R = sm**2 * I2
         if birth is None:
             birth = GaussianMixture.empty(4)
-        return cls(
-            F=F,
-            Q=Q,
-            H=H,
-            R=R,
-            survival_prob=survival_prob,
-            detection_prob=detection_prob,
-            clutter_intensity=clutter_intensity,
-            birth=birth,
-            **options,  # type: ignore[arg-type]
-        )
+        fields = (F, Q, H, R, survival_prob, detection_prob, clutter_intensity, birth)
+        return cls(*fields, **options)  # type: ignore[arg-type]
 
 
 # ---------------------------------------------------------------------------- input helpers

@@ -471,46 +471,58 @@ def intensity_groups(
     return groups, np.where(keep, labels, -1), radii
 
 
-def central_model(config: SwarmConfig) -> PHDModel:
-    """The central filter's :class:`~rfs_swarm_env.gm.phd.PHDModel` (global sensor, the true
-    birth intensity)."""
-    cfg, obs, sen = config, config.observer, config.sensing
-    a = cfg.dynamics.arena
-    area = (a[1] - a[0]) * (a[3] - a[2])
-    birth = birth_intensity(cfg) if cfg.birth.active_rate > 0 else None
+def observer_model(
+    config: SwarmConfig,
+    sensor: tuple[float, float, float],
+    birth: GaussianMixture | None,
+    max_components: int,
+    **options: object,
+) -> PHDModel:
+    """A GM-PHD filter's :class:`~rfs_swarm_env.gm.phd.PHDModel` of ``config``: the world's
+    time step and survival, the observer's process noise and thresholds, and a ``sensor``
+    ``(noise_std (m), detection_prob, clutter density (1/m^2))``; ``options``: further
+    :class:`~rfs_swarm_env.gm.phd.PHDModel` fields."""
+    obs = config.observer
+    noise_std, detection_prob, clutter_density = sensor
     return PHDModel.constant_velocity(
-        cfg.dt,
+        config.dt,
         obs.sigma_accel,
-        sen.global_noise_std,
-        cfg.survival.active_prob,
-        sen.global_detection_prob,
-        sen.global_clutter_rate / area,
+        noise_std,
+        config.survival.active_prob,
+        detection_prob,
+        clutter_density,
         birth,
         prune_threshold=obs.prune_threshold,
         merge_threshold=obs.merge_threshold,
-        max_components=obs.max_components,
+        max_components=max_components,
         extract_threshold=obs.extract_threshold,
+        **options,
     )
+
+
+def central_model(config: SwarmConfig) -> PHDModel:
+    """The central filter's :class:`~rfs_swarm_env.gm.phd.PHDModel` (global sensor, the true
+    birth intensity)."""
+    sen = config.sensing
+    a = config.dynamics.arena
+    area = (a[1] - a[0]) * (a[3] - a[2])
+    sensor = (sen.global_noise_std, sen.global_detection_prob, sen.global_clutter_rate / area)
+    birth = birth_intensity(config) if config.birth.active_rate > 0 else None
+    return observer_model(config, sensor, birth, config.observer.max_components)
 
 
 def agent_model(config: SwarmConfig) -> PHDModel:
     """A per-agent filter's :class:`~rfs_swarm_env.gm.phd.PHDModel` (own sensor, clutter
     density over the sensing disc, adaptive birth)."""
-    cfg, obs, sen = config, config.observer, config.sensing
-    return PHDModel.constant_velocity(
-        cfg.dt,
-        obs.sigma_accel,
-        sen.noise_std,
-        cfg.survival.active_prob,
-        sen.detection_prob,
-        sen.clutter_rate / (np.pi * sen.sensing_range**2),
+    obs, sen = config.observer, config.sensing
+    sensor = (sen.noise_std, sen.detection_prob, sen.clutter_rate / (np.pi * sen.sensing_range**2))
+    return observer_model(
+        config,
+        sensor,
         None,
-        adaptive_birth_rate=obs.adaptive_birth_rate,
-        prune_threshold=obs.prune_threshold,
-        merge_threshold=obs.merge_threshold,
-        max_components=obs.per_agent_max_components,
-        extract_threshold=obs.extract_threshold,
+        obs.per_agent_max_components,
         adaptive_birth=True,
+        adaptive_birth_rate=obs.adaptive_birth_rate,
         adaptive_birth_velocity_std=obs.birth_velocity_std,
     )
 
