@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from typing import Any
 
+import numpy as np
+
+from rfs_swarm_env._kernels import random as streams_rng
 from rfs_swarm_env.swarm.config import DynamicsConfig
 from rfs_swarm_env.swarm.dynamics import DoubleIntegrator
 
@@ -20,3 +24,10 @@ def free_dynamics(dt: float, **overrides: Any) -> DoubleIntegrator:
     """``DoubleIntegrator`` with step ``dt``, ``FREE`` but for the ``DynamicsConfig`` fields in
     ``overrides``."""
     return DoubleIntegrator(DynamicsConfig(dt=dt, **{**FREE, **overrides}))
+
+
+def seeded_streams(seeds: Iterable[int]) -> tuple[np.ndarray, np.ndarray]:
+    """xoshiro256** streams seeded with ``seeds`` and a working copy of them: a batched scan
+    advances the copy, and the untouched original replays any swarm alone."""
+    start = streams_rng.seed_streams(seeds)
+    return start, start.copy()

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from helpers import assert_same_padded
 from scipy import stats
+from swarm_helpers import seeded_streams
 
 from rfs_swarm_env import BatchSimulator
 from rfs_swarm_env._kernels import random as streams_rng
@@ -146,8 +147,7 @@ def _padded(scan, rows=slice(None)) -> tuple[np.ndarray, ...]:
 def test_a_swarm_scans_the_same_alone_as_inside_a_batch() -> None:
     B, C = 12, 40
     states, alive = _scene(B, C, seed=4)
-    start = streams_rng.seed_streams(range(50, 50 + B))
-    streams = start.copy()
+    start, streams = seeded_streams(range(50, 50 + B))
     scan, sb, _ = _scan(states, alive, streams)
     for b in (0, 5, 11):
         alone = start[b : b + 1].copy()

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from helpers import assert_same_padded
 from scipy import stats
+from swarm_helpers import seeded_streams
 
 import rfs_swarm_env  # noqa: F401  (registers the env ids)
 from rfs_swarm_env import BatchSimulator
@@ -92,8 +93,7 @@ def test_global_scans_follow_the_measurement_model() -> None:
 def test_global_scans_rows_depend_on_their_own_stream_only() -> None:
     B, C = 40, 20
     positions, alive = _scene(B, C, seed=1)
-    start = streams_rng.seed_streams(range(100, 100 + B))
-    streams = start.copy()
+    start, streams = seeded_streams(range(100, 100 + B))
     z, mask, src = _scan(positions, alive, streams)
     assert np.all(np.any(streams != start, axis=1))  # every stream advanced
     rows = [3, 17, 39]
