@@ -191,6 +191,22 @@ class ActionRepeat(gym.Wrapper):
 
 
 # --------------------------------------------------------------------------- CLI definition
+PPO_OPTIONS: dict[str, tuple[type, float, str]] = {
+    "learning_rate": (float, 2e-4, "Adam step size"),
+    "n_epochs": (int, 10, "passes over each rollout"),
+    "gamma": (float, 0.99, "discount per decision"),
+    "gae_lambda": (float, 0.95, "GAE lambda"),
+    "clip_range": (float, 0.2, "clip range of the probability ratio"),
+    "ent_coef": (float, 0.0, "entropy bonus coefficient"),
+    "vf_coef": (float, 0.5, "value loss coefficient"),
+    "max_grad_norm": (float, 0.5, "gradient norm clip"),
+    "sde_sample_freq": (int, -1, "gSDE noise resampling period in steps (-1: per rollout)"),
+}
+"""The SB3 ``PPO`` keywords this script passes through unchanged: ``(type, default, help)``
+of the option ``--learning-rate`` etc. (``n_steps``, ``batch_size`` and the policy's are
+adjusted to the run and declared one by one)."""
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
@@ -207,10 +223,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--parallel-env", default=DEFAULT_PARALLEL, help="'module:function' of the parallel env"
     )
     g.add_argument(
-        "--n-slots",
-        type=int,
-        default=None,
-        help="agent slots per parallel env (default: len(possible_agents), never overflows)",
+        "--n-slots", type=int, help="agent slots per env (default: all its possible agents)"
     )
     g = p.add_argument_group("training")
     g.add_argument(
@@ -238,24 +251,17 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--torch-threads", type=int, default=1, help="torch.set_num_threads")
     g.add_argument("--out", type=Path, default=Path("runs/ppo"), help="output folder")
     g = p.add_argument_group("PPO hyper-parameters")
-    g.add_argument("--learning-rate", type=float, default=2e-4, help="Adam step size")
     g.add_argument(
         "--n-steps", type=int, default=512, help="rollout length per env copy (vec-env steps)"
     )
     g.add_argument("--batch-size", type=int, default=128, help="minibatch size (samples)")
-    g.add_argument("--n-epochs", type=int, default=10, help="passes over each rollout")
-    g.add_argument("--gamma", type=float, default=0.99, help="per decision")
-    g.add_argument("--gae-lambda", type=float, default=0.95)
-    g.add_argument("--clip-range", type=float, default=0.2)
-    g.add_argument("--ent-coef", type=float, default=0.0)
-    g.add_argument("--vf-coef", type=float, default=0.5)
-    g.add_argument("--max-grad-norm", type=float, default=0.5)
+    for name, (kind, default, text) in PPO_OPTIONS.items():
+        g.add_argument("--" + name.replace("_", "-"), type=kind, default=default, help=text)
     g.add_argument("--net-arch", default="64,64", help="hidden layer sizes, comma separated")
     g.add_argument("--log-std-init", type=float, default=-0.5)
     g.add_argument(
         "--use-sde", action="store_true", help="generalized state-dependent exploration (gSDE)"
     )
-    g.add_argument("--sde-sample-freq", type=int, default=-1)
     g.add_argument(
         "--action-repeat",
         type=int,
@@ -703,18 +709,10 @@ def main(argv: Sequence[str] | None = None) -> Path:
         eval_venv = make_multi_env(args, 1, args.seed + 10_000)
     batch_size = min(args.batch_size, n_steps * n_total)
     hyper = {
-        "learning_rate": args.learning_rate,
+        **{name: getattr(args, name) for name in PPO_OPTIONS},
         "n_steps": n_steps,
         "batch_size": batch_size,
-        "n_epochs": args.n_epochs,
-        "gamma": args.gamma,
-        "gae_lambda": args.gae_lambda,
-        "clip_range": args.clip_range,
-        "ent_coef": args.ent_coef,
-        "vf_coef": args.vf_coef,
-        "max_grad_norm": args.max_grad_norm,
         "use_sde": args.use_sde,
-        "sde_sample_freq": args.sde_sample_freq,
         "policy_kwargs": {
             "net_arch": {"pi": net_arch, "vf": net_arch},
             "log_std_init": args.log_std_init,

@@ -28,10 +28,8 @@ from rfs_swarm_env import DecentralizedRFSMPCPolicy, DensityGradientPolicy, para
 
 def main(argv: list[str] | None = None) -> str:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--steps", type=int, default=100)
-    p.add_argument("--warmup", type=int, default=40)
-    p.add_argument("--n-agents", type=int, default=100)
-    p.add_argument("--seed", type=int, default=0)
+    for name, default in {"--steps": 100, "--warmup": 40, "--n-agents": 100, "--seed": 0}.items():
+        p.add_argument(name, type=int, default=default)
     args = p.parse_args(argv)
     rows: dict[str, list[tuple[float, float]]] = {}
     alive: dict[str, float] = {}

@@ -270,8 +270,7 @@ class BatchSimulator:
 
     def truth_groups(
         self,
-        fallback_means: np.ndarray,
-        fallback_covs: np.ndarray,
+        fallback: tuple[np.ndarray, np.ndarray],
         centres: np.ndarray | None = None,
         radii: np.ndarray | None = None,
         rows: np.ndarray | None = None,
@@ -288,8 +287,7 @@ class BatchSimulator:
             labels,
             alive.astype(np.float64),
             self.config,
-            fallback_means,
-            fallback_covs,
+            *fallback,
             centres=centres,
             radii=radii,
         )

@@ -120,13 +120,13 @@ def start_groups(sim: BatchSimulator, rows: np.ndarray, prior: GaussianMixture, 
     swarms keep theirs."""
     idx = np.flatnonzero(rows)
     pri = broadcast_rows(prior, sim.n_swarms)
-    truth = sim.truth_groups(pri.means, pri.covs)
+    truth = sim.truth_groups((pri.means, pri.covs))
     sim.group_truth = where_rows(rows, truth, sim.group_truth)
     estimate, radii = sim.group_estimate, sim.group_radii
     sim.group_estimate = where_rows(rows, truth, estimate)
     if sim.gates_stragglers:
         radii_reset = sim.join_radii(sim.group_truth)
-        core = sim.truth_groups(pri.means, pri.covs, centres=pri.means, radii=radii_reset)
+        core = sim.truth_groups((pri.means, pri.covs), centres=pri.means, radii=radii_reset)
         sim.group_estimate = where_rows(rows, core, sim.group_estimate)
         sim.group_radii = np.where(rows[:, None], radii_reset, radii)
     if sim.central is not None:

@@ -109,9 +109,9 @@ class GroundTruthObserver(Observer):
         """:attr:`SwarmSimulator.group_truth`, or its core around the predicted means."""
         if not sim.gates_stragglers:
             return sim.group_truth
-        mu, cov = sim.predicted_groups(previous) if predict else (previous.means, previous.covs)
+        centre = sim.predicted_groups(previous) if predict else (previous.means, previous.covs)
         sim.group_radii = sim.join_radii(sim.group_truth)
-        return sim.truth_groups(mu, cov, centres=mu, radii=sim.group_radii)
+        return sim.truth_groups(centre, centres=centre[0], radii=sim.group_radii)
 
 
 class CentralPHDObserver(Observer):

@@ -257,21 +257,21 @@ class SwarmSimulator(AliveQueries):
 
     def truth_groups(
         self,
-        fallback_means: np.ndarray,
-        fallback_covs: np.ndarray,
+        fallback: tuple[np.ndarray, np.ndarray],
         centres: np.ndarray | None = None,
         radii: np.ndarray | None = None,
     ) -> GaussianMixture:
-        """Moment-matched groups of the alive agents; with ``centres`` (K, 4) and ``radii``
-        (K,) only the members within their group's radius of its centre (the core) count."""
+        """Moment-matched groups of the alive agents; a group without members takes the
+        ``fallback`` means (K, 4) and covariances (K, 4, 4) (the prior, or
+        :meth:`predicted_groups`); with ``centres`` (K, 4) and ``radii`` (K,) only the members
+        within their group's radius of its centre (the core) count."""
         ids = self.alive_ids()
         return agent_groups(
             self.states[ids],
             self.groups[ids],
             None,
             self.config,
-            fallback_means,
-            fallback_covs,
+            *fallback,
             centres=centres,
             radii=radii,
         )
@@ -279,7 +279,7 @@ class SwarmSimulator(AliveQueries):
     def _update_groups(self) -> None:
         """Step 6: the true groups, the commander's estimate, the paper's re-assignment."""
         previous = self.group_estimate
-        self.group_truth = self.truth_groups(previous.means, previous.covs)
+        self.group_truth = self.truth_groups((previous.means, previous.covs))
         self.group_estimate = self.commander.commander_groups(self, previous)
         if self.config.groups.reassign and self.n_alive:
             alive = self.alive_ids()
@@ -287,7 +287,7 @@ class SwarmSimulator(AliveQueries):
             self.groups[alive] = assign_agents(
                 self.states[alive, :2], est, self.config.groups, eligible=present(est.weights)
             )
-            self.group_truth = self.truth_groups(previous.means, previous.covs)
+            self.group_truth = self.truth_groups((previous.means, previous.covs))
             if "central" not in self.observers:
                 self.group_estimate = self.commander.commander_groups(self, previous)
 
@@ -344,7 +344,7 @@ class SwarmSimulator(AliveQueries):
         self.groups[:n0] = assign_agents(x0[:, :2], prior, cfg.groups)
         self._last_accel = np.zeros((self.n_groups, 2))
         self.last_command = None
-        self.group_truth = self.truth_groups(prior.means, prior.covs)
+        self.group_truth = self.truth_groups((prior.means, prior.covs))
         self.group_estimate = self.group_truth
         if self.gates_stragglers:
             self.group_estimate = self.observers["truth"].commander_groups(
