@@ -16,7 +16,9 @@ greedy, heaviest component first (lowest index on ties), every remaining compone
 squared Mahalanobis distance ``U`` (its own covariance) joins the cluster, moment matching,
 then the ``jmax`` heaviest clusters (Vo & Ma 2006, Table II). The posterior covariance of a
 predicted component is shared by all of its measurement updates (a covariance table indexed
-per component), so no ``(B, J (M + 1), d, d)`` array is built.
+per component), so no ``(B, J (M + 1), d, d)`` array is built, and the gated pairs are kept
+run by run of measurements in a table of bounded size (:data:`PAIR_TABLE`), not in ``J x M``
+slots.
 """
 
 from __future__ import annotations
@@ -49,6 +51,12 @@ PREDICTED_NEWBORN = 3
 """Source kind: already predicted, no missed-detection term."""
 
 OK, BAD_INNOVATION, BAD_COMPONENT = 0, 1, 2  # status codes per filter
+
+PAIR_TABLE = 4096
+"""Room of a filter's table of gated (component, measurement) pairs beyond four measurements'
+worth (``4 n_live``): the table holds at most ``min(M n_live, 4 n_live + PAIR_TABLE)`` pairs
+(16 B each; ``n_live``: the components that can detect), filled and finished one run of
+measurements at a time, instead of every measurement's ``n_live`` slots at once."""
 
 # lse_add(acc, t) == acc in floating point when t <= acc and exp(t - acc) < |acc| 2^-56 (a
 # quarter of half the spacing of doubles next to acc): such a term is skipped (exact)
@@ -285,6 +293,19 @@ def scan(src, n_src, model, sensing, meas, params, jmax, out):
 
 
 @njit(**_NJIT)
+def _grow(ew, em, ec, ne, size):
+    """The survivors' arrays ``ew, em, ec`` with room for ``size`` entries, the first ``ne``
+    copied."""
+    w = np.empty(size)
+    m = np.empty((size, em.shape[1]))
+    c = np.empty(size, dtype=np.int64)
+    w[:ne] = ew[:ne]
+    m[:ne] = em[:ne]
+    c[:ne] = ec[:ne]
+    return w, m, c
+
+
+@njit(**_NJIT)
 def _scan_filter(b, src, n_src, model, sensing, meas, params, jmax, out, d, md):
     """Filter ``b`` of :data:`scan` for state dimension ``d`` and measurement dimension ``md``;
     returns its status. :data:`scan` passes the planar constant-velocity dimensions (``d = 4``,
@@ -326,76 +347,96 @@ def _scan_filter(b, src, n_src, model, sensing, meas, params, jmax, out, d, md):
             pl[0, i], pl[1, i] = lpw[j], lnorm[j]
     qz = np.empty(n_live)
     tz = np.empty(n_live)
-    pj = np.empty(n_z * n_live + 1, dtype=np.int64)
-    pt = np.empty(n_z * n_live + 1)
     zoff = np.zeros(n_z, dtype=np.int64)
     cnt = np.zeros(n_z, dtype=np.int64)
     zs = np.empty(n_z, dtype=np.int64)  # the measurements (mask on)
     n_on = 0
-    n_pairs = 0
     for z in range(n_z):
-        if not zmask[z]:
-            out_u[z] = 0.0
-            continue
-        zs[n_on] = z
-        n_on += 1
-        zoff[z] = n_pairs
-        if md == 2:  # the quadratic forms of all components first (a loop without branches)
-            _pair_terms2(Z[z, 0], Z[z, 1], pe, pq, pl, qz, tz, n_live)
+        if zmask[z]:
+            zs[n_on] = z
+            n_on += 1
         else:
-            for i in range(n_live):
-                j = live[i]
-                qz[i] = _innovation_quad(Z, z, eta, j, Sinv, nu, md)
-                tz[i] = lpw[j] - 0.5 * qz[i] + lnorm[j]
-        for i in range(n_live):
-            pj[n_pairs] = live[i]
-            pt[n_pairs] = tz[i]
-            n_pairs += not qz[i] > gate
-        cnt[z] = n_pairs - zoff[z]
-    # log denominators ln L(z) = lse(ln kappa, t_1, t_2, ...), the terms in order
+            out_u[z] = 0.0
+    # the pair table holds the gated pairs of a run of measurements, filled four measurements
+    # at a time (the groups of _denominators); a run ends where the next four might not fit,
+    # and is then finished (denominators, u, survivors) before the next one is filled
+    size = min(n_on * n_live, 4 * n_live + PAIR_TABLE)
+    pj = np.empty(size + 1, dtype=np.int64)
+    pt = np.empty(size + 1)
     lk = math.log(kappa) if kappa > 0.0 else -np.inf
     lden = np.full(n_z, -np.inf)
-    _denominators(pt, zoff, cnt, zs, n_on, lk, lden)
-    for i in range(n_on):
-        z = zs[i]
-        out_u[z] = math.exp(lk - lden[z]) if lden[z] > -np.inf else 1.0
-    # ---- survivors of pruning (w > T); covariance by table index
-    cap = n + n_pairs
-    ew = np.empty(cap)  # the first ne are written and read
-    em = np.empty((cap, d))
-    ec = np.empty(cap, dtype=np.int64)
-    ne = 0
-    for j in range(n):
-        if born[j]:
-            continue
-        v = (1.0 - pdj[j]) * pw[j]
-        if v > T:
-            ew[ne] = v
-            for a in range(d):
-                em[ne, a] = pm[j, a]
-            ec[ne] = j
-            ne += 1
     log_T = math.log(T) - 1e-6 if T > 0.0 else -np.inf  # exp(e) <= T below it
-    for z in range(n_z):
-        if not zmask[z] or lden[z] == -np.inf:
-            continue
-        for p in range(zoff[z], zoff[z] + cnt[z]):
-            j = pj[p]
-            e = pt[p] - lden[z]
-            if e <= log_T or pt[p] == -np.inf:
+    # survivors of pruning (w > T), covariance by table index: missed detections, then the
+    # measurement updates; grown run by run (the first ne are written and read)
+    ew, em, ec = pw[:0], pm[:0], live[:0]  # none yet (views: no allocation)
+    ne = -1  # missed detections not yet written
+    first = 0
+    while True:
+        n_pairs = 0
+        last = first
+        while last < n_on and (
+            (last - first) % 4 != 0 or n_pairs + min(4, n_on - last) * n_live <= size
+        ):
+            z = zs[last]
+            last += 1
+            zoff[z] = n_pairs
+            if md == 2:  # the quadratic forms of all components first (no branches)
+                _pair_terms2(Z[z, 0], Z[z, 1], pe, pq, pl, qz, tz, n_live)
+            else:
+                for i in range(n_live):
+                    j = live[i]
+                    qz[i] = _innovation_quad(Z, z, eta, j, Sinv, nu, md)
+                    tz[i] = lpw[j] - 0.5 * qz[i] + lnorm[j]
+            for i in range(n_live):
+                pj[n_pairs] = live[i]
+                pt[n_pairs] = tz[i]
+                n_pairs += not qz[i] > gate
+            cnt[z] = n_pairs - zoff[z]
+        # log denominators ln L(z) = lse(ln kappa, t_1, t_2, ...), the terms in order
+        _denominators(pt, zoff, cnt, zs[first:last], last - first, lk, lden)
+        for i in range(first, last):
+            z = zs[i]
+            out_u[z] = math.exp(lk - lden[z]) if lden[z] > -np.inf else 1.0
+        held = (n if ne < 0 else ne) + n_pairs  # survivors at most, with this run's
+        if held > ew.shape[0]:  # doubled, but never beyond n + n_on n_live (every pair)
+            room = min(max(2 * ew.shape[0], held), n + n_on * n_live)
+            ew, em, ec = _grow(ew, em, ec, max(ne, 0), room)
+        if ne < 0:
+            ne = 0
+            for j in range(n):
+                if born[j]:
+                    continue
+                v = (1.0 - pdj[j]) * pw[j]
+                if v > T:
+                    ew[ne] = v
+                    for a in range(d):
+                        em[ne, a] = pm[j, a]
+                    ec[ne] = j
+                    ne += 1
+        for i in range(first, last):
+            z = zs[i]
+            if lden[z] == -np.inf:
                 continue
-            v = math.exp(e)
-            if v > T:
-                ew[ne] = v
-                for r in range(md):
-                    nu[r] = Z[z, r] - eta[j, r]
-                for a in range(d):
-                    s = pm[j, a]
+            for p in range(zoff[z], zoff[z] + cnt[z]):
+                j = pj[p]
+                e = pt[p] - lden[z]
+                if e <= log_T or pt[p] == -np.inf:
+                    continue
+                v = math.exp(e)
+                if v > T:
+                    ew[ne] = v
                     for r in range(md):
-                        s += K[j, a, r] * nu[r]
-                    em[ne, a] = s
-                ec[ne] = n + j
-                ne += 1
+                        nu[r] = Z[z, r] - eta[j, r]
+                    for a in range(d):
+                        s = pm[j, a]
+                        for r in range(md):
+                            s += K[j, a, r] * nu[r]
+                        em[ne, a] = s
+                    ec[ne] = n + j
+                    ne += 1
+        if last == n_on:
+            break
+        first = last
     if not _merge(ew, em, ec, ctab, ne, U, jmax, out_w, out_m, out_P, d):
         out_w[:] = 0.0
         return BAD_COMPONENT

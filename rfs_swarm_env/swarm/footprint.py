@@ -29,7 +29,9 @@ _MEASUREMENT_BYTES = 64
 _PAIR_BYTES = 224
 """One (component, measurement) pair in the fused GM-PHD scan's buffers: the emitted
 component (weight, mean, covariance index: 48 B) and its merge slot (weight, mean, covariance,
-member index: 176 B)."""
+member index: 176 B). The scan's table of gated pairs is not counted per pair: it holds one
+run of measurements at a time, at most ``4 J + 4096`` pairs of 16 B
+(:data:`rfs_swarm_env._kernels.phd.PAIR_TABLE`)."""
 _CENTRAL_COPIES = 8
 """Copies of the central intensity alive at once (prior, posterior, the scan's input and
 output, the commander's filtered view, rendering)."""
