@@ -9,10 +9,19 @@ Record (only when a change of behaviour is intended, and say why in the commit):
 
     python tests/golden_rollouts.py            # all
     python tests/golden_rollouts.py gym_RFSSwarm-v0 paper_case4_l2_quadratic
+
+The rollouts that run LAPACK / BLAS or numpy's SIMD loops (the MPC optimizer, the paper's
+filters) round differently on another kind of CPU (OpenBLAS and numpy pick their kernels by
+the CPU's instruction sets); their recording on a second machine kind goes into
+``tests/golden/machines/<kind>/`` with that machine's :func:`machine_fingerprint`::
+
+    python tests/golden_rollouts.py --machine mpc_RFSSwarm-v0 paper_feedback
 """
 
 from __future__ import annotations
 
+import json
+import platform
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -21,6 +30,7 @@ from typing import Any
 import numpy as np
 
 GOLDEN_DIR = Path(__file__).resolve().parent / "golden"
+MACHINES_DIR = GOLDEN_DIR / "machines"
 SEED = 7
 
 GYM_STEPS = {"RFSSwarmLarge-v0": 15, "RFSSwarmPerAgent-v0": 30}  # else 50
@@ -221,16 +231,60 @@ def rollouts() -> dict[str, Callable[[], dict[str, np.ndarray]]]:
     return res
 
 
-def record(names: list[str] | None = None) -> None:
-    GOLDEN_DIR.mkdir(exist_ok=True)
+def machine_fingerprint() -> dict[str, Any]:
+    """What decides the rounding of a rollout on this machine: the CPU model that numba
+    compiles for (llvmlite's host CPU name), the instruction sets numpy dispatches on, and the
+    machine architecture."""
+    import llvmlite.binding as llvm
+    from numpy._core._multiarray_umath import __cpu_features__
+
+    return {
+        "machine": platform.machine(),
+        "llvm_cpu": llvm.get_host_cpu_name(),
+        "numpy_cpu_features": sorted(k for k, v in __cpu_features__.items() if v),
+    }
+
+
+def machine_recordings(name: str) -> list[Path]:
+    """The recordings of fixture ``name`` made on this kind of machine (same fingerprint)."""
+    here = machine_fingerprint()
+    out = []
+    for folder in sorted(MACHINES_DIR.glob("*")) if MACHINES_DIR.is_dir() else []:
+        spec = folder / "machine.json"
+        if spec.is_file() and json.loads(spec.read_text()) == here:
+            if (folder / f"{name}.npz").is_file():
+                out.append(folder / f"{name}.npz")
+    return out
+
+
+def record(names: list[str] | None = None, *, machine: bool = False) -> None:
+    """Record ``names`` (all by default) into ``tests/golden`` or, with ``machine``, into this
+    machine kind's folder ``tests/golden/machines/<llvm cpu>-<hash>/``."""
+    target = GOLDEN_DIR
+    if machine:
+        fp = machine_fingerprint()
+        digest = format(hash_text(json.dumps(fp, sort_keys=True)), "08x")
+        target = MACHINES_DIR / f"{fp['llvm_cpu']}-{digest}"
+        target.mkdir(parents=True, exist_ok=True)
+        (target / "machine.json").write_text(json.dumps(fp, indent=1, sort_keys=True) + "\n")
+    target.mkdir(exist_ok=True)
     for name, fn in rollouts().items():
         if names and name not in names:
             continue
         data = fn()
-        np.savez_compressed(GOLDEN_DIR / f"{name}.npz", **data)
-        size = (GOLDEN_DIR / f"{name}.npz").stat().st_size
-        print(f"{name}: {len(data)} arrays, {size / 1024:.0f} KiB")
+        np.savez_compressed(target / f"{name}.npz", **data)
+        size = (target / f"{name}.npz").stat().st_size
+        print(f"{target.name}/{name}: {len(data)} arrays, {size / 1024:.0f} KiB")
+
+
+def hash_text(text: str) -> int:
+    """A stable 32-bit hash of ``text`` (CRC-32; Python's ``hash`` of a str is salted)."""
+    import zlib
+
+    return zlib.crc32(text.encode())
 
 
 if __name__ == "__main__":
-    record(sys.argv[1:] or None)
+    args = sys.argv[1:]
+    on_machine = "--machine" in args
+    record([a for a in args if a != "--machine"] or None, machine=on_machine)

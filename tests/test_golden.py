@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from golden_rollouts import GOLDEN_DIR, rollouts
+from golden_rollouts import GOLDEN_DIR, MACHINES_DIR, machine_recordings, rollouts
 
 ROLLOUTS = rollouts()
 
@@ -35,18 +35,21 @@ ROLLOUTS = rollouts()
 # {fixture name: (rtol, reason)}; empty: every fixture bit for bit
 RTOL: dict[str, tuple[float, str]] = {}
 
+# The fixtures whose rounding depends on the kind of CPU: the MPC optimizer's and the paper's
+# runs call LAPACK / BLAS (OpenBLAS picks its kernels by the CPU's instruction sets) and
+# numpy's SIMD loops. Bit for bit on every machine kind that recorded them (tests/golden, and
+# tests/golden/machines/<kind>/ with that kind's fingerprint); on another kind, within
+# CROSS_MACHINE_RTOL of each array's scale. Measured, both recordings made from the commits
+# that recorded the fixtures, and the current code bit for bit with each on its own machine:
+# the reference recording vs an AMD EPYC (llvm cpu znver3, AVX2, no AVX-512) differ by <= 1.1e-5
+# (mpc_RFSSwarm-v0's actions; the paper's H = 10 run 9.8e-6) and by <= 5.1e-13 in the other
+# paper runs; every gym_* and pettingzoo_* fixture is bit for bit on both.
+CPU_DEPENDENT = ("mpc_", "paper_")
+CROSS_MACHINE_RTOL = 1e-3
 
-def test_every_rollout_has_a_fixture():
-    recorded = {p.stem for p in GOLDEN_DIR.glob("*.npz")}
-    assert recorded == set(ROLLOUTS)
 
-
-@pytest.mark.parametrize("name", sorted(ROLLOUTS))
-def test_golden_rollout(name):
-    expected = np.load(GOLDEN_DIR / f"{name}.npz")
-    got = ROLLOUTS[name]()
+def _compare(expected, got: dict, name: str, rtol: float) -> None:
     assert sorted(got) == sorted(expected.files)
-    rtol = RTOL.get(name, (0.0, ""))[0]
     for key in expected.files:
         want, have = expected[key], np.asarray(got[key])
         assert have.shape == want.shape, (key, have.shape, want.shape)
@@ -58,6 +61,36 @@ def test_golden_rollout(name):
             np.testing.assert_allclose(
                 have, want, rtol=rtol, atol=rtol * scale, err_msg=f"{name}: {key}"
             )
+
+
+def test_every_rollout_has_a_fixture():
+    recorded = {p.stem for p in GOLDEN_DIR.glob("*.npz")}
+    assert recorded == set(ROLLOUTS)
+
+
+def test_machine_recordings_are_known_cpu_dependent_fixtures():
+    for folder in MACHINES_DIR.glob("*"):
+        assert (folder / "machine.json").is_file(), folder
+        for p in folder.glob("*.npz"):
+            assert p.stem in ROLLOUTS and p.stem.startswith(CPU_DEPENDENT), p
+
+
+@pytest.mark.parametrize("name", sorted(ROLLOUTS))
+def test_golden_rollout(name):
+    got = ROLLOUTS[name]()
+    rtol = RTOL.get(name, (0.0, ""))[0]
+    own = machine_recordings(name)
+    if own:  # this kind of machine recorded it
+        _compare(np.load(own[0]), got, name, rtol)
+        return
+    expected = np.load(GOLDEN_DIR / f"{name}.npz")
+    if not name.startswith(CPU_DEPENDENT):
+        _compare(expected, got, name, rtol)
+        return
+    try:
+        _compare(expected, got, name, rtol)
+    except AssertionError:  # another kind of CPU than the recording's
+        _compare(expected, got, name, max(rtol, CROSS_MACHINE_RTOL))
 
 
 @pytest.mark.parametrize("name", ["gym_RFSSwarmPerAgent-v0", "gym_RFSSwarmLarge-v0"])
