@@ -107,6 +107,7 @@ _U45 = np.uint64(45)
 _U57 = np.uint64(64 - 7)
 _U19 = np.uint64(64 - 45)
 _TWO_M53 = 2.0**-53
+_UINT64, _FLOAT64, _INT64 = np.dtype(np.uint64), np.dtype(np.float64), np.dtype(np.int64)
 _TWO_PI = 2.0 * math.pi
 
 
@@ -174,21 +175,33 @@ def seed_stream_row(streams: np.ndarray, b: int, seed: Seed) -> None:
 
 def _check_streams(streams: object) -> None:
     """Raise unless ``streams`` is a writeable C-contiguous (B, 4) uint64 array of seeded rows."""
-    if not isinstance(streams, np.ndarray) or streams.dtype != np.uint64:
+    if not isinstance(streams, np.ndarray) or (
+        streams.dtype is not _UINT64 and streams.dtype != _UINT64
+    ):
         raise TypeError(
             f"streams must be a (B, 4) uint64 ndarray, got {type(streams).__name__}"
             + (f" of {streams.dtype}" if isinstance(streams, np.ndarray) else "")
         )
     if streams.ndim != 2 or streams.shape[1] != 4:
         raise ValueError(f"streams must have shape (B, 4), got {streams.shape}")
-    if not streams.flags.c_contiguous or not streams.flags.writeable:
+    flags = streams.flags
+    if not (flags.c_contiguous and flags.writeable):
         raise ValueError("streams must be C-contiguous and writeable (the draws advance it)")
-    zero = ~streams.any(axis=1)
-    if zero.any():
+    if _first_zero_row(streams) >= 0:
+        zero = ~streams.any(axis=1)
         raise ValueError(
             f"stream rows {np.flatnonzero(zero).tolist()} are all zero (not seeded): "
             "use seed_streams"
         )
+
+
+@njit(cache=True)
+def _first_zero_row(streams):
+    """The first row of ``streams (B, 4)`` that is all zero (an unseeded stream), or -1."""
+    for b in range(streams.shape[0]):
+        if not (streams[b, 0] | streams[b, 1] | streams[b, 2] | streams[b, 3]):
+            return b
+    return -1
 
 
 # --------------------------------------------------------------------------- scalar draws
@@ -381,18 +394,20 @@ def _poisson_rows(streams, lam, out):
         out[b] = poisson_one(streams, b, lam[b])
 
 
-def _rows(streams: np.ndarray, out: np.ndarray, dtype: type) -> np.ndarray:
+def _rows(streams: np.ndarray, out: np.ndarray, dtype: np.dtype) -> np.ndarray:
     """Check ``streams`` and ``out (B, ...)``; ``out`` viewed as ``(B, n)``."""
     _check_streams(streams)
-    if not isinstance(out, np.ndarray) or out.dtype != dtype:
+    if not isinstance(out, np.ndarray) or (out.dtype is not dtype and out.dtype != dtype):
         raise TypeError(f"out must be a {np.dtype(dtype)} ndarray")
-    if out.ndim < 1 or out.shape[0] != streams.shape[0]:
+    shape = out.shape
+    if not shape or shape[0] != streams.shape[0]:
         raise ValueError(
             f"out must have shape (B, ...) with B = {streams.shape[0]}, got {out.shape}"
         )
-    if not out.flags.c_contiguous or not out.flags.writeable:
+    flags = out.flags
+    if not (flags.c_contiguous and flags.writeable):
         raise ValueError("out must be C-contiguous and writeable")
-    return out.reshape(out.shape[0], math.prod(out.shape[1:]))
+    return out.reshape(shape[0], math.prod(shape[1:]))
 
 
 def standard_normal(
@@ -407,7 +422,7 @@ def standard_normal(
     are zero), each record filled in pairs the same way, in order: stream ``b`` advances by
     what its own records use (the alive agents' noise).
     """
-    rows = _rows(streams, out, np.float64)
+    rows = _rows(streams, out, _FLOAT64)
     if mask is None:
         _normal_rows(streams, rows, work=rows.size, tasks=rows.shape[0])
         return out
@@ -424,7 +439,7 @@ def random(streams: np.ndarray, out: np.ndarray) -> np.ndarray:
 
     Equal to :func:`uniform` applied row by row in C order; returns ``out``.
     """
-    rows = _rows(streams, out, np.float64)
+    rows = _rows(streams, out, _FLOAT64)
     _uniform_rows(streams, rows, work=rows.size, tasks=rows.shape[0])
     return out
 
@@ -435,7 +450,7 @@ def poisson(streams: np.ndarray, lam: np.ndarray, out: np.ndarray) -> np.ndarray
     ``lam`` is ``(B,) float64``, finite, in ``[0, POISSON_LAM_MAX]``. Equal to
     ``out[b] = poisson_one(streams, b, lam[b])`` row by row.
     """
-    _rows(streams, out, np.int64)
+    _rows(streams, out, _INT64)
     lam = np.ascontiguousarray(lam, dtype=np.float64)
     if out.ndim != 1 or lam.shape != out.shape:
         raise ValueError(f"lam and out must both have shape (B,), got {lam.shape}, {out.shape}")

@@ -34,6 +34,7 @@ import numpy as np
 
 from rfs_swarm_env._kernels.linalg import cholesky_batch
 from rfs_swarm_env.gm.mixture import GaussianMixture
+from rfs_swarm_env.utils.arrays import broadcast
 
 __all__ = ["BoundedLayout", "DecodedObservation", "ObservationLayout"]
 
@@ -246,7 +247,7 @@ class ObservationLayout(BoundedLayout):
                 f"groups has {groups.n_components} components, the layout {self.n_groups}"
             )
         batch = groups.batch_shape
-        t = np.broadcast_to(np.asarray(time, dtype=np.float64), batch)[..., None]
+        t = broadcast(np.asarray(time, dtype=np.float64), batch)[..., None]
         vec = np.concatenate(
             [
                 self._pack(groups, self.n_groups, "groups", batch),

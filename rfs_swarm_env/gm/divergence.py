@@ -35,6 +35,7 @@ Non-finite numbers are never returned:
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
@@ -194,7 +195,7 @@ class _Rows:
     def of(cls, f: GaussianMixture, g: GaussianMixture, grad: bool, quad: bool = False) -> _Rows:
         batch = np.broadcast_shapes(f.batch_shape, g.batch_shape)
         n_i, n_j, d = f.n_components, g.n_components, f.dim
-        n = int(np.prod(batch, dtype=np.int64))
+        n = math.prod(batch)
 
         def flat(x: np.ndarray, tail: tuple[int, ...]) -> np.ndarray:
             if x.shape != batch + tail:

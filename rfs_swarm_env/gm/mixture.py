@@ -20,12 +20,14 @@ pair, no explicit inverse).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from rfs_swarm_env._kernels.overlaps import log_overlap_flat
+from rfs_swarm_env.utils.arrays import broadcast
 
 __all__ = ["GaussianMixture", "log_overlap", "overlap"]
 
@@ -90,10 +92,10 @@ def log_overlap(
         raise ValueError(f"covariances B have shape {B.shape}, expected {b.shape + (d,)}")
     batch = np.broadcast_shapes(a.shape[:-2], b.shape[:-2])
     n_i, n_j = a.shape[-2], b.shape[-2]
-    n = int(np.prod(batch, dtype=np.int64))
+    n = math.prod(batch)
 
     def flat(x: np.ndarray, tail: tuple[int, ...]) -> np.ndarray:
-        return np.ascontiguousarray(np.broadcast_to(x, batch + tail).reshape((n, *tail)))
+        return np.ascontiguousarray(broadcast(x, batch + tail).reshape((n, *tail)))
 
     af, bf = flat(a, (n_i, d)), flat(b, (n_j, d))
     Af, Bf = flat(A, (n_i, d, d)), flat(B, (n_j, d, d))

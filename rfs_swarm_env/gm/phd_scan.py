@@ -26,6 +26,7 @@ from rfs_swarm_env.gm.phd_model import (
     update_input,
 )
 from rfs_swarm_env.gm.phd_reference import predict, predict_newborn
+from rfs_swarm_env.utils.arrays import broadcast
 
 __all__ = ["reduce", "scan", "update_and_reduce"]
 
@@ -276,9 +277,9 @@ def scan(
     if model.birth.n_components and not spawn:  # predict() already appended it
         jb, d = model.birth.n_components, model.dim
         static = GaussianMixture(
-            np.broadcast_to(model.birth.weights, (B, jb)),
-            np.broadcast_to(model.birth.means, (B, jb, d)),
-            np.broadcast_to(model.birth.covs, (B, jb, d, d)),
+            broadcast(model.birth.weights, (B, jb)),
+            broadcast(model.birth.means, (B, jb, d)),
+            broadcast(model.birth.covs, (B, jb, d, d)),
             validate=False,
         )
         parts.append((static, _k.PREDICTED))

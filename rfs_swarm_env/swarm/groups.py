@@ -17,12 +17,14 @@ loop over groups, agents or components.
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from rfs_swarm_env._kernels.groups import group_moments, nearest_groups
 from rfs_swarm_env.gm.mixture import GaussianMixture, log_overlap
+from rfs_swarm_env.utils.arrays import broadcast
 
 if TYPE_CHECKING:
     from rfs_swarm_env.swarm.config_task import GroupConfig
@@ -105,21 +107,21 @@ def assign_groups(
         return np.zeros(p.shape[:-1], dtype=np.int64)
     batch = np.broadcast_shapes(p.shape[:-2], mu.shape[:-2])
     n = p.shape[-2]
-    nb = int(np.prod(batch, dtype=np.int64))
+    nb = math.prod(batch)
     if assignment_var is not None:
         P = np.zeros((1, 2, 2))
         P_flat = np.zeros((nb, k, 2, 2))
     else:
         P = np.asarray(group_covs, dtype=np.float64)[..., :2, :2]
-        P_flat = np.broadcast_to(P, batch + (k, 2, 2)).reshape(nb, k, 2, 2)
+        P_flat = broadcast(P, batch + (k, 2, 2)).reshape(nb, k, 2, 2)
     el = np.ones(batch + (k,), dtype=bool) if eligible is None else np.asarray(eligible, bool)
     labels = nearest_groups(  # p keeps its trailing entries: the kernel reads the first two
-        np.ascontiguousarray(np.broadcast_to(p, batch + p.shape[-2:])).reshape(nb, n, p.shape[-1]),
-        np.ascontiguousarray(np.broadcast_to(mu, batch + (k, 2)).reshape(nb, k, 2)),
+        np.ascontiguousarray(broadcast(p, batch + p.shape[-2:])).reshape(nb, n, p.shape[-1]),
+        np.ascontiguousarray(broadcast(mu, batch + (k, 2)).reshape(nb, k, 2)),
         np.ascontiguousarray(P_flat),
         float(assignment_var) if assignment_var is not None else 0.0,
         rule == "likelihood",
-        np.ascontiguousarray(np.broadcast_to(el, batch + (k,)).reshape(nb, k)),
+        np.ascontiguousarray(broadcast(el, batch + (k,)).reshape(nb, k)),
     )
     return labels.reshape(batch + (n,))
 
@@ -230,13 +232,13 @@ def moment_match(
     if lab.size and (lab.min() < 0 or lab.max() >= n_groups):
         raise ValueError(f"labels must lie in [0, {n_groups})")
     n = x.shape[-2]
-    nb = int(np.prod(batch, dtype=np.int64))
+    nb = math.prod(batch)
     if fallback_means is None:
         fallback_means = np.zeros((n_groups, d))
     if fallback_covs is None:
         fallback_covs = floor * np.eye(d)
-    fm = np.broadcast_to(np.asarray(fallback_means, dtype=np.float64), batch + (n_groups, d))
-    fc = np.broadcast_to(np.asarray(fallback_covs, dtype=np.float64), batch + (n_groups, d, d))
+    fm = broadcast(np.asarray(fallback_means, dtype=np.float64), batch + (n_groups, d))
+    fc = broadcast(np.asarray(fallback_covs, dtype=np.float64), batch + (n_groups, d, d))
     C = np.zeros((1, 1, d, d)) if covs is None else np.asarray(covs, dtype=np.float64)
     W, mu, cov = group_moments(  # one member set is a batch of one
         lab.reshape(nb, n),

@@ -17,6 +17,7 @@ runs, in order, every observer whose ``modes`` holds ``config.observer.mode``
 
 from __future__ import annotations
 
+import math
 import warnings
 from typing import TYPE_CHECKING, Any, ClassVar
 
@@ -33,6 +34,7 @@ from rfs_swarm_env.swarm.groups import assign_by_likelihood, moment_match, prese
 from rfs_swarm_env.swarm.population import birth_intensity
 from rfs_swarm_env.swarm.sensing import agent_scan, global_scan
 from rfs_swarm_env.swarm.steering import feedback_accelerations, join_radii
+from rfs_swarm_env.utils.arrays import broadcast
 
 if TYPE_CHECKING:
     from rfs_swarm_env.swarm.simulator import SwarmSimulator
@@ -358,12 +360,14 @@ def core_weights(
     p = np.asarray(positions, dtype=np.float64)
     batch, n = p.shape[:-2], p.shape[-2]
     k = centres.shape[-2]
-    nb = int(np.prod(batch, dtype=np.int64))
+    nb = math.prod(batch)
     out = core_membership(
         np.ascontiguousarray(p).reshape(nb, n, p.shape[-1]),
         np.ascontiguousarray(labels, dtype=np.int64).reshape(nb, n),
         np.ascontiguousarray(centres[..., :2], dtype=np.float64).reshape(nb, k, 2),
-        np.ascontiguousarray(np.broadcast_to(radii, batch + (k,)), dtype=np.float64).reshape(nb, k),
+        np.ascontiguousarray(broadcast(np.asarray(radii), batch + (k,)), dtype=np.float64).reshape(
+            nb, k
+        ),
     )
     return out.reshape(batch + (n,))
 

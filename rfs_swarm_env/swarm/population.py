@@ -6,6 +6,7 @@ Pure functions of the configuration (and the episode's generator), used by
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -90,7 +91,7 @@ def draw_agents(
         z = rng.standard_normal((n, 4))
     if z.ndim == 2:
         return prior.means[comp] + np.einsum("nij,nj->ni", L[comp], z)
-    flat = z.reshape(int(np.prod(z.shape[:-2], dtype=np.int64)), n, 4)
+    flat = z.reshape(math.prod(z.shape[:-2]), n, 4)
     return prior.means[comp] + np.einsum("nij,bnj->bni", L[comp], flat).reshape(z.shape)
 
 

@@ -35,6 +35,7 @@ The action of the Gymnasium env maps ``[-1, 1]`` affinely onto the command
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -197,7 +198,7 @@ def feedback_accelerations(
     """
     x = np.asarray(states, dtype=np.float64)
     batch, (n, k) = x.shape[:-2], (x.shape[-2], np.shape(group_means)[-2])
-    nb = int(np.prod(batch, dtype=np.int64))
+    nb = math.prod(batch)
 
     def sets(a: Any, tail: tuple[int, ...], dtype: Any = np.float64) -> np.ndarray:
         a = np.asarray(a, dtype=dtype)
