@@ -480,18 +480,37 @@ def _ragged_rows(streams, counts, offsets, u_out, z_out):
 
 def _ragged_layout(
     streams: np.ndarray, counts: np.ndarray, rows: int | None, packed: bool
-) -> tuple[np.ndarray, np.ndarray, int, int]:
+) -> tuple[np.ndarray, np.ndarray, int, int, int]:
     """Checked ``counts (B,)`` of a ragged draw and its layout: the record offset of each
-    stream, the number of records and the padded width (see :func:`ragged`)."""
+    stream, the number of records, the padded width and the number of records drawn (see
+    :func:`ragged`)."""
     _check_streams(streams)
     B = streams.shape[0]
     c = np.ascontiguousarray(counts, dtype=np.int64)
-    width = int(c.max(initial=0)) if rows is None else int(rows)
-    if c.shape != (B,) or (c.size and (c.min() < 0 or c.max() > width)):
+    offsets = np.empty(B, dtype=np.int64)
+    lo = hi = total = 0
+    if c.shape == (B,):
+        lo, hi, total = _layout(c, offsets)  # offsets: the packed ones
+    width = hi if rows is None else int(rows)
+    if c.shape != (B,) or lo < 0 or hi > width:
+        width = int(c.max(initial=0)) if rows is None else int(rows)
         raise ValueError(f"counts must have shape ({B},) with entries in [0, {width}]")
     if packed:
-        return c, np.cumsum(c) - c, int(c.sum()), width
-    return c, np.arange(B, dtype=np.int64) * width, B * width, width
+        return c, offsets, total, width, total
+    return c, np.arange(B, dtype=np.int64) * width, B * width, width, total
+
+
+@njit(cache=True)
+def _layout(counts, offsets):
+    """``(min, max, sum)`` of ``counts (B,)`` (min and max 0 for B = 0), and
+    ``offsets[b] = sum(counts[:b])``."""
+    lo = hi = total = 0
+    for b in range(counts.shape[0]):
+        v = counts[b]
+        lo, hi = min(lo, v), max(hi, v)
+        offsets[b] = total
+        total += v
+    return lo, hi, total
 
 
 def ragged(
@@ -528,13 +547,11 @@ def ragged(
         ``z (sum(counts), n_normal)``, stream ``b``'s records at ``sum(counts[:b]) + j``: the
         padded result's records in C order (``u_padded[np.arange(rows) < counts[:, None]]``).
     """
-    c, offsets, n_rec, width = _ragged_layout(streams, counts, rows, packed)
+    c, offsets, n_rec, width, drawn = _ragged_layout(streams, counts, rows, packed)
     alloc = np.empty if packed else np.zeros
     u = alloc((n_rec, n_uniform))
     z = alloc((n_rec, n_normal))
-    _ragged_rows(
-        streams, c, offsets, u, z, work=int(c.sum()) * (n_uniform + n_normal), tasks=c.size
-    )
+    _ragged_rows(streams, c, offsets, u, z, work=drawn * (n_uniform + n_normal), tasks=c.size)
     if packed:
         return u, z
     return u.reshape(c.size, width, n_uniform), z.reshape(c.size, width, n_normal)
@@ -581,7 +598,7 @@ def poisson_ragged(
     out : int64 array, shape (B, rows)
         Zero beyond each stream's count; with ``packed`` shape ``(sum(counts),)``.
     """
-    c, offsets, n_rec, width = _ragged_layout(streams, counts, rows, packed)
+    c, offsets, n_rec, width, drawn = _ragged_layout(streams, counts, rows, packed)
     B = c.size
     means = np.asarray(lam, dtype=np.float64)
     if means.shape not in ((), (B,)):
@@ -594,5 +611,5 @@ def poisson_ragged(
             f"lam must be finite, >= 0 and <= POISSON_LAM_MAX, got lam[{i}] = {float(means[i])!r}"
         )
     out = np.zeros(n_rec, dtype=np.int64)
-    _poisson_ragged_rows(streams, c, offsets, means, out, work=int(c.sum()), tasks=B)
+    _poisson_ragged_rows(streams, c, offsets, means, out, work=drawn, tasks=B)
     return out if packed else out.reshape(B, width)

@@ -424,12 +424,18 @@ class PHDFilter:
             return np.arange(self.n_observers)
         return self.pending_rows
 
+    def _members(self, ids: np.ndarray) -> np.ndarray:
+        """Bool mask ``(n_observers,)``: True at the filters ``ids`` (int array)."""
+        out = np.zeros(self.n_observers, dtype=bool)
+        out[ids] = True
+        return out
+
     def _merge_pending(self, new: GaussianMixture, ids: np.ndarray) -> None:
         """Pending births = ``new`` for the filters ``ids`` (one row each) and the previous
         births of every other filter, padded to the wider of the two (zero-weight slots)."""
         old = self.pending_birth
         have = self._pending_ids() if old is not None else ids[:0]
-        keep = ~np.isin(have, ids)
+        keep = ~self._members(ids)[have]
         if not keep.any():
             self.pending_birth, self.pending_rows = new, ids
             return
@@ -454,7 +460,7 @@ class PHDFilter:
             return
         gone = np.flatnonzero(r) if r.dtype == np.bool_ else r.ravel()
         have = self._pending_ids()
-        keep = ~np.isin(have, gone)
+        keep = ~self._members(gone)[have]
         if keep.all():
             return
         if not keep.any():

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rfs_swarm_env._kernels.checks import finite_nonnegative_mixture
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.gm.motion import process_noise, transition_matrices
 
@@ -288,13 +289,10 @@ def check_intensity(model: PHDModel, intensity: GaussianMixture, *, batched: boo
         raise ValueError(f"intensity has dimension {intensity.dim}, the model {model.dim}")
     if batched and len(intensity.batch_shape) != 1:
         raise ValueError(f"intensity must have batch shape (B,), got {intensity.batch_shape}")
-    if not (
-        np.isfinite(intensity.weights).all()
-        and np.isfinite(intensity.means).all()
-        and np.isfinite(intensity.covs).all()
-    ):
+    bad = finite_nonnegative_mixture(intensity.weights, intensity.means, intensity.covs)
+    if bad == 1:
         raise ValueError("intensity must be finite (found NaN or inf)")
-    if intensity.weights.size and intensity.weights.min() < 0:
+    if bad == 2:
         raise ValueError("intensity weights must be non-negative")
 
 
