@@ -13,16 +13,29 @@ the policy (:func:`use_threads`) is:
   tasks, so that a thread that the OS descheduled (shared machine) does not hold up the call.
 
 The decision depends on the call's sizes only, never on the machine's load, so a run's speed is
-reproducible too. Results are identical either way (the tasks are independent); only the wall
-time differs. :func:`set_policy` changes the threshold (``None``: never threaded) for the whole
-package, e.g. to run serially beside other jobs on a shared machine.
+reproducible too.
+
+Idle threads sleep: unless ``OMP_WAIT_POLICY`` is set already, importing this module sets it to
+``PASSIVE`` before numba starts its OpenMP thread pool (the ``omp`` threading layer). With
+OpenMP's default a worker spins after each threaded call and burns a core through the serial
+Python between calls, which shows as process CPU time, and as a core taken from the other
+processes of a vector env, without a gain in wall time (README, Performance). Set
+``OMP_WAIT_POLICY=ACTIVE`` before the import to keep the spinning; like every OpenMP setting it
+is read once per OpenMP runtime, when that runtime loads.
+
+Results are identical either way (the tasks are independent); only the wall time differs.
+:func:`set_policy` changes the threshold (``None``: never threaded) for the whole package, e.g.
+to run serially beside other jobs on a shared machine.
 """
 
 from __future__ import annotations
 
+import os
 import types
 from collections.abc import Callable
 from typing import Any
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before numba loads its OpenMP runtime
 
 import numba
 from numba import njit

@@ -62,3 +62,26 @@ def test_set_policy_none_means_never_threaded() -> None:
 def test_set_policy_rejects_bad_thresholds(bad: object) -> None:
     with pytest.raises(ValueError, match="min_work"):
         threads.set_policy(bad)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(("given", "expected"), [(None, "PASSIVE"), ("ACTIVE", "ACTIVE")])
+def test_idle_threads_sleep_unless_the_user_chose(given, expected) -> None:
+    """Importing the package sets OMP_WAIT_POLICY=PASSIVE for numba's OpenMP pool, and keeps a
+    value the user set; the variable is in the C environment when the pool starts."""
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    if given is not None:
+        env["OMP_WAIT_POLICY"] = given
+    code = (
+        "import ctypes, ctypes.util, numpy as np, rfs_swarm_env\n"
+        "from rfs_swarm_env._kernels.threads import ParallelKernel\n"
+        "libc = ctypes.CDLL(ctypes.util.find_library('c'))\n"
+        "libc.getenv.restype = ctypes.c_char_p\n"
+        "print(libc.getenv(b'OMP_WAIT_POLICY').decode())\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+    )
+    assert out.stdout.strip() == expected
