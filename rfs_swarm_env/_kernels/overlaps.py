@@ -236,21 +236,8 @@ def _row_pass(a, A, bT, BT, n, i, lb, pb, xb, bad):
 
 
 @njit(inline="always", **_NJIT_VEC)
-def _row(a, A, bT, BT, n, i):
-    """Row ``(n, i)`` against every ``j`` (:func:`_row_pass`) in fresh scratch arrays:
-    ``(log-terms, pivots, bad flags, solutions (d, J))``."""
-    n_j = bT.shape[2]
-    lb = np.empty(n_j)
-    pb = np.empty(n_j)
-    bad = np.empty(n_j)
-    xb = np.empty((a.shape[2], n_j))
-    _row_pass(a, A, bT, BT, n, i, lb, pb, xb, bad)
-    return lb, pb, bad, xb
-
-
-@njit(inline="always", **_NJIT_VEC)
 def _soa_overlap_row(n, i, lb, bad, xb, out_log, out_sol, want_sol):
-    """:func:`_overlap_row` from the row terms of :func:`_row`; returns the row's count of
+    """:func:`_overlap_row` from the row terms of :func:`_row_pass`; returns the row's count of
     pairs that are not positive definite."""
     nb = 0.0
     for j in range(lb.shape[0]):
@@ -265,7 +252,7 @@ def _soa_overlap_row(n, i, lb, bad, xb, out_log, out_sol, want_sol):
 
 @njit(inline="always", **_NJIT_VEC)
 def _soa_stats_row(n, i, lb, pb, bad, xb, log_v, lse, gbar, qsum, hsum, want_grad, want_quad):
-    """:func:`_stats_row` from the row terms of :func:`_row` (two passes over ``j``: the
+    """:func:`_stats_row` from the row terms of :func:`_row_pass` (two passes over ``j``: the
     maximum, then the weights); returns the row's count of pairs that are not positive
     definite."""
     n_j, d = lb.shape[0], xb.shape[0]
@@ -315,13 +302,19 @@ def _soa_rows(
     a, A, bT, BT, out_log, out_sol, log_v, lse, gbar, qsum, hsum, reduce, want_a, want_b,
 ):  # fmt: skip
     """:func:`_pair_rows` for d in (2, 4) with the second set in SoA layout."""
-    n_i = a.shape[1]
+    n_i, d, n_j = a.shape[1], a.shape[2], bT.shape[2]
     total = a.shape[0] * n_i
     bad_row = np.zeros(total)
     for flat in prange(total):
         n = flat // n_i
         i = flat % n_i
-        lb, pb, bad, xb = _row(a, A, bT, BT, n, i)
+        # The row's scratch, allocated here: from an inline helper returning the four arrays
+        # the kernel ran measurably slower.
+        lb = np.empty(n_j)  # log-terms
+        pb = np.empty(n_j)  # pivot products, then weights
+        bad = np.empty(n_j)  # 1.0 where the pair covariance is not positive definite
+        xb = np.empty((d, n_j))  # solutions
+        _row_pass(a, A, bT, BT, n, i, lb, pb, xb, bad)
         if reduce:
             bad_row[flat] = _soa_stats_row(
                 n, i, lb, pb, bad, xb, log_v, lse, gbar, qsum, hsum, want_a, want_b
