@@ -73,6 +73,7 @@ import numpy as np
 from numba import njit, prange
 
 from rfs_swarm_env._kernels.threads import parallel_kernel
+from rfs_swarm_env.utils.arrays import broadcast
 
 __all__ = [
     "POISSON_LAM_MAX",
@@ -603,7 +604,7 @@ def poisson_ragged(
     means = np.asarray(lam, dtype=np.float64)
     if means.shape not in ((), (B,)):
         raise ValueError(f"lam must be a float or have shape ({B},), got {means.shape}")
-    means = np.ascontiguousarray(np.broadcast_to(means, (B,)))
+    means = np.ascontiguousarray(broadcast(means, (B,)))
     bad = ~((means >= 0.0) & (means <= POISSON_LAM_MAX))
     if bad.any():
         i = int(np.flatnonzero(bad)[0])

@@ -240,8 +240,9 @@ class MPCProblem(_Batch):
 
     def evaluate(self, u: np.ndarray, want_grad: bool) -> tuple[float, np.ndarray, np.ndarray]:
         """``(sum_b J_b, J (n,), dJ/du (n, H, K, 2))`` at controls ``u (n, H, K, 2)``."""
-        n = self.shape[0]
-        grad = np.empty(self.shape) if want_grad else np.empty((n, 1, 1, CONTROL_DIM))
+        shape = self.shape
+        n = shape[0]
+        grad = np.empty(shape) if want_grad else np.empty((n, 1, 1, CONTROL_DIM))
         values = np.empty(n)
         total = _batch_objective(
             u, self.m0, self.A, self.B, self.dims_tuple, self.r, self.logw, self.w, self.tx,

@@ -47,6 +47,7 @@ from rfs_swarm_env.envs.observation import (
     state_bounds,
 )
 from rfs_swarm_env.gm.mixture import GaussianMixture
+from rfs_swarm_env.utils.arrays import broadcast
 
 __all__ = ["AgentObservationLayout", "DecodedAgentObservation"]
 
@@ -218,7 +219,7 @@ class AgentObservationLayout(BoundedLayout):
         out[:, sl["target_means"]] = rel.reshape(n, 4 * t)
         chol = chol_rows(tg.covs, "target")
         out[:, sl["target_chol"]] = chol.reshape(n, -1) if tg.batch_shape else chol.reshape(-1)
-        out[:, sl["time"]] = np.broadcast_to(np.asarray(time, dtype=np.float64), (n,))[:, None]
+        out[:, sl["time"]] = broadcast(np.asarray(time, dtype=np.float64), (n,))[:, None]
         if not np.all(np.isfinite(out)):
             raise ValueError("agent observation contains NaN or inf")
         np.clip(out, self.low.astype(np.float64), self.high.astype(np.float64), out=out)

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rfs_swarm_env._kernels.overlaps import log_overlap_flat
-from rfs_swarm_env.utils.arrays import broadcast
+from rfs_swarm_env.utils.arrays import broadcast, identities
 
 __all__ = ["GaussianMixture", "log_overlap", "overlap"]
 
@@ -303,7 +303,7 @@ class GaussianMixture:
         filler = GaussianMixture(
             np.zeros(b + (extra,)),
             np.zeros(b + (extra, d)),
-            np.broadcast_to(np.eye(d), b + (extra, d, d)).copy(),
+            identities(b + (extra,), d),
             validate=False,
         )
         return GaussianMixture.concatenate([self, filler])

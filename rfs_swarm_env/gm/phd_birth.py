@@ -14,6 +14,7 @@ import numpy as np
 
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.gm.phd_model import PHDModel, as_measurements, nonneg
+from rfs_swarm_env.utils.arrays import identities
 
 __all__ = ["birth_from_measurements", "births_for_rows", "compact_births"]
 
@@ -113,7 +114,7 @@ def _packed(
     d = means.shape[-1]
     w = np.zeros((b, width))
     m = np.zeros((b, width, d))
-    P = np.broadcast_to(np.eye(d), (b, width, d, d)).copy()
+    P = identities((b, width), d)
     w[rows, slot] = weights
     m[rows, slot] = means
     P[rows, slot] = covs
@@ -163,7 +164,7 @@ def births_for_rows(births: GaussianMixture, rows: np.ndarray, ids: np.ndarray) 
         return GaussianMixture(
             np.zeros((ids.size, J)),
             np.zeros((ids.size, J, d)),
-            np.broadcast_to(np.eye(d), (ids.size, J, d, d)).copy(),
+            identities((ids.size, J), d),
             validate=False,
         )
     pos = np.minimum(np.searchsorted(rows, ids), rows.size - 1)

@@ -70,6 +70,7 @@ from rfs_swarm_env.swarm.observers import agent_groups, warn_neighbours
 from rfs_swarm_env.swarm.population import RESET_OPTIONS, birth_intensity, reset_options
 from rfs_swarm_env.swarm.reward import formation_divergence, formation_targets, target_mass
 from rfs_swarm_env.swarm.steering import join_radii
+from rfs_swarm_env.utils.arrays import broadcast
 from rfs_swarm_env.utils.memory import check_limit
 
 _ARRAYS = ("weights", "means", "covs")  # a GaussianMixture's arrays
@@ -474,7 +475,7 @@ class BatchSimulator:
             "n_alive": n_alive,
             "births": np.asarray(births, dtype=np.int64),
             "deaths": np.asarray(deaths, dtype=np.int64),
-            "births_dropped": np.broadcast_to(np.asarray(dropped, dtype=np.int64), (B,)).copy(),
+            "births_dropped": np.array(broadcast(np.asarray(dropped, dtype=np.int64), (B,))),
             "expected_count": (
                 central.intensity.weights.sum(axis=-1)
                 if central is not None

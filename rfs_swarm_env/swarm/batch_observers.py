@@ -27,6 +27,7 @@ from rfs_swarm_env.swarm.observers import (
     start_intensity,
 )
 from rfs_swarm_env.swarm.sensing import pack
+from rfs_swarm_env.utils.arrays import identities
 
 if TYPE_CHECKING:
     from rfs_swarm_env.swarm.batch import BatchSimulator
@@ -102,7 +103,7 @@ class BatchCentralPHD:
         self.intensity = GaussianMixture(
             np.zeros((n_swarms, j)),
             np.zeros((n_swarms, j, 4)),
-            np.broadcast_to(np.eye(4), (n_swarms, j, 4, 4)).copy(),
+            identities((n_swarms, j), 4),
             validate=False,
         )
         self.labels = np.full((n_swarms, j), -1, dtype=np.int64)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["broadcast"]
+__all__ = ["broadcast", "identities"]
 
 
 def broadcast(x: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
@@ -26,3 +26,11 @@ def broadcast(x: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
     if lead > 0 and shape[lead:] == x.shape and shape[:lead] == (1,) * lead:
         return x.reshape(shape)
     return np.broadcast_to(x, shape)
+
+
+def identities(shape: tuple[int, ...], d: int) -> np.ndarray:
+    """A new array ``(*shape, d, d)`` of ``d x d`` identity matrices (the covariance of an
+    unused mixture slot)."""
+    out = np.empty(shape + (d, d))
+    out[...] = np.eye(d)
+    return out

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from rfs_swarm_env.utils.arrays import broadcast
+from rfs_swarm_env.utils.arrays import broadcast, identities
 
 
 @pytest.mark.parametrize(
@@ -37,3 +37,12 @@ def test_shapes_that_do_not_broadcast_raise():
         broadcast(np.ones((3, 4)), (2, 4))
     with pytest.raises(ValueError):
         broadcast(np.ones((3, 4)), (3,))
+
+
+@pytest.mark.parametrize(("shape", "d"), [((), 2), ((3,), 4), ((2, 0), 4), ((1, 5), 1)])
+def test_identities_are_fresh_identity_stacks(shape, d):
+    out = identities(shape, d)
+    np.testing.assert_array_equal(out, np.broadcast_to(np.eye(d), shape + (d, d)))
+    assert out.flags.writeable and out.flags.c_contiguous
+    out[...] = 0.0  # its own memory
+    np.testing.assert_array_equal(identities(shape, d), np.broadcast_to(np.eye(d), shape + (d, d)))
