@@ -220,14 +220,19 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _wait_port(port: int, timeout: float) -> None:
+def _wait_port(port: int, timeout: float, head: subprocess.Popen, log: Path) -> None:
+    """Wait for the head's GCS port; fail early, with the head's output, if it exits."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         with socket.socket() as s:
             if s.connect_ex(("127.0.0.1", port)) == 0:
                 return
+        if head.poll() is not None:
+            raise RuntimeError(f"ray start exited ({head.returncode}):\n{log.read_text()[-3000:]}")
         time.sleep(0.5)
-    raise TimeoutError(f"ray head did not open port {port} in {timeout} s")
+    raise TimeoutError(
+        f"ray head did not open port {port} in {timeout} s:\n{log.read_text()[-3000:]}"
+    )
 
 
 @pytest.mark.rllib
@@ -237,27 +242,29 @@ def test_local_cluster_train_checkpoint_evaluate(tmp_path):
     port = _free_port()
     temp = tempfile.mkdtemp(prefix="rt", dir="/tmp")  # short: ray's socket paths are limited
     env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
-    head = subprocess.Popen(
-        [
-            str(ray_exe),
-            "start",
-            "--head",
-            "--block",
-            f"--port={port}",
-            "--node-ip-address=127.0.0.1",
-            "--num-cpus=3",
-            "--include-dashboard=false",
-            "--disable-usage-stats",
-            f"--temp-dir={temp}",
-        ],
-        env=env,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        start_new_session=True,  # its own process group: stopped below, and only it
-    )
+    log = tmp_path / "ray_head.log"
+    with open(log, "w") as out:
+        head = subprocess.Popen(
+            [
+                str(ray_exe),
+                "start",
+                "--head",
+                "--block",
+                f"--port={port}",
+                "--node-ip-address=127.0.0.1",
+                "--num-cpus=3",
+                "--include-dashboard=false",
+                "--disable-usage-stats",
+                f"--temp-dir={temp}",
+            ],
+            env=env,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,  # its own process group: stopped below, and only it
+        )
     run = tmp_path / "run"
     try:
-        _wait_port(port, 90)
+        _wait_port(port, 240, head, log)  # a first start on a fresh 2-core machine: slow
         cmd = [
             sys.executable,
             str(BASELINES / "train_rllib.py"),
