@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import platform
 import sys
+import zlib
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -263,7 +264,7 @@ def record(names: list[str] | None = None, *, machine: bool = False) -> None:
     target = GOLDEN_DIR
     if machine:
         fp = machine_fingerprint()
-        digest = format(hash_text(json.dumps(fp, sort_keys=True)), "08x")
+        digest = format(zlib.crc32(json.dumps(fp, sort_keys=True).encode()), "08x")
         target = MACHINES_DIR / f"{fp['llvm_cpu']}-{digest}"
         target.mkdir(parents=True, exist_ok=True)
         (target / "machine.json").write_text(json.dumps(fp, indent=1, sort_keys=True) + "\n")
@@ -275,13 +276,6 @@ def record(names: list[str] | None = None, *, machine: bool = False) -> None:
         np.savez_compressed(target / f"{name}.npz", **data)
         size = (target / f"{name}.npz").stat().st_size
         print(f"{target.name}/{name}: {len(data)} arrays, {size / 1024:.0f} KiB")
-
-
-def hash_text(text: str) -> int:
-    """A stable 32-bit hash of ``text`` (CRC-32; Python's ``hash`` of a str is salted)."""
-    import zlib
-
-    return zlib.crc32(text.encode())
 
 
 if __name__ == "__main__":

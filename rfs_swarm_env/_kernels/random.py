@@ -445,6 +445,25 @@ def random(streams: np.ndarray, out: np.ndarray) -> np.ndarray:
     return out
 
 
+def _check_means(lam: np.ndarray) -> None:
+    """Raise unless every Poisson mean of ``lam (B,) float64`` is finite and in
+    ``[0, POISSON_LAM_MAX]``."""
+    i = _first_bad_mean(lam)
+    if i >= 0:
+        raise ValueError(
+            f"lam must be finite, >= 0 and <= POISSON_LAM_MAX, got lam[{i}] = {float(lam[i])!r}"
+        )
+
+
+@njit(cache=True)
+def _first_bad_mean(lam):
+    """The first ``b`` with ``lam[b]`` NaN, negative or above ``POISSON_LAM_MAX``, or -1."""
+    for b in range(lam.shape[0]):
+        if not (lam[b] >= 0.0 and lam[b] <= POISSON_LAM_MAX):
+            return b
+    return -1
+
+
 def poisson(streams: np.ndarray, lam: np.ndarray, out: np.ndarray) -> np.ndarray:
     """Fill ``out (B,) int64`` with one Poisson(``lam[b]``) count per stream; returns ``out``.
 
@@ -455,12 +474,7 @@ def poisson(streams: np.ndarray, lam: np.ndarray, out: np.ndarray) -> np.ndarray
     lam = np.ascontiguousarray(lam, dtype=np.float64)
     if out.ndim != 1 or lam.shape != out.shape:
         raise ValueError(f"lam and out must both have shape (B,), got {lam.shape}, {out.shape}")
-    bad = ~((lam >= 0.0) & (lam <= POISSON_LAM_MAX))
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        raise ValueError(
-            f"lam must be finite, >= 0 and <= POISSON_LAM_MAX, got lam[{i}] = {float(lam[i])!r}"
-        )
+    _check_means(lam)
     _poisson_rows(streams, lam, out, work=out.size, tasks=out.shape[0])
     return out
 
@@ -605,12 +619,7 @@ def poisson_ragged(
     if means.shape not in ((), (B,)):
         raise ValueError(f"lam must be a float or have shape ({B},), got {means.shape}")
     means = np.ascontiguousarray(broadcast(means, (B,)))
-    bad = ~((means >= 0.0) & (means <= POISSON_LAM_MAX))
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        raise ValueError(
-            f"lam must be finite, >= 0 and <= POISSON_LAM_MAX, got lam[{i}] = {float(means[i])!r}"
-        )
+    _check_means(means)
     out = np.zeros(n_rec, dtype=np.int64)
     _poisson_ragged_rows(streams, c, offsets, means, out, work=drawn, tasks=B)
     return out if packed else out.reshape(B, width)

@@ -353,7 +353,7 @@ def _check_mixture(name: str, mix: object) -> GaussianMixture:
         raise ValueError(
             f"{name} must have state dimension {STATE_DIM} ([p_x, p_y, v_x, v_y]), got {mix.dim}"
         )
-    for attr in ("weights", "means", "covs"):
+    for attr in GaussianMixture.ARRAYS:
         arr = getattr(mix, attr)
         if not np.all(np.isfinite(arr)):
             raise ValueError(f"{name}.{attr} must be finite (found NaN or inf)")

@@ -96,7 +96,7 @@ def _check_inputs(mix: GaussianMixture, name: str) -> None:
     """NaN / inf in a mixture that skipped validation raises ``ValueError`` naming it."""
     if mix.validate:
         return  # checked at construction
-    for part in ("weights", "means", "covs"):
+    for part in GaussianMixture.ARRAYS:
         if not np.isfinite(getattr(mix, part)).all():
             raise ValueError(
                 f"{name}.{part} contains NaN or inf (a GaussianMixture built with "

@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
@@ -145,6 +146,9 @@ class GaussianMixture:
     means: np.ndarray
     covs: np.ndarray
     validate: bool = field(default=True, repr=False, kw_only=True)
+
+    ARRAYS: ClassVar[tuple[str, str, str]] = ("weights", "means", "covs")
+    """The names of the three arrays, in the constructor's order."""
 
     def __post_init__(self) -> None:
         if not self.validate:

@@ -73,8 +73,6 @@ from rfs_swarm_env.swarm.steering import join_radii
 from rfs_swarm_env.utils.arrays import broadcast
 from rfs_swarm_env.utils.memory import check_limit
 
-_ARRAYS = ("weights", "means", "covs")  # a GaussianMixture's arrays
-
 __all__ = ["BATCH_INFO_KEYS", "BATCH_RESET_OPTIONS", "BatchSimulator"]
 
 
@@ -457,7 +455,10 @@ class BatchSimulator:
         if self.central is not None or self.gates_stragglers:  # both against one formation
             est = self.group_estimate
             both = GaussianMixture(
-                *(np.stack([getattr(truth, a), getattr(est, a)], axis=1) for a in _ARRAYS),
+                *(
+                    np.stack([getattr(truth, a), getattr(est, a)], axis=1)
+                    for a in GaussianMixture.ARRAYS
+                ),
                 validate=False,
             )
             d = formation_divergence(both, self.targets, n_alive, self.config)

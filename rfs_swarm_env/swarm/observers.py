@@ -365,9 +365,7 @@ def core_weights(
         np.ascontiguousarray(p).reshape(nb, n, p.shape[-1]),
         np.ascontiguousarray(labels, dtype=np.int64).reshape(nb, n),
         np.ascontiguousarray(centres[..., :2], dtype=np.float64).reshape(nb, k, 2),
-        np.ascontiguousarray(broadcast(np.asarray(radii), batch + (k,)), dtype=np.float64).reshape(
-            nb, k
-        ),
+        np.ascontiguousarray(broadcast(np.asarray(radii, np.float64), batch + (k,))).reshape(nb, k),
     )
     return out.reshape(batch + (n,))
 

@@ -232,6 +232,10 @@ def test_poisson_rejects_a_bad_mean() -> None:
         rnd.poisson(streams, np.array([1.0, math.nan]), np.empty(2, dtype=np.int64))
     with pytest.raises(ValueError, match="shape"):
         rnd.poisson(streams, np.ones(3), np.empty(2, dtype=np.int64))
+    with pytest.raises(ValueError, match=r"lam\[0\] = -1\.0"):  # the ragged draw: same check
+        rnd.poisson_ragged(streams, np.array([2, 1]), np.array([-1.0, 1.0]))
+    with pytest.raises(ValueError, match=r"lam\[1\] = inf"):
+        rnd.poisson_ragged(streams, np.array([2, 1]), np.array([1.0, math.inf]))
 
 
 # ------------------------------------------------------------------------------ the streams
