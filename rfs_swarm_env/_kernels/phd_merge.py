@@ -188,7 +188,7 @@ def _cell(x, x0, ih, n):
     return min(max(math.floor((x - x0) * ih), 0), n - 1)
 
 
-@njit(**_NJIT)
+@njit(inline="always", **_NJIT)
 def _gate(items, lo, hi, alive, pos, ec, r2, best, cand, n_cand):
     """Drop the assigned entries of the list ``items[lo:hi]`` (order kept) and append to
     ``cand`` (from ``n_cand``) those within the position gate of ``best``: ``e = best`` or
@@ -210,7 +210,7 @@ def _gate(items, lo, hi, alive, pos, ec, r2, best, cand, n_cand):
     return out, n_cand
 
 
-@njit(**_NJIT)
+@njit(inline="always", **_NJIT)
 def _gather(grid, n_big, g_end, alive, pos, ec, r2, best, cand):
     """The candidates of leader ``best`` into ``cand``: the entries of the 3 x 3 cells around
     its cell and of the shared list within its position gate (:func:`_gate`, which drops the
@@ -228,13 +228,14 @@ def _gather(grid, n_big, g_end, alive, pos, ec, r2, best, cand):
     return n_cand, n_big
 
 
-@njit(**_NJIT)
+@njit(inline="always", **_NJIT)
 def _order_members(members, n_mem, em):
     """Sort ``members[:n_mem]`` by increasing first coordinate ``em[:, 0]`` (insertion sort,
     equal coordinates kept in their order); returns whether two are equal (then
-    :func:`_order_ties` puts them in the order of ``np.argsort(em[:ne, 0])``). No calls
-    inside: numba's reference counts of the arrays, taken at the entry, are then dropped (a
-    call per cluster)."""
+    :func:`_order_ties` puts them in the order of ``np.argsort(em[:ne, 0])``). Inlined,
+    like the other helpers of the cluster loop (:func:`_gather`, :func:`_gate`,
+    :func:`_moments`): as calls, numba takes and drops the reference counts of their arrays
+    at every cluster, which dominates the merge of small mixtures (bench_phd, B = 1000)."""
     tie = False
     for t in range(1, n_mem):
         e = members[t]
@@ -460,7 +461,7 @@ def _inverses(ctab, ec, ne, d):
     return inv, bad, used
 
 
-@njit(**_NJIT)
+@njit(inline="always", **_NJIT)
 def _moments(members, n_mem, ew, em, ec, ctab, mu, P, k, d):
     """The moment match of ``members[:n_mem]`` (summed in that order): mean into ``mu (d,)``,
     covariance into ``P (d, d)``; returns the total weight."""
