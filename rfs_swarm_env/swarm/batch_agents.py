@@ -37,7 +37,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.spatial import cKDTree
 
-from rfs_swarm_env._kernels import random as streams_rng
+from rfs_swarm_env._kernels import random_ragged
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.gm.phd import PHDFilter
 from rfs_swarm_env.swarm.config import SwarmConfig
@@ -127,10 +127,10 @@ def agent_scans(
     # detections: one uniform per pair, two normals per detection (the packed ragged draws
     # come swarm after swarm, which is the order of the pairs and of the sensors)
     obs, tgt = _pairs(p, sb, r)
-    u, _ = streams_rng.ragged(streams, np.bincount(sb[obs], minlength=B), 1, 0, packed=True)
+    u, _ = random_ragged.ragged(streams, np.bincount(sb[obs], minlength=B), 1, 0, packed=True)
     hit = u[:, 0] < detection_prob
     obs, tgt = obs[hit], tgt[hit]
-    _, e = streams_rng.ragged(streams, np.bincount(sb[obs], minlength=B), 0, 2, packed=True)
+    _, e = random_ragged.ragged(streams, np.bincount(sb[obs], minlength=B), 0, 2, packed=True)
     z_det = p[tgt] + noise_std * e
     c_obs, z_clut = _clutter(streams, p, sb, B, r, clutter_rate)
     sensor = np.concatenate([obs, c_obs])
@@ -171,9 +171,9 @@ def _clutter(
     if not (clutter_rate > 0 and n):
         return np.zeros(0, dtype=np.int64), np.zeros((0, 2))
     n_live = np.bincount(sb, minlength=B)
-    k = streams_rng.poisson_ragged(streams, n_live, clutter_rate, packed=True)
+    k = random_ragged.poisson_ragged(streams, n_live, clutter_rate, packed=True)
     c_obs = np.repeat(np.arange(n), k)
-    uc, _ = streams_rng.ragged(streams, np.bincount(sb[c_obs], minlength=B), 2, 0, packed=True)
+    uc, _ = random_ragged.ragged(streams, np.bincount(sb[c_obs], minlength=B), 2, 0, packed=True)
     return c_obs, disc_points(p[c_obs], r, uc[:, 0], uc[:, 1])
 
 

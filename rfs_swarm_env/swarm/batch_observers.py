@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from rfs_swarm_env._kernels import random as streams_rng
+from rfs_swarm_env._kernels import random_ragged
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.gm.phd import scan as phd_scan
 from rfs_swarm_env.swarm.config import SwarmConfig
@@ -76,7 +77,7 @@ def global_scans(
     clut_b = np.zeros(0, dtype=np.int64)
     z_clut = np.zeros((0, 2))
     if m_c:
-        uc, _ = streams_rng.ragged(streams, n_c, 2, 0, m_c)
+        uc, _ = random_ragged.ragged(streams, n_c, 2, 0, m_c)
         clut_b, slot = np.nonzero(np.arange(m_c)[None, :] < n_c[:, None])
         lo, span = np.array([x0, y0]), np.array([x1 - x0, y1 - y0])
         z_clut = lo + span * uc[clut_b, slot]

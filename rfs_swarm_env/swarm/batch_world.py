@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from rfs_swarm_env._kernels import random as streams_rng
+from rfs_swarm_env._kernels import random_ragged
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.swarm.groups import assign_agents, present
 from rfs_swarm_env.swarm.population import inside_arena
@@ -127,7 +128,7 @@ def births(sim: BatchSimulator, tables: BirthTables) -> tuple[np.ndarray, np.nda
     m = int(take.max())
     if m == 0:
         return take, n - take
-    u, z = streams_rng.ragged(sim.streams, take, 1, 4, m)
+    u, z = random_ragged.ragged(sim.streams, take, 1, 4, m)
     x = inside_arena(tables.draw(u[..., 0], z), sim.config, sim.dynamics)
     est = sim.group_estimate
     lab = assign_agents(x[..., :2], est, sim.config.groups, eligible=present(est.weights))
