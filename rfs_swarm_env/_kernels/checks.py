@@ -6,7 +6,7 @@ import math
 
 from numba import njit
 
-__all__ = ["finite_nonnegative_mixture"]
+__all__ = ["finite_nonnegative_mixture", "first_outside", "first_zero_row"]
 
 
 @njit(cache=True)
@@ -28,3 +28,24 @@ def finite_nonnegative_mixture(weights, means, covs):
         if v < 0.0:
             return 2
     return 0
+
+
+@njit(cache=True)
+def first_outside(x, lo, hi):
+    """The first index ``i`` of the 1-D ``x`` with ``x[i]`` NaN or outside ``[lo, hi]``, or -1."""
+    for i in range(x.shape[0]):
+        if not (x[i] >= lo and x[i] <= hi):
+            return i
+    return -1
+
+
+@njit(cache=True)
+def first_zero_row(x):
+    """The first row of the 2-D integer ``x`` whose entries are all zero, or -1."""
+    for i in range(x.shape[0]):
+        nonzero = False
+        for j in range(x.shape[1]):
+            nonzero |= x[i, j] != 0
+        if not nonzero:
+            return i
+    return -1

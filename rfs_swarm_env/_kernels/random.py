@@ -71,6 +71,7 @@ from collections.abc import Iterable
 import numpy as np
 from numba import njit, prange
 
+from rfs_swarm_env._kernels.checks import first_outside, first_zero_row
 from rfs_swarm_env._kernels.threads import parallel_kernel
 
 __all__ = [
@@ -184,21 +185,12 @@ def check_streams(streams: object) -> None:
     flags = streams.flags
     if not (flags.c_contiguous and flags.writeable):
         raise ValueError("streams must be C-contiguous and writeable (the draws advance it)")
-    if _first_zero_row(streams) >= 0:
+    if first_zero_row(streams) >= 0:
         zero = ~streams.any(axis=1)
         raise ValueError(
             f"stream rows {np.flatnonzero(zero).tolist()} are all zero (not seeded): "
             "use seed_streams"
         )
-
-
-@njit(cache=True)
-def _first_zero_row(streams):
-    """The first row of ``streams (B, 4)`` that is all zero (an unseeded stream), or -1."""
-    for b in range(streams.shape[0]):
-        if not (streams[b, 0] | streams[b, 1] | streams[b, 2] | streams[b, 3]):
-            return b
-    return -1
 
 
 # --------------------------------------------------------------------------- scalar draws
@@ -444,20 +436,11 @@ def random(streams: np.ndarray, out: np.ndarray) -> np.ndarray:
 def check_means(lam: np.ndarray) -> None:
     """Raise unless every Poisson mean of ``lam (B,) float64`` is finite and in
     ``[0, POISSON_LAM_MAX]``."""
-    i = _first_bad_mean(lam)
+    i = first_outside(lam, 0.0, POISSON_LAM_MAX)
     if i >= 0:
         raise ValueError(
             f"lam must be finite, >= 0 and <= POISSON_LAM_MAX, got lam[{i}] = {float(lam[i])!r}"
         )
-
-
-@njit(cache=True)
-def _first_bad_mean(lam):
-    """The first ``b`` with ``lam[b]`` NaN, negative or above ``POISSON_LAM_MAX``, or -1."""
-    for b in range(lam.shape[0]):
-        if not (lam[b] >= 0.0 and lam[b] <= POISSON_LAM_MAX):
-            return b
-    return -1
 
 
 def poisson(streams: np.ndarray, lam: np.ndarray, out: np.ndarray) -> np.ndarray:

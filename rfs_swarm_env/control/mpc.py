@@ -353,12 +353,11 @@ def _check_mixture(name: str, mix: object) -> GaussianMixture:
         raise ValueError(
             f"{name} must have state dimension {STATE_DIM} ([p_x, p_y, v_x, v_y]), got {mix.dim}"
         )
-    for attr in GaussianMixture.ARRAYS:
-        arr = getattr(mix, attr)
-        if not np.all(np.isfinite(arr)):
-            raise ValueError(f"{name}.{attr} must be finite (found NaN or inf)")
-    if np.any(mix.weights < 0):
+    defect = mix.defect()
+    if defect == "negative":
         raise ValueError(f"{name}.weights must be non-negative")
+    if defect is not None:
+        raise ValueError(f"{name}.{defect} must be finite (found NaN or inf)")
     return mix
 
 

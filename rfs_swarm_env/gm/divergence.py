@@ -96,12 +96,12 @@ def _check_inputs(mix: GaussianMixture, name: str) -> None:
     """NaN / inf in a mixture that skipped validation raises ``ValueError`` naming it."""
     if mix.validate:
         return  # checked at construction
-    for part in GaussianMixture.ARRAYS:
-        if not np.isfinite(getattr(mix, part)).all():
-            raise ValueError(
-                f"{name}.{part} contains NaN or inf (a GaussianMixture built with "
-                "validate=False); the divergences need finite mixtures"
-            )
+    part = mix.defect()
+    if part not in (None, "negative"):  # NaN / inf only; a negative weight is not checked here
+        raise ValueError(
+            f"{name}.{part} contains NaN or inf (a GaussianMixture built with "
+            "validate=False); the divergences need finite mixtures"
+        )
 
 
 def _finite_result(fn: Callable[..., object]) -> Callable[..., object]:

@@ -27,6 +27,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from rfs_swarm_env._kernels.checks import finite_nonnegative_mixture
 from rfs_swarm_env._kernels.overlaps import log_overlap_flat
 from rfs_swarm_env.utils.arrays import broadcast, identities
 
@@ -184,6 +185,21 @@ class GaussianMixture:
         object.__setattr__(self, "weights", w)
         object.__setattr__(self, "means", m)
         object.__setattr__(self, "covs", P)
+
+    def defect(self) -> str | None:
+        """The first broken rule of a mixture's values, in one compiled pass when there is none.
+
+        ``None`` if every entry of the three arrays is finite and every weight is ``>= 0``;
+        otherwise the name (:attr:`ARRAYS`) of the first array with a NaN or inf entry, or
+        ``"negative"`` if all are finite but a weight is negative. For mixtures built with
+        ``validate=False``; the callers raise with their own names.
+        """
+        code = finite_nonnegative_mixture(self.weights, self.means, self.covs)
+        if code == 0:
+            return None
+        if code == 2:
+            return "negative"
+        return next(a for a in self.ARRAYS if not np.isfinite(getattr(self, a)).all())
 
     # ------------------------------------------------------------------ properties
     @property

@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rfs_swarm_env._kernels.checks import finite_nonnegative_mixture
 from rfs_swarm_env.gm.mixture import GaussianMixture
 from rfs_swarm_env.gm.motion import process_noise, transition_matrices
 
@@ -289,11 +288,11 @@ def check_intensity(model: PHDModel, intensity: GaussianMixture, *, batched: boo
         raise ValueError(f"intensity has dimension {intensity.dim}, the model {model.dim}")
     if batched and len(intensity.batch_shape) != 1:
         raise ValueError(f"intensity must have batch shape (B,), got {intensity.batch_shape}")
-    bad = finite_nonnegative_mixture(intensity.weights, intensity.means, intensity.covs)
-    if bad == 1:
-        raise ValueError("intensity must be finite (found NaN or inf)")
-    if bad == 2:
+    defect = intensity.defect()
+    if defect == "negative":
         raise ValueError("intensity weights must be non-negative")
+    if defect is not None:
+        raise ValueError("intensity must be finite (found NaN or inf)")
 
 
 def as_measurements(

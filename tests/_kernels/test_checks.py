@@ -37,3 +37,19 @@ def test_nan_before_negative_and_empty():
     assert finite_nonnegative_mixture(w, np.zeros((2, 2)), np.zeros((2, 2, 2))) == 2
     e = np.zeros((0,))
     assert finite_nonnegative_mixture(e, np.zeros((0, 2)), np.zeros((0, 2, 2))) == 0
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_first_outside_and_first_zero_row_equal_numpy(seed):
+    from rfs_swarm_env._kernels.checks import first_outside, first_zero_row
+
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-1.0, 3.0, rng.integers(0, 12))
+    if x.size and seed % 3 == 0:
+        x[rng.integers(x.size)] = np.nan
+    bad = np.flatnonzero(~((x >= 0.0) & (x <= 2.0)))
+    assert first_outside(x, 0.0, 2.0) == (bad[0] if bad.size else -1)
+    s = rng.integers(0, 2, (rng.integers(0, 8), 4)).astype(np.uint64)
+    s[s.sum(axis=1) > 1] *= np.uint64(2**63)  # large entries: no float rounding to zero
+    zero = np.flatnonzero(~s.any(axis=1))
+    assert first_zero_row(s) == (zero[0] if zero.size else -1)

@@ -205,3 +205,23 @@ def test_as_batch_adds_a_leading_axis_of_one_without_copying():
     np.testing.assert_array_equal(b[0].pdf(x), g.pdf(x))
     bb = b.as_batch()  # a batch gains another axis in front
     assert bb.batch_shape == (1, 1)
+
+
+@pytest.mark.parametrize("seed", range(30))
+def test_defect_names_the_first_broken_rule(seed: int) -> None:
+    """Against numpy: the first array (constructor order) with a NaN / inf entry, else
+    "negative" if a weight is below zero, else None."""
+    rng = np.random.default_rng(seed)
+    B, J = rng.integers(0, 3, size=2)
+    w = rng.uniform(0, 2, (B, J))
+    m = rng.normal(size=(B, J, 2))
+    P = np.broadcast_to(np.eye(2), (B, J, 2, 2)).copy()
+    for k in rng.permutation(3)[: rng.integers(0, 3)]:
+        arr = (w, m, P)[k]
+        if arr.size:
+            arr.flat[rng.integers(arr.size)] = rng.choice([np.nan, np.inf, -1.0])
+    arrays = zip(GaussianMixture.ARRAYS, (w, m, P), strict=True)
+    want = next(
+        (n for n, a in arrays if not np.isfinite(a).all()), "negative" if (w < 0).any() else None
+    )
+    assert GaussianMixture(w, m, P, validate=False).defect() == want
